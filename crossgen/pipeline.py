@@ -1,0 +1,260 @@
+"""pipeline.py: `crossgen run`, the main job from an input file to the artifacts.
+
+One function, :func:`run`, is shared by the CLI and the service workers, so a job
+gives the same files whichever way it is started. Stages (names used in reports,
+progress callbacks and the service's metrics): ``load``, ``normalize``,
+``points``, ``field``, ``surface``, ``quad``, ``write``.
+
+Artifacts written to ``outdir`` (the file contract of DESIGN.md, input coordinates):
+``cross_field.npz``, ``sdf_mesh.ply`` (when a surface is extracted),
+``quad_mesh.obj``, ``report.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+import warnings
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+STAGES = ("load", "normalize", "points", "field", "surface", "quad", "write")
+ARTIFACTS = ("cross_field.npz", "sdf_mesh.ply", "quad_mesh.obj", "report.json")
+
+ProgressFn = Callable[[str, float], None]
+
+
+@dataclass
+class RunOptions:
+    """Options of one run; the service's job options map onto these one to one."""
+
+    field: str = "auto"  # "learned", "classical", or "auto" (learned when a model is shipped)
+    surface: str = "auto"  # "sdf", "input", or "auto" (input for meshes, sdf for point clouds)
+    target_faces: int = 10_000  # quad count of quad_mesh.obj; 0 skips quad extraction
+    points: int = 150_000  # surface samples for the learned model
+    model_dir: str | None = None  # learned model folder; None = the shipped default
+    max_elements: int = 5_000_000  # vertices + faces accepted on input
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raise ValueError with a readable reason for an impossible option."""
+        if self.field not in ("auto", "learned", "classical"):
+            raise ValueError(f"field must be learned, classical or auto, not {self.field!r}")
+        if self.surface not in ("auto", "sdf", "input"):
+            raise ValueError(f"surface must be sdf, input or auto, not {self.surface!r}")
+        if not 0 <= self.target_faces <= 1_000_000:
+            raise ValueError("target faces must be between 0 and 1,000,000")
+        if not 1_000 <= self.points <= 2_000_000:
+            raise ValueError("points must be between 1,000 and 2,000,000")
+
+
+@dataclass
+class Report:
+    """What report.json holds."""
+
+    input: str
+    options: dict
+    seconds: dict = field(default_factory=dict)
+    counts: dict = field(default_factory=dict)
+    model: dict | None = None
+    warnings: list = field(default_factory=list)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+
+
+def resolve_field(options: RunOptions) -> str:
+    """The field method actually used for ``options`` ("learned" or "classical")."""
+    if options.field != "auto":
+        return options.field
+    from crossgen import runtime
+
+    return "learned" if runtime.find_model_dir(options.model_dir) is not None else "classical"
+
+
+def run(
+    input_path: str | os.PathLike,
+    outdir: str | os.PathLike,
+    options: RunOptions | None = None,
+    progress: ProgressFn | None = None,
+) -> dict:
+    """Run the whole job on ``input_path`` and write the artifacts into ``outdir``.
+
+    Returns the report (also written as ``report.json``). Raises ``ValueError``
+    with a one-line reason for bad input, before any expensive stage runs.
+    """
+    from crossgen import io, normalize
+
+    options = options or RunOptions()
+    options.validate()
+    outdir = Path(outdir)
+    outdir.mkdir(parents=True, exist_ok=True)
+    report = Report(input=str(input_path), options=asdict(options))
+    notify = progress or (lambda stage, fraction: None)
+    clock = _StageClock(report, notify)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with clock("load", 0.0):
+            shape = io.load(input_path, max_elements=options.max_elements)
+        method = resolve_field(options)
+        surface = options.surface
+        if surface == "auto":
+            surface = "input" if shape.is_mesh else "sdf"
+        if surface == "input" and not shape.is_mesh:
+            raise ValueError("surface 'input' needs a mesh input; this input is a point cloud")
+        if method == "classical" and surface == "sdf":
+            raise ValueError("the classical field needs a mesh surface: use --surface input")
+        report.counts["input_vertices"] = int(len(shape.vertices))
+        report.counts["input_faces"] = 0 if shape.faces is None else int(len(shape.faces))
+
+        with clock("normalize", 0.1):
+            norm = normalize.Normalization.fit(shape.vertices)
+            verts = norm.apply(shape.vertices)
+
+        if method == "classical":
+            surf_v, surf_f, u, face_normals = _classical(verts, shape.faces, clock)
+            report.model = {"name": "classical", "version": _crossgen_version()}
+        else:
+            surf_v, surf_f, u, face_normals, model_info = _learned(
+                shape, verts, surface, options, clock
+            )
+            report.model = model_info
+
+        with clock("quad", 0.7):
+            quad_v = quads = None
+            if options.target_faces > 0:
+                from crossgen import quad
+
+                quad_v, quads = quad.quad_mesh(
+                    surf_v, surf_f, u, target_faces=options.target_faces, seed=options.seed
+                )
+                report.counts["quads"] = int(len(quads))
+
+        with clock("write", 0.9):
+            from crossgen import field as cfield
+
+            sing_v, sing_idx = cfield.singularities(surf_v, surf_f, u)
+            report.counts["singularities"] = int(len(sing_v))
+            centroids = surf_v[surf_f].mean(axis=1)
+            v = np.cross(face_normals, u)
+            io.save_npz(
+                outdir / "cross_field.npz",
+                points=norm.invert(centroids).astype(np.float32),
+                normals=face_normals.astype(np.float32),
+                u=u.astype(np.float32),
+                v=v.astype(np.float32),
+                faces=surf_f.astype(np.int32),
+                singularities=norm.invert(surf_v[sing_v]).astype(np.float32).reshape(-1, 3),
+                index=sing_idx.astype(np.int32),
+            )
+            if surface == "sdf":
+                io.save_ply(outdir / "sdf_mesh.ply", norm.invert(surf_v), surf_f)
+            if quads is not None:
+                io.save_obj(outdir / "quad_mesh.obj", norm.invert(quad_v), quads)
+        report.warnings.extend(str(w.message) for w in caught)
+
+    report.counts["surface_vertices"] = int(len(surf_v))
+    report.counts["surface_faces"] = int(len(surf_f))
+    text = json.dumps(asdict(report), indent=2)
+    _atomic_write_bytes(outdir / "report.json", text.encode())
+    notify("done", 1.0)
+    return asdict(report)
+
+
+def _classical(verts: np.ndarray, faces: np.ndarray, clock: _StageClock):
+    from crossgen import field as cfield
+    from crossgen import mesh
+
+    with clock("field", 0.2):
+        u = cfield.classical_cross_field(verts, faces)
+        n = mesh.face_normals(verts, faces)
+    return verts, faces, u, n
+
+
+def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock: _StageClock):
+    from crossgen import mesh, normals, runtime, sample
+
+    predictor = runtime.load_predictor(options.model_dir)
+    with clock("points", 0.15):
+        if shape.is_mesh:
+            pts, nrm, _ = sample.sample_surface(
+                verts, shape.faces, options.points, seed=options.seed
+            )
+        else:
+            pts = verts
+            nrm = shape.normals if shape.normals is not None else normals.estimate_normals(pts)
+    with clock("field", 0.3):
+        state = predictor.encode(pts, nrm)
+    with clock("surface", 0.5):
+        if surface == "input":
+            surf_v, surf_f = verts, shape.faces
+        else:
+            surf_v, surf_f = predictor.extract_surface(state)
+        n = mesh.face_normals(surf_v, surf_f)
+        u = predictor.cross_field(state, surf_v[surf_f].mean(axis=1), n)
+    return surf_v, surf_f, u, n, predictor.info
+
+
+def _crossgen_version() -> str:
+    from crossgen import __version__
+
+    return __version__
+
+
+class _StageClock:
+    """Context manager factory timing each stage into ``report.seconds``."""
+
+    def __init__(self, report: Report, notify: ProgressFn) -> None:
+        self.report, self.notify = report, notify
+
+    def __call__(self, stage: str, fraction: float) -> _StageClock:
+        self.stage, self.fraction = stage, fraction
+        return self
+
+    def __enter__(self) -> _StageClock:
+        self.notify(self.stage, self.fraction)
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        dt = time.perf_counter() - self.t0
+        self.report.seconds[self.stage] = self.report.seconds.get(self.stage, 0.0) + round(dt, 4)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of `crossgen run`."""
+    p.add_argument("input", help="mesh (OBJ PLY OFF STL GLB) or point cloud (PLY XYZ NPY NPZ)")
+    p.add_argument("-o", "--outdir", required=True, help="folder for the artifacts")
+    p.add_argument("--field", default="auto", choices=["auto", "learned", "classical"])
+    p.add_argument("--surface", default="auto", choices=["auto", "sdf", "input"])
+    p.add_argument("--target-faces", type=int, default=10_000, help="quad count; 0 skips quads")
+    p.add_argument("--points", type=int, default=150_000, help="surface samples (learned field)")
+    p.add_argument("--model", dest="model_dir", default=None, help="model folder (models/NAME)")
+    p.add_argument("--max-elements", type=int, default=5_000_000)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def main(args: argparse.Namespace) -> int:
+    """`crossgen run`: write the artifacts and print where they are."""
+    options = RunOptions(
+        field=args.field,
+        surface=args.surface,
+        target_faces=args.target_faces,
+        points=args.points,
+        model_dir=args.model_dir,
+        max_elements=args.max_elements,
+        seed=args.seed,
+    )
+    report = run(args.input, args.outdir, options)
+    secs = sum(report["seconds"].values())
+    print(f"wrote {args.outdir} ({report['model']['name']} field, {secs:.2f} s)")  # noqa: T201
+    return 0
