@@ -3,11 +3,15 @@
 One function, :func:`run`, is shared by the CLI and the service workers, so a job
 gives the same files whichever way it is started. Stages (names used in reports,
 progress callbacks and the service's metrics): ``load``, ``normalize``,
-``points``, ``field``, ``surface``, ``quad``, ``write``.
+``points``, ``field``, ``surface``, ``quad``, ``write``, ``preview``.
 
 Artifacts written to ``outdir`` (the file contract of DESIGN.md, input coordinates):
 ``cross_field.npz``, ``sdf_mesh.ply`` (when a surface is extracted),
-``quad_mesh.obj``, ``report.json``.
+``quad_mesh.obj``, ``report.json``, and the pictures ``preview_field.png`` and
+``preview_quad.png`` (unless previews are off).
+
+`crossgen run FOLDER -o OUTDIR` runs every mesh or point cloud in FOLDER into
+``OUTDIR/<stem>/`` (:func:`run_folder`), with a progress bar, past bad files.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
 import warnings
 from collections.abc import Callable
@@ -23,8 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-STAGES = ("load", "normalize", "points", "field", "surface", "quad", "write")
-ARTIFACTS = ("cross_field.npz", "sdf_mesh.ply", "quad_mesh.obj", "report.json")
+STAGES = ("load", "normalize", "points", "field", "surface", "quad", "write", "preview")
+ARTIFACTS = (
+    "cross_field.npz",
+    "sdf_mesh.ply",
+    "quad_mesh.obj",
+    "report.json",
+    "preview_field.png",
+    "preview_quad.png",
+)
+# file suffixes `crossgen run FOLDER` picks up
+INPUT_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".xyz", ".npy", ".npz")
 
 ProgressFn = Callable[[str, float], None]
 
@@ -40,6 +54,7 @@ class RunOptions:
     model_dir: str | None = None  # learned model folder; None = the shipped default
     max_elements: int = 5_000_000  # vertices + faces accepted on input
     seed: int = 0
+    previews: bool = True  # write preview_field.png and preview_quad.png
 
     def validate(self) -> None:
         """Raise ValueError with a readable reason for an impossible option."""
@@ -160,6 +175,15 @@ def run(
                 io.save_ply(outdir / "sdf_mesh.ply", norm.invert(surf_v), surf_f)
             if quads is not None:
                 io.save_obj(outdir / "quad_mesh.obj", norm.invert(quad_v), quads)
+        if options.previews:
+            with clock("preview", 0.95):
+                from crossgen import preview
+
+                title = f"{Path(input_path).name}, {report.model['name']} field"
+                preview.write_previews(
+                    outdir, surf_v, surf_f, u, singular_vertices=sing_v,
+                    singular_index=sing_idx, QV=quad_v, Q=quads, title=title,
+                )  # fmt: skip
         report.warnings.extend(str(w.message) for w in caught)
 
     report.counts["surface_vertices"] = int(len(surf_v))
@@ -232,8 +256,12 @@ class _StageClock:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of `crossgen run`."""
-    p.add_argument("input", help="mesh (OBJ PLY OFF STL GLB) or point cloud (PLY XYZ NPY NPZ)")
+    p.add_argument(
+        "input",
+        help="mesh (OBJ PLY OFF STL GLB) or point cloud (PLY XYZ NPY NPZ), or a folder of them",
+    )
     p.add_argument("-o", "--outdir", required=True, help="folder for the artifacts")
+    p.add_argument("--no-previews", dest="previews", action="store_false", help="skip the PNGs")
     p.add_argument("--field", default="auto", choices=["auto", "learned", "classical"])
     p.add_argument("--surface", default="auto", choices=["auto", "sdf", "input"])
     p.add_argument("--target-faces", type=int, default=10_000, help="quad count; 0 skips quads")
@@ -253,8 +281,58 @@ def main(args: argparse.Namespace) -> int:
         model_dir=args.model_dir,
         max_elements=args.max_elements,
         seed=args.seed,
+        previews=args.previews,
     )
+    if Path(args.input).is_dir():
+        summary = run_folder(args.input, args.outdir, options)
+        for name, message in summary["failed"].items():
+            sys.stderr.write(f"crossgen run: {name}: {message}\n")
+        done, failed = len(summary["succeeded"]), len(summary["failed"])
+        sys.stdout.write(f"wrote {args.outdir}: {done} of {done + failed} inputs succeeded\n")
+        return 0 if not summary["failed"] else 1
     report = run(args.input, args.outdir, options)
     secs = sum(report["seconds"].values())
     print(f"wrote {args.outdir} ({report['model']['name']} field, {secs:.2f} s)")  # noqa: T201
     return 0
+
+
+def run_folder(
+    folder: str | os.PathLike,
+    outdir: str | os.PathLike,
+    options: RunOptions | None = None,
+    progress_bar: bool = True,
+) -> dict:
+    """Run :func:`run` on every input file of ``folder``, each into ``outdir/<stem>/``.
+
+    A file that fails is recorded and skipped; the others still run. Files are
+    taken in name order, non-recursively, by suffix (``INPUT_SUFFIXES``); two inputs
+    with one stem get ``<stem>_<suffix>`` folders.
+
+    Returns
+    -------
+    summary : dict
+        ``succeeded``: {file name: output folder}, ``failed``: {file name: one-line reason}.
+    """
+    from tqdm import tqdm
+
+    options = options or RunOptions()
+    options.validate()
+    files = sorted(
+        p for p in Path(folder).iterdir() if p.is_file() and p.suffix.lower() in INPUT_SUFFIXES
+    )
+    if not files:
+        raise ValueError(f"no mesh or point cloud files ({' '.join(INPUT_SUFFIXES)}) in {folder}")
+    stems = [p.stem for p in files]
+    summary: dict = {"succeeded": {}, "failed": {}}
+    bar = tqdm(files, desc="crossgen run", unit="file", disable=not progress_bar)
+    for path in bar:
+        bar.set_postfix_str(path.name)
+        name = path.stem if stems.count(path.stem) == 1 else f"{path.stem}_{path.suffix[1:]}"
+        target = Path(outdir) / name
+        try:
+            run(path, target, options)
+        except Exception as exc:  # a bad file must not stop the batch
+            summary["failed"][path.name] = " ".join((str(exc) or type(exc).__name__).split())
+        else:
+            summary["succeeded"][path.name] = str(target)
+    return summary

@@ -498,3 +498,79 @@ def render_quad_preview(
     if path is not None:
         save_png(path, image)
     return image
+
+
+def _index_counts(index: np.ndarray) -> str:
+    pos, neg = int((index == 1).sum()), int((index == -1).sum())
+    return f"{pos} at +1/4, {neg} at -1/4, {len(index) - pos - neg} other"
+
+
+def write_previews(
+    outdir: str | os.PathLike,
+    V: np.ndarray,
+    F: np.ndarray,
+    u: np.ndarray,
+    *,
+    singular_vertices: np.ndarray,
+    singular_index: np.ndarray,
+    QV: np.ndarray | None = None,
+    Q: np.ndarray | None = None,
+    title: str = "",
+    size: int = 420,
+) -> list[str]:
+    """Write ``preview_field.png`` (and ``preview_quad.png`` when quads are given) to outdir.
+
+    Parameters
+    ----------
+    outdir : path-like
+    V : (n, 3) float64
+        Surface vertices.
+    F : (f, 3) int64
+        Surface triangles.
+    u : (f, 3) float64
+        Cross field per face.
+    singular_vertices : (s,) int64
+    singular_index : (s,) int64
+        Field singularities and their index in quarters.
+    QV : (m, 3) float64, optional
+    Q : (q, 4) int64, optional
+        The quad mesh.
+    title : str
+        First words of both captions (input name, field method).
+    size : int
+        Side of each view in pixels.
+
+    Returns
+    -------
+    names : list of str, the files written
+    """
+    outdir = Path(outdir)
+    index = np.asarray(singular_index, dtype=np.int64).reshape(-1)
+    lead = f"{title}: " if title else ""
+    field_caption = (
+        f"{lead}{len(F):,} triangles, {len(index)} field singularities "
+        f"({_index_counts(index)}; index sum {int(index.sum())}/4)"
+    )
+    render_field_preview(
+        V,
+        F,
+        u,
+        singular_vertices=singular_vertices,
+        singular_index=index,
+        caption=field_caption,
+        size=size,
+        path=outdir / "preview_field.png",
+    )
+    names = ["preview_field.png"]
+    if QV is not None and Q is not None and len(Q) > 0:
+        ids, qindex = irregular_vertices(QV, Q)
+        val3, val5 = int((qindex == 1).sum()), int((qindex == -1).sum())
+        quad_caption = (
+            f"{lead}{len(Q):,} quads, {len(QV):,} vertices, {len(ids)} irregular "
+            f"(valence 3: {val3}, valence 5: {val5}, other: {len(ids) - val3 - val5})"
+        )
+        render_quad_preview(
+            QV, Q, caption=quad_caption, size=size, path=outdir / "preview_quad.png"
+        )
+        names.append("preview_quad.png")
+    return names
