@@ -1,0 +1,321 @@
+"""field.py: the classical 4-RoSy cross field on a triangle mesh (the teacher).
+
+A cross field assigns each face four tangent directions ``{u, n x u, -u, -n x u}``.
+Per face ``f`` we fix a frame ``(e1_f, e2_f)`` (first edge, ``n_f x e1_f``) and write a
+representative direction as the angle ``alpha_f``; the 4-fold symmetry is removed by
+the power representation ``z_f = exp(4 i alpha_f)`` (Palacios and Zhang 2007,
+Knoeppel et al. 2013), in which a cross is a single complex number.
+
+Energy
+------
+For two faces ``f, g`` sharing an edge with direction ``t`` (one common unit vector),
+let ``theta_f`` and ``theta_g`` be the angles of ``t`` in the two frames. Unfolding
+the pair into a plane about the edge (Levi-Civita transport) maps the angle
+``alpha`` in ``f`` to ``alpha + rho_fg`` in ``g`` with ``rho_fg = theta_g - theta_f``,
+so the transported power is ``r_fg z_f`` with ``r_fg = exp(4 i rho_fg)``. The
+minimised energy is
+
+    E(z) = sum_edges w_e |z_g - r_fg z_f|^2  +  sum_f a_f |z_f - q_f|^2
+
+* ``w_e = |e| / |c_f - c_g|`` (primal edge length over centroid distance): the
+  face-based discrete Dirichlet energy ``int |grad z|^2``, dimensionless.
+* The alignment term sums soft targets ``q = exp(4 i phi)`` (``phi`` the target
+  angle in the face frame) with weights ``a``; several targets on one face add up
+  (``a_f = sum_k a_k``, ``a_f q_f = sum_k a_k q_k``):
+
+  - curvature: ``phi`` the angle of the principal direction ``d1`` from
+    :mod:`crossgen.curvature`, weight ``curvature_weight * s_f * A_f / A_total``
+    with ``s_f = |k1 - k2| / (|k1| + |k2|)`` (0 where the surface is flat), so the
+    balance with smoothness does not depend on mesh resolution: the field follows
+    curvature over a length of about ``sqrt(A_total / curvature_weight)``;
+  - sharp feature edges (dihedral angle above ``feature_angle_deg``): both faces get
+    the edge direction with weight ``feature_weight`` per face;
+  - open boundaries: the face of a boundary edge gets its direction with weight
+    ``boundary_weight``.
+
+Derivation of the solve: ``E`` is a Hermitian quadratic form. Expanding,
+``|z_g - r z_f|^2 = |z_g|^2 + |z_f|^2 - 2 Re(conj(z_g) r z_f)``, so
+``E = z^H (L + A) z - 2 Re(z^H A q) + const`` with the connection Laplacian
+``L_ff += w, L_gg += w, L_gf = -w r, L_fg = -w conj(r)`` and ``A = diag(a)``.
+Setting the Wirtinger gradient to zero gives the single sparse Hermitian positive
+definite system ``(L + A) z = A q``, solved once with a sparse LU (SuperLU). A
+connected component without any alignment target gets the smoothest field
+instead: the eigenvector of ``L`` with the smallest eigenvalue, by inverse
+iteration with the same factorisation. Finally ``alpha_f = arg(z_f) / 4`` and
+``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
+
+The mesh should be consistently oriented (a manifold with outward or inward
+normals; the field does not depend on which).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from crossgen import curvature, mesh
+
+log = logging.getLogger(__name__)
+
+TWO_PI = 2.0 * np.pi
+
+
+def _check_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise ValueError(f"vertices must be (n, 3), got shape {V.shape}")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise ValueError(f"faces must be a non-empty (f, 3) array, got shape {F.shape}")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise ValueError("faces must be integer vertex indices")
+    if F.min() < 0 or F.max() >= len(V):
+        raise ValueError("faces index vertices out of range")
+    if not np.isfinite(V).all():
+        raise ValueError("vertices contain NaN or inf")
+    return V, F.astype(np.int64)
+
+
+def face_frames(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Orthonormal frame per face.
+
+    Returns
+    -------
+    e1, e2, n : (f, 3) float64
+        ``e1`` along the first edge (``V[F[:,1]] - V[F[:,0]]``), ``n`` the unit face
+        normal, ``e2 = n x e1``. Degenerate faces get zero vectors.
+    """
+    V, F = _check_mesh(V, F)
+    n = mesh.face_normals(V, F)
+    e = V[F[:, 1]] - V[F[:, 0]]
+    length = np.linalg.norm(e, axis=1, keepdims=True)
+    e1 = np.divide(e, length, out=np.zeros_like(e), where=length > 0)
+    return e1, np.cross(n, e1), n
+
+
+def _angle(vec: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """Angle of ``vec (m,3)`` in the frames ``e1, e2 (m,3)``."""
+    return np.arctan2(np.einsum("ij,ij->i", vec, e2), np.einsum("ij,ij->i", vec, e1))
+
+
+def _wrap(x: np.ndarray) -> np.ndarray:
+    """Principal value in ``[-pi, pi)``."""
+    return (x + np.pi) % TWO_PI - np.pi
+
+
+def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 30.0) -> np.ndarray:
+    """Indices (into :func:`crossgen.mesh.unique_edges`) of sharp manifold edges.
+
+    An edge is sharp when the angle between its two face normals exceeds ``angle_deg``.
+    Returns ``(k,) int64``.
+    """
+    if not 0.0 < angle_deg < 180.0:
+        raise ValueError(f"feature angle must be in (0, 180) degrees, got {angle_deg}")
+    _, dihedral = mesh.dihedral_angles(V, F)
+    return np.flatnonzero(np.nan_to_num(dihedral, nan=0.0) > np.deg2rad(angle_deg))
+
+
+def classical_cross_field(
+    V: np.ndarray,
+    F: np.ndarray,
+    *,
+    curvature_weight: float = 2000.0,
+    feature_angle_deg: float = 30.0,
+    feature_weight: float = 50.0,
+    boundary_weight: float = 50.0,
+    curvature_rings: int = 1,
+) -> np.ndarray:
+    """Smoothest 4-RoSy field with soft curvature, feature and boundary alignment.
+
+    See the module docstring for the energy and its derivation.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+        Vertex positions.
+    F : (f, 3) int
+        Triangles, consistently oriented.
+    curvature_weight : float
+        Strength of the alignment to principal directions, per unit of area
+        fraction, times the anisotropy ``|k1 - k2| / (|k1| + |k2|)``; 0 disables it.
+    feature_angle_deg : float
+        Dihedral angle (between face normals) above which an edge is a sharp feature.
+    feature_weight : float
+        Per-face weight pulling the faces of a feature edge to its direction (the
+        smoothness weight of one edge of an equilateral triangle is ``sqrt(3)``).
+    boundary_weight : float
+        Per-face weight pulling faces on open boundaries to the boundary direction.
+    curvature_rings : int
+        Extra one-ring smoothing passes of the curvature tensors.
+
+    Returns
+    -------
+    u : (f, 3) float64
+        Unit tangent representative of the cross on each face; the other three
+        directions are ``n x u``, ``-u``, ``-n x u``.
+    """
+    V, F = _check_mesh(V, F)
+    for name, value in (
+        ("curvature_weight", curvature_weight),
+        ("feature_weight", feature_weight),
+        ("boundary_weight", boundary_weight),
+    ):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    nf = len(F)
+    e1, e2, n = face_frames(V, F)
+    areas = mesh.face_areas(V, F)
+    edges, ef, count = mesh.edge_faces(F)
+    tvec = V[edges[:, 1]] - V[edges[:, 0]]  # (e, 3) one direction per edge
+    tlen = np.linalg.norm(tvec, axis=1)
+
+    # --- smoothness: connection Laplacian over manifold edges
+    inner = np.flatnonzero(count == 2)
+    f, g = ef[inner, 0], ef[inner, 1]
+    rho = _angle(tvec[inner], e1[g], e2[g]) - _angle(tvec[inner], e1[f], e2[f])
+    centroids = V[F].mean(axis=1)
+    dual = np.linalg.norm(centroids[f] - centroids[g], axis=1)
+    w = tlen[inner] / np.maximum(dual, 1e-12 * max(tlen.max(), 1e-300))
+    r = np.exp(4j * rho)
+
+    # --- alignment targets
+    diag = np.zeros(nf)
+    rhs = np.zeros(nf, dtype=np.complex128)
+
+    def add_target(faces: np.ndarray, phi: np.ndarray, weight: np.ndarray) -> None:
+        np.add.at(diag, faces, weight)
+        np.add.at(rhs, faces, weight * np.exp(4j * phi))
+
+    if curvature_weight > 0:
+        k1, k2, d1, _ = curvature.face_curvature(V, F, rings=curvature_rings)
+        scale = np.linalg.norm(V.max(axis=0) - V.min(axis=0))
+        s = curvature.anisotropy(k1, k2, eps=1e-6 / max(scale, 1e-300))
+        weight = curvature_weight * s * areas / max(areas.sum(), 1e-300)
+        add_target(np.arange(nf), _angle(d1, e1, e2), weight)
+    sharp = feature_edges(V, F, feature_angle_deg)
+    if feature_weight > 0 and len(sharp):
+        for side in (0, 1):
+            fs = ef[sharp, side]
+            add_target(fs, _angle(tvec[sharp], e1[fs], e2[fs]), np.full(len(fs), feature_weight))
+    open_edges = np.flatnonzero(count != 2)  # boundary and non-manifold edges
+    if boundary_weight > 0 and len(open_edges):
+        fs = ef[open_edges, 0]
+        add_target(fs, _angle(tvec[open_edges], e1[fs], e2[fs]), np.full(len(fs), boundary_weight))
+
+    # --- assemble (L + A + eps I) and solve once
+    rows = np.concatenate([f, g, g, f, np.arange(nf)])
+    cols = np.concatenate([f, g, f, g, np.arange(nf)])
+    eps = 1e-9 * (w.mean() if len(w) else 1.0)
+    vals = np.concatenate([w, w, -w * r, -w * np.conj(r), diag + eps]).astype(np.complex128)
+    M = sp.csc_matrix((vals, (rows, cols)), shape=(nf, nf))
+    lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A")
+    z = lu.solve(rhs)
+    z = _fill_unconstrained(lu, z, diag, f, g, nf)
+
+    alpha = np.angle(z) / 4.0
+    u = np.cos(alpha)[:, None] * e1 + np.sin(alpha)[:, None] * e2
+    return u
+
+
+def _fill_unconstrained(lu, z, diag, f, g, nf) -> np.ndarray:
+    """Smoothest field (inverse iteration) on components that have no target."""
+    adj = sp.coo_matrix((np.ones(len(f)), (f, g)), shape=(nf, nf))
+    ncomp, label = sp.csgraph.connected_components(adj, directed=False)
+    has_target = np.bincount(label, weights=diag, minlength=ncomp) > 0
+    free = ~has_target[label]
+    if not free.any():
+        return z
+    rng = np.random.default_rng(0)
+    x = np.where(free, rng.standard_normal(nf) + 1j * rng.standard_normal(nf), 0.0)
+    for _ in range(30):
+        x = lu.solve(x)
+        x = np.where(free, x, 0.0)
+        x /= np.linalg.norm(x)
+    return np.where(free, x, z)
+
+
+def singularities(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular vertices of a per-face cross field and their indices in quarters.
+
+    For an interior vertex ``v`` the faces around it are visited counter-clockwise.
+    Crossing the edge ``{v, w}`` from face ``g`` to face ``f`` (``f`` holds the
+    half-edge ``v -> w``), the field turns, relative to parallel transport, by
+    ``delta = wrap(4 alpha_f - 4 (alpha_g + rho_gf)) / 4`` (``wrap`` to ``[-pi, pi)``:
+    the matching with the smallest period jump). The index in quarters is
+
+        index_v = (sum_ring 4 delta + 4 K_v) / (2 pi),   K_v = 2 pi - sum of corner angles,
+
+    an integer because the holonomy of the ring equals the angle defect ``K_v``. Every
+    interior edge adds ``+4 delta`` at one end and ``-4 delta`` at the other, so on a
+    closed mesh the indices sum to ``4 chi`` by Gauss-Bonnet. Vertices on open,
+    non-manifold or inconsistently oriented edges are excluded.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    F : (f, 3) int
+    u : (f, 3) float
+        Cross field representative per face (projected into the face plane).
+
+    Returns
+    -------
+    vertex_ids : (s,) int64
+        Vertices with a non-zero index, sorted.
+    index : (s,) int64
+        Index in quarters (``+1`` is a 1/4 singularity, as at the 8 corners of a cube).
+    """
+    V, F = _check_mesh(V, F)
+    u = np.asarray(u, dtype=np.float64)
+    if u.shape != F.shape:
+        raise ValueError(f"u must be (f, 3) with f = {len(F)}, got shape {u.shape}")
+    raw = vertex_indices(V, F, u)
+    valid = ~np.isnan(raw)
+    index = np.zeros(len(V), dtype=np.int64)
+    index[valid] = np.rint(raw[valid]).astype(np.int64)
+    ids = np.flatnonzero(index != 0)
+    return ids.astype(np.int64), index[ids]
+
+
+def vertex_indices(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Unrounded index in quarters per vertex, ``(n,) float64``; ``nan`` where excluded.
+
+    See :func:`singularities`. Up to round-off the values are integers; the test
+    suite checks that, which validates the connection and orientation handling.
+    """
+    V, F = _check_mesh(V, F)
+    e1, e2, _ = face_frames(V, F)
+    alpha = _angle(np.asarray(u, dtype=np.float64), e1, e2)
+    edges, ef, count = mesh.edge_faces(F)
+    nv = len(V)
+    excluded = np.zeros(nv, dtype=bool)
+    excluded[edges[count != 2].reshape(-1)] = True
+    inner = np.flatnonzero(count == 2)
+    f, g = ef[inner, 0], ef[inner, 1]
+    lo, hi = edges[inner, 0], edges[inner, 1]
+    # f must hold lo -> hi and g hi -> lo; otherwise orientation is inconsistent
+    forward_f = _has_half_edge(F[f], lo, hi)
+    forward_g = _has_half_edge(F[g], hi, lo)
+    bad = ~(forward_f & forward_g)
+    excluded[lo[bad]] = True
+    excluded[hi[bad]] = True
+    tvec = V[hi] - V[lo]
+    rho_gf = _angle(tvec, e1[f], e2[f]) - _angle(tvec, e1[g], e2[g])
+    delta4 = _wrap(4.0 * alpha[f] - 4.0 * (alpha[g] + rho_gf))
+    delta4[bad] = 0.0
+    total = np.bincount(lo, delta4, nv) - np.bincount(hi, delta4, nv)
+    defect = mesh.angle_defects(V, F)
+    raw = (total + 4.0 * defect) / TWO_PI
+    used = np.bincount(F.reshape(-1), minlength=nv) > 0
+    raw[excluded | ~used] = np.nan
+    return raw
+
+
+def _has_half_edge(tri: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Whether each triangle ``tri (m,3)`` contains the directed edge ``a -> b``."""
+    out = np.zeros(len(tri), dtype=bool)
+    for k in range(3):
+        out |= (tri[:, k] == a) & (tri[:, (k + 1) % 3] == b)
+    return out
