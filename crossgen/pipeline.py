@@ -155,26 +155,11 @@ def run(
                 report.counts["quads"] = int(len(quads))
 
         with clock("write", 0.9):
-            from crossgen import field as cfield
-
-            sing_v, sing_idx = cfield.singularities(surf_v, surf_f, u)
+            sing_v, sing_idx = write_artifacts(
+                outdir, surf_v, surf_f, u, face_normals, quad_v, quads,
+                invert=norm.invert, sdf_mesh=surface == "sdf",
+            )  # fmt: skip
             report.counts["singularities"] = int(len(sing_v))
-            centroids = surf_v[surf_f].mean(axis=1)
-            v = np.cross(face_normals, u)
-            io.save_npz(
-                outdir / "cross_field.npz",
-                points=norm.invert(centroids).astype(np.float32),
-                normals=face_normals.astype(np.float32),
-                u=u.astype(np.float32),
-                v=v.astype(np.float32),
-                faces=surf_f.astype(np.int32),
-                singularities=norm.invert(surf_v[sing_v]).astype(np.float32).reshape(-1, 3),
-                index=sing_idx.astype(np.int32),
-            )
-            if surface == "sdf":
-                io.save_ply(outdir / "sdf_mesh.ply", norm.invert(surf_v), surf_f)
-            if quads is not None:
-                io.save_obj(outdir / "quad_mesh.obj", norm.invert(quad_v), quads)
         if options.previews:
             with clock("preview", 0.95):
                 from crossgen import preview
@@ -188,10 +173,57 @@ def run(
 
     report.counts["surface_vertices"] = int(len(surf_v))
     report.counts["surface_faces"] = int(len(surf_f))
-    text = json.dumps(asdict(report), indent=2)
-    _atomic_write_bytes(outdir / "report.json", text.encode())
+    write_report(outdir, asdict(report))
     notify("done", 1.0)
     return asdict(report)
+
+
+def write_artifacts(
+    outdir: Path,
+    surf_v: np.ndarray,
+    surf_f: np.ndarray,
+    u: np.ndarray,
+    face_normals: np.ndarray,
+    quad_v: np.ndarray | None = None,
+    quads: np.ndarray | None = None,
+    *,
+    invert: Callable[[np.ndarray], np.ndarray] | None = None,
+    sdf_mesh: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Write ``cross_field.npz``, ``sdf_mesh.ply`` and ``quad_mesh.obj`` (the file contract).
+
+    ``surf_v (n, 3)``, ``surf_f (f, 3)``, per-face ``u`` and ``face_normals (f, 3)`` in the
+    unit-cube frame; ``invert`` maps points back to the input's frame (identity if None).
+    ``sdf_mesh.ply`` is written when ``sdf_mesh``, ``quad_mesh.obj`` when ``quads`` is given.
+    Returns the field's singularities ``(vertex_ids (s,), index (s,))``.
+    """
+    from crossgen import field as cfield
+    from crossgen import io
+
+    invert = invert or (lambda p: p)
+    sing_v, sing_idx = cfield.singularities(surf_v, surf_f, u)
+    centroids = surf_v[surf_f].mean(axis=1)
+    v = np.cross(face_normals, u)
+    io.save_npz(
+        outdir / "cross_field.npz",
+        points=invert(centroids).astype(np.float32),
+        normals=face_normals.astype(np.float32),
+        u=u.astype(np.float32),
+        v=v.astype(np.float32),
+        faces=surf_f.astype(np.int32),
+        singularities=invert(surf_v[sing_v]).astype(np.float32).reshape(-1, 3),
+        index=sing_idx.astype(np.int32),
+    )
+    if sdf_mesh:
+        io.save_ply(outdir / "sdf_mesh.ply", invert(surf_v), surf_f)
+    if quads is not None:
+        io.save_obj(outdir / "quad_mesh.obj", invert(quad_v), quads)
+    return sing_v, sing_idx
+
+
+def write_report(outdir: Path, report: dict) -> None:
+    """Write ``report.json`` atomically."""
+    _atomic_write_bytes(outdir / "report.json", json.dumps(report, indent=2).encode())
 
 
 def _classical(verts: np.ndarray, faces: np.ndarray, clock: _StageClock):
