@@ -1,0 +1,406 @@
+"""runtime.py: the learned model served torch-free through ONNX Runtime.
+
+A model folder (``models/NAME``, written by ``python -m export``) holds one ONNX
+graph per stage and a ``model.json`` describing them. The graphs only ever see
+dense tensors; every sparse lookup (voxelisation, neighbour tables, child
+tables, trilinear tables, occupancy pruning) happens here in numpy/numba
+(:mod:`crossgen.sparse`) between the graphs:
+
+1. ``voxelize`` the points at the input resolution and build the encoder pyramid;
+2. encoder graph -> latent mean ``mu`` at the latent cells (no sampling at inference);
+3. per decoder level: spawn the 8 children of every cell, build their neighbour
+   table, run the level's graph, keep children with occupancy logit > 0;
+4. heads: trilinear table of query points over the final cells, SDF head or
+   cross-field head.
+
+Points are in the normalised unit-cube frame (:mod:`crossgen.normalize`).
+This module never imports torch.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import logging
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from crossgen import sparse
+
+log = logging.getLogger(__name__)
+
+MODEL_FORMAT = "crossgen-onnx/1"
+MAX_POINTS = 5_000_000  # points accepted by encode / sdf / cross_field in one call
+CHUNK = 131_072  # head queries per graph run (bounds the (chunk, 8, c) gather)
+ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
+_DEFAULT_DIRS = (
+    Path(__file__).resolve().parents[1] / "models" / "default",  # source checkout
+    Path(__file__).resolve().parent / "models" / "default",  # inside the package
+)
+
+
+# ---------------------------------------------------------------------------- finding
+
+
+def find_model_dir(model_dir: str | os.PathLike | None = None) -> Path | None:
+    """The model folder to use, or None when there is none.
+
+    Order: ``model_dir`` when given, else the environment variable
+    ``CROSSGEN_MODEL_DIR``, else the shipped ``models/default`` when it holds a
+    ``model.json``. An explicitly named folder without ``model.json`` is an error.
+
+    Raises
+    ------
+    ValueError
+        When ``model_dir`` (or the environment variable) names a folder that
+        holds no ``model.json``.
+    """
+    for explicit, source in (
+        (model_dir, "model folder"),
+        (os.environ.get(ENV_MODEL_DIR), ENV_MODEL_DIR),
+    ):
+        if explicit:
+            path = Path(explicit)
+            if not (path / "model.json").is_file():
+                raise ValueError(f"{source} {str(path)!r} holds no model.json")
+            return path.resolve()
+    for path in _DEFAULT_DIRS:
+        if (path / "model.json").is_file():
+            return path
+    return None
+
+
+def load_predictor(model_dir: str | os.PathLike | None = None) -> Predictor:
+    """The :class:`Predictor` of :func:`find_model_dir` (``model_dir``), loaded once.
+
+    Raises
+    ------
+    ValueError
+        When no model is found.
+    """
+    path = find_model_dir(model_dir)
+    if path is None:
+        raise ValueError(
+            f"no learned model found: pass a model folder, set {ENV_MODEL_DIR}, "
+            "or use the classical field (--field classical)"
+        )
+    return _load_cached(str(path))
+
+
+@functools.lru_cache(maxsize=4)
+def _load_cached(path: str) -> Predictor:
+    return Predictor(path)
+
+
+def _cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+
+
+# ---------------------------------------------------------------------------- validation
+
+
+def _check_points(points: np.ndarray, name: str = "points", limit: int = MAX_POINTS) -> np.ndarray:
+    """``points`` as a C-contiguous (n, 3) float64 array, or a ValueError naming the problem."""
+    arr = np.asarray(points)
+    if arr.ndim != 2 or arr.shape[1] != 3:
+        raise ValueError(f"{name} must be an (n, 3) array, not shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+        raise ValueError(f"{name} must be real numbers, not {arr.dtype}")
+    if len(arr) == 0:
+        raise ValueError(f"{name} are empty")
+    if len(arr) > limit:
+        raise ValueError(f"{name}: {len(arr)} rows, more than the limit of {limit}")
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contain NaN or infinite values")
+    return arr
+
+
+def _check_normals(normals: np.ndarray, n: int) -> np.ndarray:
+    nrm = _check_points(normals, "normals")
+    if len(nrm) != n:
+        raise ValueError(f"normals have {len(nrm)} rows but points have {n}")
+    length = np.linalg.norm(nrm, axis=1, keepdims=True)
+    if (length < 1e-12).any():
+        raise ValueError(f"normals: {int((length < 1e-12).sum())} rows have zero length")
+    return nrm / length
+
+
+# ---------------------------------------------------------------------------- predictor
+
+
+@dataclass
+class EncodedState:
+    """What :meth:`Predictor.encode` keeps: the final sparse feature grid.
+
+    Attributes
+    ----------
+    coords : (m, 3) int32, kept cells of the last decoder level, in [0, res)
+    feats : (m, c) float32, their features (the head graphs append the zero pad row)
+    res : resolution of ``coords``
+    counts : cells per stage (input voxels, latent cells, kept cells per level)
+    seconds : wall time per stage of the encode
+    """
+
+    coords: np.ndarray
+    feats: np.ndarray
+    res: int
+    counts: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+
+
+class Predictor:
+    """ONNX Runtime sessions of one model folder, and the table building between them.
+
+    Parameters
+    ----------
+    model_dir : folder holding ``model.json`` and the graphs it names
+    threads : intra-op threads per session (default: the usable cores)
+    """
+
+    def __init__(self, model_dir: str | os.PathLike, threads: int | None = None) -> None:
+        import onnxruntime as ort
+
+        self.model_dir = Path(model_dir)
+        spec_path = self.model_dir / "model.json"
+        try:
+            spec = json.loads(spec_path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ValueError(f"cannot read {spec_path}: {exc}") from None
+        if spec.get("format") != MODEL_FORMAT:
+            raise ValueError(f"{spec_path}: format {spec.get('format')!r}, expected {MODEL_FORMAT}")
+        self.spec = spec
+        self.input_res = int(spec["input_res"])
+        self.latent_res = int(spec["latent_res"])
+        self.encoder_levels = int(spec["encoder_levels"])
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads or _cores()
+        opts.inter_op_num_threads = 1
+        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        graphs = spec["graphs"]
+
+        def session(g: dict) -> ort.InferenceSession:
+            path = self.model_dir / g["file"]
+            if not path.is_file():
+                raise ValueError(f"{spec_path}: graph file {g['file']!r} is missing")
+            return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+        self._encoder = session(graphs["encoder"])
+        self._decoders = [session(g) for g in graphs["decoder"]]
+        self._sdf = session(graphs["sdf"])
+        self._cross = session(graphs["cross_field"])
+        self._graphs = graphs
+
+    @property
+    def info(self) -> dict:
+        """Name, version and shape facts of the model (for reports)."""
+        s = self.spec
+        return {
+            "name": s.get("name", self.model_dir.name),
+            "version": s.get("version", "0"),
+            "format": s["format"],
+            "input_res": self.input_res,
+            "latent_res": self.latent_res,
+            "output_res": self.latent_res << len(self._decoders),
+            "opset": s.get("opset"),
+            "model_dir": str(self.model_dir),
+        }
+
+    # ------------------------------------------------------------------ encode
+
+    def encode(self, points: np.ndarray, normals: np.ndarray) -> EncodedState:
+        """Encode a point cloud and decode it to the final sparse feature grid.
+
+        Parameters
+        ----------
+        points : (n, 3) float, unit-cube frame [-0.5, 0.5]^3
+        normals : (n, 3) float, outward normals at the points (normalised here)
+
+        Returns
+        -------
+        state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
+        """
+        pts = _check_points(points)
+        nrm = _check_normals(normals, len(pts))
+        if np.abs(pts).max() > 0.5:
+            raise ValueError(
+                "points must lie in the unit-cube frame [-0.5, 0.5]^3 (normalise them first); "
+                f"the largest coordinate is {np.abs(pts).max():.3g}"
+            )
+        seconds: dict[str, float] = {}
+        counts: dict[str, int] = {}
+        t = time.perf_counter()
+        coords, feats, _ = sparse.voxelize(pts, nrm, self.input_res)
+        levels, nbr, down = sparse.encoder_pyramid(coords, self.input_res, self.encoder_levels)
+        seconds["tables_encoder"] = time.perf_counter() - t
+        counts["input_voxels"] = len(coords)
+
+        t = time.perf_counter()
+        available = {"feats": feats}
+        available.update({f"nbr_{i}": a for i, a in enumerate(nbr)})
+        available.update({f"down_{i}": a for i, a in enumerate(down)})
+        mu = self._run(self._encoder, self._graphs["encoder"], available)[0]
+        seconds["encoder"] = time.perf_counter() - t
+        coords, res = levels[-1], self.latent_res
+        counts["latent_cells"] = len(coords)
+
+        feats_l = mu
+        for i, (sess, g) in enumerate(zip(self._decoders, self._graphs["decoder"], strict=True)):
+            t = time.perf_counter()
+            child = sparse.upsample_coords(coords)
+            res *= 2
+            table = sparse.neighbor_table(child, res)
+            seconds[f"tables_decoder_{i}"] = time.perf_counter() - t
+            t = time.perf_counter()
+            child_feats, logit = self._run(sess, g, {"parent_feats": feats_l, "child_nbr": table})
+            keep = logit.reshape(-1) > 0.0
+            if not keep.any():  # as training.model.reconstruct: keep the likeliest cell
+                log.warning("decoder level %d predicted no occupied cell", i)
+                keep[int(np.argmax(logit))] = True
+            coords, feats_l = child[keep], child_feats[keep]
+            seconds[f"decoder_{i}"] = time.perf_counter() - t
+            counts[f"cells_level_{i}"] = int(keep.sum())
+        return EncodedState(
+            coords=coords,
+            feats=np.ascontiguousarray(feats_l, dtype=np.float32),
+            res=res,
+            counts=counts,
+            seconds=seconds,
+        )
+
+    # ------------------------------------------------------------------ heads
+
+    def sdf(self, state: EncodedState, points: np.ndarray) -> np.ndarray:
+        """Signed distance (unit-cube frame, negative inside) at ``points``.
+
+        Parameters
+        ----------
+        state : from :meth:`encode`
+        points : (n, 3) float, unit-cube frame
+
+        Returns
+        -------
+        sdf : (n,) float32, NaN where no cell of the feature grid is near the point
+        """
+        pts = _check_points(points, limit=1 << 26)
+        out = np.zeros(len(pts), dtype=np.float32)
+        for lo in range(0, len(pts), CHUNK):
+            chunk = pts[lo : lo + CHUNK]
+            idx, w, missing = sparse.trilinear_table(
+                chunk, state.coords, state.res, return_missing=True
+            )
+            val = self._head(self._sdf, self._graphs["sdf"], state, idx, w).reshape(-1)
+            val[missing] = np.nan
+            out[lo : lo + len(chunk)] = val
+        return out
+
+    def cross_field(
+        self, state: EncodedState, points: np.ndarray, normals: np.ndarray
+    ) -> np.ndarray:
+        """Cross-field direction at ``points``, tangent to ``normals``.
+
+        Points with no cell of the feature grid around them use the nearest cell.
+
+        Parameters
+        ----------
+        state : from :meth:`encode`
+        points : (n, 3) float, unit-cube frame
+        normals : (n, 3) float, surface normals at the points
+
+        Returns
+        -------
+        u : (n, 3) float64, unit vectors with ``u . n = 0``; ``v = n x u``
+        """
+        pts = _check_points(points)
+        nrm = _check_normals(normals, len(pts))
+        raw = np.zeros((len(pts), 3), dtype=np.float64)
+        for lo in range(0, len(pts), CHUNK):
+            chunk = pts[lo : lo + CHUNK]
+            idx, w, missing = sparse.trilinear_table(
+                chunk, state.coords, state.res, return_missing=True
+            )
+            if missing.any():
+                idx[missing], w[missing] = _nearest_cell(chunk[missing], state)
+            raw[lo : lo + len(chunk)] = self._head(
+                self._cross, self._graphs["cross_field"], state, idx, w
+            )
+        return tangent_unit(raw, nrm)
+
+    def extract_surface(
+        self, state: EncodedState, factor: int = 2
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """SDF zero level set inside the occupied shell (marching cubes).
+
+        Parameters
+        ----------
+        state : from :meth:`encode`
+        factor : fine samples per final-level voxel edge
+
+        Returns
+        -------
+        V : (v, 3) float64, unit-cube frame
+        F : (f, 3) int64, outward-facing triangles
+        """
+        from crossgen import surface
+
+        return surface.extract_shell_surface(
+            lambda p: self.sdf(state, p), state.coords, state.res, factor=factor, dilation=1
+        )
+
+    # ------------------------------------------------------------------ plumbing
+
+    def _head(self, sess, g: dict, state: EncodedState, idx: np.ndarray, w: np.ndarray):
+        return self._run(sess, g, {"feats": state.feats, "idx": idx, "w": w})[0]
+
+    @staticmethod
+    def _run(sess, g: dict, available: dict) -> list[np.ndarray]:
+        feeds = {}
+        for name in g["inputs"]:
+            if name not in available:
+                raise ValueError(f"graph {g['file']} needs input {name!r}, which the runtime lacks")
+            feeds[name] = available[name]
+        return sess.run(None, feeds)
+
+
+def _nearest_cell(points: np.ndarray, state: EncodedState) -> tuple[np.ndarray, np.ndarray]:
+    """Trilinear rows that put all weight on the nearest cell: ``(idx (k, 8), w (k, 8))``."""
+    from scipy.spatial import cKDTree
+
+    centers = sparse.voxel_centers(state.coords, state.res)
+    _, nearest = cKDTree(centers).query(points)
+    idx = np.full((len(points), 8), len(state.coords), dtype=np.int64)
+    idx[:, 0] = nearest
+    w = np.zeros((len(points), 8), dtype=np.float32)
+    w[:, 0] = 1.0
+    return idx, w
+
+
+def tangent_unit(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Project ``a`` into the planes normal to ``normals`` and normalise.
+
+    Parameters
+    ----------
+    a : (n, 3) float, raw directions
+    normals : (n, 3) float, unit normals
+
+    Returns
+    -------
+    u : (n, 3) float64, unit and tangent; where ``a`` is (nearly) parallel to the
+        normal, an arbitrary fixed tangent direction is used instead
+    """
+    a = np.asarray(a, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    u = a - np.einsum("ij,ij->i", a, n)[:, None] * n
+    length = np.linalg.norm(u, axis=1)
+    bad = length < 1e-8
+    if bad.any():
+        # cross the normal with the coordinate axis it is least aligned with
+        axis = np.eye(3)[np.argmin(np.abs(n[bad]), axis=1)]
+        u[bad] = np.cross(n[bad], axis)
+        length[bad] = np.linalg.norm(u[bad], axis=1)
+    return u / length[:, None]

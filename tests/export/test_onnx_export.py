@@ -1,0 +1,159 @@
+"""Parity of the exported ONNX graphs with the torch model, graph by graph and end to end.
+
+Tolerance: max abs difference <= 1e-4 on every output (float32 on both sides).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from crossgen import runtime
+from export import onnx_export
+from export.__main__ import main as export_main
+from training.config import ModelConfig
+from training.model import reconstruct
+
+from .conftest import FACTS
+
+ATOL = 1e-4
+
+
+def _session(path) -> ort.InferenceSession:
+    return ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+
+
+def _t(arrays):
+    return [torch.from_numpy(np.ascontiguousarray(a)) for a in arrays]
+
+
+def test_graphs_use_only_standard_ops(tiny_export) -> None:
+    spec = json.loads((tiny_export / "model.json").read_text())
+    files = [spec["graphs"]["encoder"]["file"], *(g["file"] for g in spec["graphs"]["decoder"])]
+    files += [spec["graphs"]["sdf"]["file"], spec["graphs"]["cross_field"]["file"]]
+    for f in files:
+        ops = onnx_export.graph_op_types(tiny_export / f)
+        assert ops <= onnx_export.ALLOWED_OPS, (f, ops - onnx_export.ALLOWED_OPS)
+        assert "Gather" in ops and ops & {"MatMul", "Gemm"}, (f, ops)
+
+
+def test_model_json_contents(tiny_export, tiny_model) -> None:
+    spec = json.loads((tiny_export / "model.json").read_text())
+    assert spec["format"] == runtime.MODEL_FORMAT and spec["opset"] == onnx_export.OPSET
+    assert spec["name"] == "tiny" and spec["version"] == "7"
+    assert ModelConfig.from_dict(spec["config"]) == tiny_model.cfg
+    assert spec["input_res"] == 32 and spec["output_res"] == 64
+    assert spec["validation"] == FACTS["validation"] and spec["data"] == FACTS["data"]
+    assert len(spec["graphs"]["decoder"]) == len(tiny_model.decoder)
+    enc = spec["graphs"]["encoder"]
+    assert enc["inputs"] == ["feats", "nbr_0", "nbr_1", "down_0"]
+    for g in [enc, spec["graphs"]["sdf"], *spec["graphs"]["decoder"]]:
+        digest = hashlib.sha256((tiny_export / g["file"]).read_bytes()).hexdigest()
+        assert digest == g["sha256"]
+
+
+@pytest.mark.parametrize(("points", "seed"), [(1500, 3), (9000, 4)])
+def test_each_graph_matches_torch(tiny_export, tiny_model, points: int, seed: int) -> None:
+    # inputs of other sizes than the traced ones: the voxel and point axes are dynamic
+    ex = onnx_export.example_inputs(tiny_model, points=points, seed=seed)
+    spec = json.loads((tiny_export / "model.json").read_text())["graphs"]
+    with torch.no_grad():
+        enc_graph = onnx_export.EncoderGraph(tiny_model)
+        want = [t.numpy() for t in enc_graph(*_t(ex["encoder"]))]
+        sess = _session(tiny_export / spec["encoder"]["file"])
+        got = sess.run(None, dict(zip(spec["encoder"]["inputs"], ex["encoder"], strict=True)))
+        for a, b in zip(got, want, strict=True):
+            assert a.shape == b.shape and np.abs(a - b).max() <= ATOL
+        for g, level, args in zip(spec["decoder"], tiny_model.decoder, ex["decoder"], strict=True):
+            want = [t.numpy() for t in level(*_t(args))]
+            feeds = dict(zip(g["inputs"], args, strict=True))
+            got = _session(tiny_export / g["file"]).run(None, feeds)
+            for a, b in zip(got, want, strict=True):
+                assert a.shape == b.shape and np.abs(a - b).max() <= ATOL
+        for key, head in (("sdf", tiny_model.sdf_head), ("cross_field", tiny_model.cf_head)):
+            want = head(*_t(ex["heads"])).numpy()
+            got = _session(tiny_export / spec[key]["file"]).run(
+                None, dict(zip(spec[key]["inputs"], ex["heads"], strict=True))
+            )[0]
+            assert got.shape == want.shape and np.abs(got - want).max() <= ATOL
+
+
+def _blob(n: int, seed: int):
+    """A bumpy closed surface (radius 0.3 +- 0.05) with its normals."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = 0.3 + 0.05 * np.sin(3 * d[:, 0]) * np.cos(2 * d[:, 1])
+    return r[:, None] * d, d
+
+
+def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
+    pts, nrm = _blob(20_000, seed=0)
+    queries = pts[:3000] + np.random.default_rng(1).normal(scale=0.01, size=(3000, 3))
+    want = reconstruct(tiny_model, pts, nrm, pts, queries)
+    pred = runtime.Predictor(tiny_export)
+    state = pred.encode(pts, nrm)
+    np.testing.assert_array_equal(state.coords, want["coords"])
+    assert state.counts["latent_cells"] > 0 and len(state.coords) > 100
+    sdf = pred.sdf(state, queries)
+    ok = ~want["sdf_missing"]
+    assert ok.mean() > 0.9
+    assert np.abs(sdf[ok] - want["sdf"][ok]).max() <= ATOL
+    assert np.isnan(sdf[~ok]).all()
+    u = pred.cross_field(state, pts, nrm)
+    u_torch = runtime.tangent_unit(want["cf"], nrm)
+    good = ~want["cf_missing"]
+    assert good.mean() > 0.9
+    assert np.abs(u[good] - u_torch[good]).max() <= ATOL
+    np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
+
+
+def test_extract_surface_runs_in_the_shell(tiny_export) -> None:
+    pts, nrm = _blob(20_000, seed=2)
+    pred = runtime.Predictor(tiny_export)
+    state = pred.encode(pts, nrm)
+    V, F = pred.extract_surface(state)
+    assert V.ndim == 2 and V.shape[1] == 3 and F.dtype == np.int64
+    if len(F):  # a random model's zero set, where it has one, stays near the kept cells
+        from crossgen import sparse
+
+        centers = sparse.voxel_centers(state.coords, state.res)
+        from scipy.spatial import cKDTree
+
+        dist, _ = cKDTree(centers).query(V)
+        assert dist.max() <= 2.0 * np.sqrt(3) / state.res
+
+
+def test_bad_input_fails_before_any_graph_runs(tiny_export) -> None:
+    pred = runtime.Predictor(tiny_export)
+
+    class Forbidden:
+        def run(self, *args, **kwargs):
+            raise AssertionError("a graph ran on bad input")
+
+    pred._encoder = Forbidden()
+    pts, nrm = _blob(500, seed=3)
+    cases = [
+        ((pts[:, :2], nrm), r"\(n, 3\)"),
+        ((pts, nrm[:10]), "rows but points"),
+        ((np.where(np.arange(500)[:, None] == 7, np.nan, pts), nrm), "NaN"),
+        ((pts * 3.0, nrm), "unit-cube frame"),
+        ((np.zeros((runtime.MAX_POINTS + 1, 3), np.float32), nrm), "more than the limit"),
+    ]
+    for args, message in cases:
+        with pytest.raises(ValueError, match=message):
+            pred.encode(*args)
+
+
+def test_cli_exports_and_rejects_missing_checkpoint(tiny_checkpoint, tmp_path, capsys) -> None:
+    out = tmp_path / "m"
+    assert export_main([str(tiny_checkpoint), "-o", str(out), "--name", "x"]) == 0
+    assert json.loads((out / "model.json").read_text())["name"] == "x"
+    assert not list(out.glob(".export-*"))  # no temporary folder left behind
+    assert export_main([str(tmp_path / "nope.pt"), "-o", str(out)]) == 2
+    assert "does not exist" in capsys.readouterr().err
