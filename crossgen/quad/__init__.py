@@ -1,0 +1,165 @@
+"""quad: field-guided pure-quad remeshing of a triangle mesh (Instant Meshes style, numba).
+
+Pipeline (one module per step):
+
+- ``prepare``: weld, split edges longer than half the lattice spacing, vertex normals, areas,
+  the per-face cross field averaged onto vertices, feature curves and their constraints;
+- ``hierarchy``: multi-resolution vertex graph with colour phases;
+- ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel;
+- ``extract``: lattice graph and its faces (closed, edge-manifold, oriented by construction);
+- ``cleanup``: holes at input boundaries dropped, large polygons cut, one split to pure quads;
+- ``smooth``: tangential smoothing with reprojection onto the surface and feature curves.
+
+The lattice spacing is twice the final edge length, because the last split halves every edge;
+for ``target_faces`` quads it is ``2 sqrt(area / target_faces)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from crossgen.mesh import face_areas, face_normals
+from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth
+
+__all__ = ["quad_mesh"]
+
+
+def _validate(V, F, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    u = np.asarray(u, dtype=np.float64)
+    if V.ndim != 2 or V.shape[1] != 3 or len(V) < 3:
+        raise ValueError("vertices must be (n, 3) with n >= 3")
+    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
+        raise ValueError("faces must be (f, 3) triangles with f >= 1")
+    if not np.issubdtype(F.dtype, np.integer):
+        raise ValueError("faces must be integer indices")
+    if F.min() < 0 or F.max() >= len(V):
+        raise ValueError("face indices out of range")
+    if u.shape != F.shape:
+        raise ValueError(f"cross field u must be (f, 3) = {F.shape}, got {u.shape}")
+    if not (np.isfinite(V).all() and np.isfinite(u).all()):
+        raise ValueError("vertices and cross field must be finite")
+    return V, F.astype(np.int64), u
+
+
+def _tangent_field(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``u`` projected into each face plane and normalised (first edge where it vanishes)."""
+    n = face_normals(V, F)
+    t = u - n * np.einsum("ij,ij->i", u, n)[:, None]
+    length = np.linalg.norm(t, axis=1)
+    edge = V[F[:, 1]] - V[F[:, 0]]
+    t = np.where((length > 1e-9)[:, None], t, edge)
+    return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
+
+
+def quad_mesh(
+    V: np.ndarray,
+    F: np.ndarray,
+    u: np.ndarray,
+    *,
+    target_faces: int | None = None,
+    edge_length: float | None = None,
+    seed: int = 0,
+    feature_angle: float = 45.0,
+    smooth_iterations: int = 3,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+        Vertex positions.
+    F : (f, 3) int
+        Triangles, consistently oriented (the output follows their orientation).
+    u : (f, 3) float
+        Per-face representative of the 4-RoSy field ``{u, n x u, -u, -n x u}``; projected into
+        the face plane and normalised here.
+    target_faces : int, optional
+        Approximate number of output quads (default: one per 8 input faces, at least 100).
+    edge_length : float, optional
+        Output edge length instead of ``target_faces``.
+    seed : int
+        Seed of the random initialisation and colouring; equal seeds give equal output.
+    feature_angle : float
+        Dihedral angle in degrees above which an edge is a sharp feature.
+    smooth_iterations : int
+        Smoothing and reprojection passes.
+
+    Returns
+    -------
+    QV : (m, 3) float64
+        Quad mesh vertices.
+    Q : (q, 4) int64
+        Quads, oriented like the input faces.
+    """
+    V, F, u = _validate(V, F, u)
+    if target_faces is not None and target_faces < 1:
+        raise ValueError("target_faces must be positive")
+    if edge_length is not None and not edge_length > 0:
+        raise ValueError("edge_length must be positive")
+    rng = np.random.default_rng(seed)
+    V, F, keep = prepare.weld(V, F)
+    if len(F) == 0:
+        raise ValueError("mesh has no non-degenerate faces")
+    u = _tangent_field(V, F, u[keep])
+    area = float(face_areas(V, F).sum())
+    if edge_length is not None:
+        scale = 2.0 * float(edge_length)
+    else:
+        count = target_faces if target_faces is not None else max(len(F) // 8, 100)
+        scale = 2.0 * np.sqrt(area / count)
+
+    V, F, parent = prepare.refine_long_edges(V, F, 0.5 * scale)
+    u = u[parent]
+    n = len(V)
+    N = prepare.vertex_normals(V, F)
+    Qv = prepare.face_field_to_vertices(V, F, N, u)
+    E, _ = prepare.unique_edges(F)
+    feat = prepare.feature_edges(V, F, feature_angle)
+    CO, CQ, corner = prepare.feature_constraints(V, n, feat)
+    on_feature = np.zeros(n, dtype=bool)
+    on_feature[feat.ravel()] = True
+    boundary = np.zeros(n, dtype=bool)
+    Eb, FE = prepare.unique_edges(F)
+    open_edge = np.bincount(FE.ravel(), minlength=len(Eb)) == 1
+    boundary[Eb[open_edge].ravel()] = True
+
+    ptr, idx, w = hierarchy.csr_from_edges(E, n)
+    phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
+    base = hierarchy.Level(
+        V, N, prepare.vertex_areas(V, F), ptr, idx, w, phase_ptr, phase_idx,
+        np.zeros((0, 2), np.int64), Qv, CO, CQ, on_feature.astype(np.float64),
+    )  # fmt: skip
+    levels, maps = hierarchy.build_hierarchy(base, rng)
+    O = position.solve_positions(levels, maps, scale, rng)
+
+    P, PN, G, (pb, pf, pc) = extract.extract_graph(
+        V, N, Qv, O, E, scale, (boundary, on_feature, corner)
+    )
+    G = extract.prune_dangling(G, len(P))
+    if len(G) == 0:
+        raise ValueError("the mesh is too small for the requested quad size")
+    face_ptr, face_idx = extract.walk_faces(P, PN, G)
+    faces = [face_idx[a:b] for a, b in zip(face_ptr[:-1], face_ptr[1:], strict=True)]
+    faces = cleanup.drop_hole_faces(faces, P, PN, pb)
+    faces = cleanup.cut_large_polygons(faces, P)
+    QV, Q, edge_ends, _ = cleanup.split_to_quads(faces, P)
+
+    m = len(P)
+    on_curve = np.zeros(len(QV), dtype=bool)
+    on_curve[:m] = pf
+    on_curve[m : m + len(edge_ends)] = pf[edge_ends[:, 0]] & pf[edge_ends[:, 1]]
+    fixed = np.zeros(len(QV), dtype=bool)
+    fixed[:m] = pc
+    if pc.any():
+        corners = V[corner]
+        _, near = cKDTree(corners).query(QV[fixed])
+        QV[fixed] = corners[near]
+    projector = smooth.SurfaceProjector(V, F, feat)
+    QV = smooth.smooth_and_project(QV, Q, projector, on_curve, fixed, smooth_iterations)
+    used = np.unique(Q)
+    remap = np.full(len(QV), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return QV[used], remap[Q]

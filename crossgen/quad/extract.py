@@ -1,0 +1,214 @@
+"""extract.py: from a solved position field to a polygon mesh (Instant Meshes style extraction).
+
+1. Classify each input edge by the lattice offset between its two vertices: same lattice point
+   (collapse), a unit step (an output edge), or anything else (ignored).
+2. Collapse: union-find over the collapse edges, lowest lattice error first, refusing merges that
+   would turn an output edge into a self-loop.
+3. Output vertices are the merged sets (weighted mean of their lattice points); output edges the
+   unit steps between sets; dangling vertices are pruned.
+4. Faces: neighbours are sorted counter-clockwise around each vertex normal and faces are walked
+   with the "turn to the previous neighbour" rule. This rotation system makes every edge appear
+   in exactly two face sides with opposite directions, so the polygon mesh is closed, edge-manifold
+   and consistently oriented by construction.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from crossgen.quad.position import (
+    compat_orientation_extrinsic_4,
+    compat_position_extrinsic_index_4,
+)
+from crossgen.quad.prepare import tangent_frames
+
+
+@numba.njit(cache=True)
+def _classify(E, V, N, Q, O, s):
+    """Per edge: 0 collapse, 1 unit step, 2 ignored; and the lattice error."""
+    m = len(E)
+    kind = np.full(m, 2, dtype=np.int64)
+    err = np.zeros(m)
+    for e in range(m):
+        i = E[e, 0]
+        j = E[e, 1]
+        ni = (N[i, 0], N[i, 1], N[i, 2])
+        nj = (N[j, 0], N[j, 1], N[j, 2])
+        qi, qj = compat_orientation_extrinsic_4(
+            (Q[i, 0], Q[i, 1], Q[i, 2]), ni, (Q[j, 0], Q[j, 1], Q[j, 2]), nj
+        )
+        a0, b0, a1, b1, d2 = compat_position_extrinsic_index_4(
+            (V[i, 0], V[i, 1], V[i, 2]), ni, qi, (O[i, 0], O[i, 1], O[i, 2]),
+            (V[j, 0], V[j, 1], V[j, 2]), nj, qj, (O[j, 0], O[j, 1], O[j, 2]), s,
+        )  # fmt: skip
+        da = abs(a0 - a1)
+        db = abs(b0 - b1)
+        err[e] = d2
+        if da == 0 and db == 0:
+            kind[e] = 0
+        elif da + db == 1:
+            kind[e] = 1
+    return kind, err
+
+
+def _collapse(n: int, collapse: np.ndarray, err: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Union-find root of each vertex after conflict-free collapses; ``(n,) int64``."""
+    parent = list(range(n))
+
+    def find(x: int) -> int:
+        root = x
+        while parent[root] != root:
+            root = parent[root]
+        while parent[x] != root:
+            parent[x], x = root, parent[x]
+        return root
+
+    adj: dict[int, set[int]] = {}
+    for i, j in edges.tolist():
+        adj.setdefault(i, set()).add(j)
+        adj.setdefault(j, set()).add(i)
+    empty: set[int] = set()
+    for e in np.argsort(err, kind="stable").tolist():
+        ra, rb = find(int(collapse[e, 0])), find(int(collapse[e, 1]))
+        if ra == rb or rb in adj.get(ra, empty):
+            continue
+        sa, sb = adj.get(ra, empty), adj.get(rb, empty)
+        if len(sa) > len(sb):
+            ra, rb, sa, sb = rb, ra, sb, sa
+        parent[ra] = rb  # merge the smaller adjacency into the larger
+        for x in sa:
+            nx = adj[x]
+            nx.discard(ra)
+            nx.add(rb)
+            sb.add(x)
+        if sa:
+            adj[rb] = sb
+            del adj[ra]
+    return np.array([find(i) for i in range(n)], dtype=np.int64)
+
+
+def extract_graph(
+    V: np.ndarray,
+    N: np.ndarray,
+    Q: np.ndarray,
+    O: np.ndarray,
+    E: np.ndarray,
+    scale: float,
+    flags: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """Collapse the input graph into the lattice graph.
+
+    Parameters
+    ----------
+    V, N, Q, O : (n, 3) float64
+        Positions, normals, orientation and solved lattice origins of the input vertices.
+    E : (e, 2) int64
+        Input edges.
+    scale : float
+        Lattice spacing.
+    flags : three (n,) bool
+        Boundary, feature and corner flags of the input vertices.
+
+    Returns
+    -------
+    P : (m, 3) float64, PN : (m, 3) float64
+        Output vertex positions and normals.
+    G : (g, 2) int64
+        Output edges.
+    out_flags : three (m,) bool
+        A flag is set when any merged input vertex has it.
+    """
+    kind, err = _classify(E, V, N, Q, O, scale)
+    unit = E[kind == 1]
+    root = _collapse(len(V), E[kind == 0], err[kind == 0], unit)
+    r_unit = root[unit]
+    r_unit = r_unit[r_unit[:, 0] != r_unit[:, 1]]
+    has_edge = np.zeros(len(V), dtype=bool)
+    has_edge[r_unit.ravel()] = True
+    members = np.bincount(root, minlength=len(V))
+    keep = has_edge & (members > 0)
+    if keep.any():
+        keep &= members > members[keep].mean() / 10.0  # spurious sets
+    new_id = np.full(len(V), -1, dtype=np.int64)
+    new_id[keep] = np.arange(keep.sum())
+    m = int(keep.sum())
+    vid = new_id[root]  # output vertex of each input vertex (-1 if dropped)
+    member = vid >= 0
+    wgt = np.exp(-9.0 * np.sum((O - V) ** 2, axis=1) / scale**2) + 1e-12
+    P = np.zeros((m, 3))
+    PN = np.zeros((m, 3))
+    wsum = np.zeros(m)
+    np.add.at(P, vid[member], O[member] * wgt[member, None])
+    np.add.at(PN, vid[member], N[member] * wgt[member, None])
+    np.add.at(wsum, vid[member], wgt[member])
+    P /= np.maximum(wsum, 1e-30)[:, None]
+    PN /= np.maximum(np.linalg.norm(PN, axis=1, keepdims=True), 1e-30)
+    out_flags = []
+    for flag in flags:
+        f = np.zeros(m, dtype=bool)
+        f[vid[member & flag]] = True
+        out_flags.append(f)
+    G = new_id[r_unit]
+    G = G[(G >= 0).all(axis=1)]
+    G = np.unique(np.sort(G, axis=1), axis=0) if len(G) else np.zeros((0, 2), np.int64)
+    return P, PN, G, tuple(out_flags)
+
+
+def prune_dangling(G: np.ndarray, m: int) -> np.ndarray:
+    """Remove vertices of degree one, repeatedly; returns the remaining edges."""
+    while len(G):
+        deg = np.bincount(G.ravel(), minlength=m)
+        ok = (deg[G[:, 0]] > 1) & (deg[G[:, 1]] > 1)
+        if ok.all():
+            break
+        G = G[ok]
+    return G
+
+
+@numba.njit(cache=True)
+def _walk_faces(ptr, idx, src, rev):
+    """Face cycles of a rotation system; returns (face_ptr, face_idx) over source vertices."""
+    ne = len(idx)
+    face_of = np.full(ne, -1, dtype=np.int64)
+    face_idx = np.zeros(ne, dtype=np.int64)
+    face_ptr = np.zeros(ne + 1, dtype=np.int64)
+    nf = 0
+    k = 0
+    for e0 in range(ne):
+        if face_of[e0] >= 0:
+            continue
+        e = e0
+        while face_of[e] < 0:
+            face_of[e] = nf
+            face_idx[k] = src[e]
+            k += 1
+            r = rev[e]
+            b = idx[e]
+            deg = ptr[b + 1] - ptr[b]
+            e = ptr[b] + (r - ptr[b] - 1 + deg) % deg
+        nf += 1
+        face_ptr[nf] = k
+    return face_ptr[: nf + 1], face_idx[:k]
+
+
+def walk_faces(P: np.ndarray, PN: np.ndarray, G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of the graph ``G (g, 2)`` embedded by sorting neighbours CCW around ``PN``.
+
+    Returns ``(face_ptr (p+1,), face_idx (2g,))``; every edge is in exactly two face sides.
+    """
+    m = len(P)
+    src = np.concatenate([G[:, 0], G[:, 1]])
+    dst = np.concatenate([G[:, 1], G[:, 0]])
+    e1, e2 = tangent_frames(PN)
+    d = P[dst] - P[src]
+    ang = np.arctan2(np.einsum("ij,ij->i", d, e2[src]), np.einsum("ij,ij->i", d, e1[src]))
+    order = np.lexsort((ang, src))
+    src, dst = src[order], dst[order]
+    ptr = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=m), out=ptr[1:])
+    key = src * m + dst
+    sorted_key_order = np.argsort(key)
+    pos = np.searchsorted(key[sorted_key_order], dst * m + src)
+    rev = sorted_key_order[pos].astype(np.int64)
+    return _walk_faces(ptr, dst.astype(np.int64), src.astype(np.int64), rev)

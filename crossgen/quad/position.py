@@ -1,0 +1,230 @@
+"""position.py: the 4-PoSy position field on a given orientation field (Instant Meshes style).
+
+Each vertex ``i`` carries an origin ``O_i`` near ``V_i`` in its tangent plane; together with the
+cross ``Q_i`` and the scale ``s`` it spans the lattice ``{O_i + s (a q + b t)}``, ``t = n x q``,
+``a, b`` integers. Gauss-Seidel sweeps make neighbouring lattices agree; each update averages the
+pairwise closest lattice points and re-anchors ``O_i`` at the lattice point nearest ``V_i``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import prange
+
+from crossgen.quad.hierarchy import Level
+
+# Vectors are 3-tuples of floats inside the kernels: no allocation per link.
+
+
+@numba.njit(cache=True, inline="always")
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@numba.njit(cache=True, inline="always")
+def _cross(a, b):
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@numba.njit(cache=True, inline="always")
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _mul(a, k):
+    return (a[0] * k, a[1] * k, a[2] * k)
+
+
+@numba.njit(cache=True, inline="always")
+def _vec(x, i):
+    return (x[i, 0], x[i, 1], x[i, 2])
+
+
+@numba.njit(cache=True)
+def middle_point(p0, n0, p1, n1):
+    """The point x minimising |x - p0|^2 + |x - p1|^2 with n0.(x - p0) = n1.(x - p1) = 0.
+
+    Derivation: stationarity gives x = (p0 + p1)/2 - (l0 n0 + l1 n1)/4; substituting into the two
+    plane equations gives l0 + c l1 = 2 n0.(p1 - p0) and c l0 + l1 = 2 n1.(p0 - p1), c = n0.n1,
+    solved in closed form (1e-4 regularises parallel planes).
+    """
+    c = _dot(n0, n1)
+    a = 2.0 * (_dot(n0, p1) - _dot(n0, p0))
+    b = 2.0 * (_dot(n1, p0) - _dot(n1, p1))
+    inv = 1.0 / (1.0 - c * c + 1e-4)
+    l0 = (a - c * b) * inv
+    l1 = (b - c * a) * inv
+    return _sub(_mul(_add(p0, p1), 0.5), _mul(_add(_mul(n0, l0), _mul(n1, l1)), 0.25))
+
+
+@numba.njit(cache=True)
+def compat_orientation_extrinsic_4(q0, n0, q1, n1):
+    """Representatives (a, b) of the two crosses with the largest |a.b|, signs matched."""
+    t0 = _cross(n0, q0)
+    t1 = _cross(n1, q1)
+    best = -1.0
+    ra = q0
+    rb = q1
+    for i in range(2):
+        a = q0 if i == 0 else t0
+        for j in range(2):
+            b = q1 if j == 0 else t1
+            d = _dot(a, b)
+            if abs(d) > best:
+                best = abs(d)
+                ra = a
+                rb = b if d >= 0 else _mul(b, -1.0)
+    return ra, rb
+
+
+@numba.njit(cache=True)
+def position_round_4(o, q, n, p, s):
+    """The lattice point of (o, q, n, s) nearest p."""
+    t = _cross(n, q)
+    d = _sub(p, o)
+    a = np.round(_dot(q, d) / s) * s
+    b = np.round(_dot(t, d) / s) * s
+    return _add(_add(o, _mul(q, a)), _mul(t, b))
+
+
+@numba.njit(cache=True)
+def compat_position_extrinsic_index_4(p0, n0, q0, o0, p1, n1, q1, o1, s):
+    """Closest pair of lattice points of the two lattices near the middle point.
+
+    Returns the integer coordinates (a0, b0), (a1, b1) of the two points in their own lattices
+    and the squared distance between them.
+    """
+    t0 = _cross(n0, q0)
+    t1 = _cross(n1, q1)
+    m = middle_point(p0, n0, p1, n1)
+    d0 = _sub(m, o0)
+    d1 = _sub(m, o1)
+    a0 = np.floor(_dot(q0, d0) / s)
+    b0 = np.floor(_dot(t0, d0) / s)
+    a1 = np.floor(_dot(q1, d1) / s)
+    b1 = np.floor(_dot(t1, d1) / s)
+    # difference of the two cell corners (i = j = 0) and of the unit steps
+    base = _sub(_add(o0, _mul(_add(_mul(q0, a0), _mul(t0, b0)), s)),
+                _add(o1, _mul(_add(_mul(q1, a1), _mul(t1, b1)), s)))  # fmt: skip
+    best = np.inf
+    bi = 0
+    bj = 0
+    for i in range(4):
+        c0 = _add(base, _mul(_add(_mul(q0, float(i & 1)), _mul(t0, float(i >> 1))), s))
+        for j in range(4):
+            d = _sub(c0, _mul(_add(_mul(q1, float(j & 1)), _mul(t1, float(j >> 1))), s))
+            e = _dot(d, d)
+            if e < best:
+                best = e
+                bi = i
+                bj = j
+    return (
+        int(a0) + (bi & 1),
+        int(b0) + (bi >> 1),
+        int(a1) + (bj & 1),
+        int(b1) + (bj >> 1),
+        best,
+    )
+
+
+@numba.njit(cache=True)
+def compat_position_extrinsic_4(p0, n0, q0, o0, p1, n1, q1, o1, s):
+    """The closest pair of lattice points (c0, c1) of the two lattices near their middle point."""
+    t0 = _cross(n0, q0)
+    t1 = _cross(n1, q1)
+    a0, b0, a1, b1, _ = compat_position_extrinsic_index_4(p0, n0, q0, o0, p1, n1, q1, o1, s)
+    c0 = _add(o0, _mul(_add(_mul(q0, float(a0)), _mul(t0, float(b0))), s))
+    c1 = _add(o1, _mul(_add(_mul(q1, float(a1)), _mul(t1, float(b1))), s))
+    return c0, c1
+
+
+@numba.njit(cache=True)
+def _update_vertex(i, V, N, Q, O, ptr, idx, w, CO, CQ, COw, s):
+    """One Gauss-Seidel update of ``O[i]`` (Instant Meshes' position smoothing step)."""
+    vi = _vec(V, i)
+    ni = _vec(N, i)
+    qi = _vec(Q, i)
+    acc = _vec(O, i)
+    wsum = 0.0
+    for e in range(ptr[i], ptr[i + 1]):
+        j = idx[e]
+        wj = w[e]
+        a, b = compat_position_extrinsic_4(
+            vi, ni, qi, acc, _vec(V, j), _vec(N, j), _vec(Q, j), _vec(O, j), s
+        )
+        acc = _mul(_add(_mul(a, wsum), _mul(b, wj)), 1.0 / (wsum + wj))
+        wsum += wj
+        acc = _sub(acc, _mul(ni, _dot(ni, _sub(acc, vi))))
+    cw = COw[i]
+    if cw > 0.0:
+        d = _sub(_vec(CO, i), acc)
+        cq = _vec(CQ, i)
+        d = _sub(d, _mul(cq, _dot(cq, d)))
+        acc = _add(acc, _mul(d, cw))
+        acc = _sub(acc, _mul(ni, _dot(ni, _sub(acc, vi))))
+    r = position_round_4(acc, qi, ni, vi, s)
+    O[i, 0] = r[0]
+    O[i, 1] = r[1]
+    O[i, 2] = r[2]
+
+
+@numba.njit(cache=True, parallel=True)
+def _sweep_parallel(V, N, Q, O, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, s):
+    for c in range(len(phase_ptr) - 1):
+        for t in prange(phase_ptr[c], phase_ptr[c + 1]):
+            _update_vertex(phase_idx[t], V, N, Q, O, ptr, idx, w, CO, CQ, COw, s)
+
+
+@numba.njit(cache=True)
+def _sweep_serial(V, N, Q, O, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, s):
+    for c in range(len(phase_ptr) - 1):
+        for t in range(phase_ptr[c], phase_ptr[c + 1]):
+            _update_vertex(phase_idx[t], V, N, Q, O, ptr, idx, w, CO, CQ, COw, s)
+
+
+def solve_positions(
+    levels: list[Level],
+    maps: list[np.ndarray],
+    scale: float,
+    rng: np.random.Generator,
+    iterations: int = 6,
+    final_iterations: int = 12,
+    parallel: bool = False,
+) -> np.ndarray:
+    """Solve the position field from the coarsest level to level 0.
+
+    Vertices of one colour are independent; ``parallel=True`` updates them with ``prange``
+    (same result, faster on an idle multi-core machine, slower on an oversubscribed one).
+
+    Returns
+    -------
+    O : (n0, 3) float64
+        Lattice origins of level 0, each the lattice point nearest its vertex.
+    """
+    from crossgen.quad.prepare import tangent_frames
+
+    top = levels[-1]
+    e1, e2 = tangent_frames(top.N)
+    xy = rng.uniform(-1.0, 1.0, size=(len(top.V), 2))
+    O = top.V + scale * (xy[:, :1] * e1 + xy[:, 1:] * e2)
+    for li in range(len(levels) - 1, -1, -1):
+        lv = levels[li]
+        sweeps = final_iterations if li == 0 else iterations
+        for _ in range(sweeps):
+            sweep = _sweep_parallel if parallel and len(lv.V) > 20_000 else _sweep_serial
+            sweep(
+                lv.V, lv.N, lv.Q, O, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,
+                lv.phase_ptr, lv.phase_idx, scale,
+            )  # fmt: skip
+        if li > 0:
+            O = O[maps[li - 1]]  # prolong: each fine vertex copies its coarse node
+            fine = levels[li - 1]
+            O = O - fine.N * np.einsum("ij,ij->i", fine.N, O - fine.V)[:, None]
+    return O

@@ -1,0 +1,247 @@
+"""prepare.py: input clean-up for quad extraction (welding, refinement, vertex fields, features).
+
+Everything here works on a triangle mesh ``V (n, 3) float64, F (f, 3) int64`` and a per-face
+cross field ``u (f, 3)``; the output is the per-vertex data the position field needs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from crossgen.mesh import face_areas, face_normals
+
+
+def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices closer than ``tol`` (on a grid) and drop degenerate or unused elements.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (f, 3) int64
+
+    Returns
+    -------
+    V2 : (m, 3) float64
+    F2 : (g, 3) int64
+        Faces with three distinct vertices, in the input order.
+    keep : (g,) int64
+        Index into ``F`` of each kept face.
+    """
+    key = np.round(V / tol).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    F2 = inverse[F]
+    ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
+    keep = np.flatnonzero(ok)
+    F2 = F2[keep]
+    used, F3 = np.unique(F2, return_inverse=True)
+    V2 = V[first[used]].astype(np.float64)
+    return V2, F3.reshape(-1, 3).astype(np.int64), keep
+
+
+def unique_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Undirected edges of a triangle mesh and each face-corner's edge.
+
+    Returns
+    -------
+    E : (e, 2) int64
+        Sorted vertex pairs.
+    FE : (f, 3) int64
+        ``FE[f, k]`` is the edge from corner ``k`` to corner ``k + 1``.
+    """
+    he = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
+    E, inv = np.unique(np.sort(he, axis=1), axis=0, return_inverse=True)
+    return E, inv.reshape(-1, 3)
+
+
+def refine_long_edges(
+    V: np.ndarray, F: np.ndarray, max_len: float, max_faces: int = 1_500_000
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split every edge longer than ``max_len`` at its midpoint until none is left.
+
+    Each pass marks the long edges and splits each face by the pattern of its marked edges
+    (1 -> 2, 2 -> 3 or 3 -> 4 triangles), so the mesh stays conforming and keeps its orientation.
+
+    Returns
+    -------
+    V2 : (m, 3) float64
+    F2 : (g, 3) int64
+    parent : (g,) int64
+        Input face each output face lies in.
+    """
+    if max_len <= 0:
+        raise ValueError("max_len must be positive")
+    parent = np.arange(len(F))
+    while True:
+        E, FE = unique_edges(F)
+        length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
+        long_edge = length > max_len
+        if not long_edge.any() or len(F) * 2 > max_faces:
+            return V, F, parent
+        mid = np.full(len(E), -1, dtype=np.int64)
+        mid[long_edge] = len(V) + np.arange(long_edge.sum())
+        V = np.vstack([V, 0.5 * (V[E[long_edge, 0]] + V[E[long_edge, 1]])])
+        F, parent = _split_faces(F, mid[FE], parent)
+
+
+def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split faces by their edge midpoints ``M (f, 3)`` (-1 where the edge is not split)."""
+    count = (M >= 0).sum(axis=1)
+    out, par = [F[count == 0]], [parent[count == 0]]
+    # rotate each face so that its split pattern starts at corner 0
+    for k in (1, 2, 3):
+        sel = np.flatnonzero(count == k)
+        if len(sel) == 0:
+            continue
+        f, m, p = F[sel], M[sel], parent[sel]
+        if k == 1:
+            r = np.argmax(m >= 0, axis=1)  # split edge r: corner r -> r+1
+        elif k == 2:
+            r = (np.argmin(m >= 0, axis=1) + 1) % 3  # unsplit edge is r-1; split r and r+1
+        else:
+            r = np.zeros(len(sel), dtype=np.int64)
+        idx = (r[:, None] + np.arange(3)[None, :]) % 3
+        f = np.take_along_axis(f, idx, axis=1)
+        m = np.take_along_axis(m, idx, axis=1)
+        a, b, c = f[:, 0], f[:, 1], f[:, 2]
+        if k == 1:
+            m0 = m[:, 0]
+            tris = [np.stack([a, m0, c], 1), np.stack([m0, b, c], 1)]
+        elif k == 2:
+            m0, m1 = m[:, 0], m[:, 1]
+            tris = [np.stack([a, m0, c], 1), np.stack([m0, b, m1], 1), np.stack([m0, m1, c], 1)]
+        else:
+            m0, m1, m2 = m[:, 0], m[:, 1], m[:, 2]
+            tris = [
+                np.stack([a, m0, m2], 1),
+                np.stack([m0, b, m1], 1),
+                np.stack([m2, m1, c], 1),
+                np.stack([m0, m1, m2], 1),
+            ]
+        out.extend(tris)
+        par.extend([p] * len(tris))
+    return np.concatenate(out).astype(np.int64), np.concatenate(par)
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Angle-weighted unit vertex normals, ``(n, 3) float64``."""
+    N = np.zeros_like(V)
+    fn = face_normals(V, F)
+    for k in range(3):
+        a = V[F[:, (k + 1) % 3]] - V[F[:, k]]
+        b = V[F[:, (k + 2) % 3]] - V[F[:, k]]
+        cos = np.einsum("ij,ij->i", a, b) / np.maximum(
+            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30
+        )
+        ang = np.arccos(np.clip(cos, -1.0, 1.0))
+        np.add.at(N, F[:, k], fn * ang[:, None])
+    length = np.linalg.norm(N, axis=1, keepdims=True)
+    bad = length[:, 0] < 1e-12
+    N = N / np.maximum(length, 1e-30)
+    N[bad] = (0.0, 0.0, 1.0)
+    return N
+
+
+def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Barycentric dual area per vertex, ``(n,) float64``."""
+    A = np.zeros(len(V))
+    fa = face_areas(V, F) / 3.0
+    for k in range(3):
+        np.add.at(A, F[:, k], fa)
+    return A
+
+
+def tangent_frames(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents ``e1, e2 (n, 3)`` per normal with ``e1 x e2 = n``."""
+    helper = np.where(np.abs(N[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    e1 = np.cross(N, helper)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(N, e1)
+    return e1, e2
+
+
+def face_field_to_vertices(
+    V: np.ndarray, F: np.ndarray, N: np.ndarray, u: np.ndarray
+) -> np.ndarray:
+    """Average a per-face cross field onto vertices by the 4th-power (RoSy) average.
+
+    Each incident face's ``u`` is projected into the vertex tangent plane, turned into an angle
+    theta in the vertex frame and accumulated as ``area * exp(4i theta)``; the vertex cross is the
+    4th root of the sum.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (f, 3) int64
+    N : (n, 3) float64
+        Unit vertex normals.
+    u : (f, 3) float64
+        Unit tangent representative of each face's cross.
+
+    Returns
+    -------
+    Q : (n, 3) float64
+        Unit tangent representative per vertex.
+    """
+    e1, e2 = tangent_frames(N)
+    w = face_areas(V, F) + 1e-30
+    z = np.zeros(len(V), dtype=np.complex128)
+    for k in range(3):
+        vi = F[:, k]
+        theta = np.arctan2(np.einsum("ij,ij->i", u, e2[vi]), np.einsum("ij,ij->i", u, e1[vi]))
+        np.add.at(z, vi, w * np.exp(4j * theta))
+    phi = np.angle(z) / 4.0
+    return e1 * np.cos(phi)[:, None] + e2 * np.sin(phi)[:, None]
+
+
+def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 45.0) -> np.ndarray:
+    """Boundary edges and edges whose dihedral angle exceeds ``angle_deg``, ``(k, 2) int64``.
+
+    Non-manifold edges (more than two faces) count as features too.
+    """
+    E, FE = unique_edges(F)
+    fn = face_normals(V, F)
+    count = np.bincount(FE.ravel(), minlength=len(E))
+    order = np.argsort(FE.ravel(), kind="stable")
+    faces_of = (order // 3).astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    is_feature = count != 2
+    two = np.flatnonzero(count == 2)
+    f0, f1 = faces_of[start[two]], faces_of[start[two] + 1]
+    cos = np.einsum("ij,ij->i", fn[f0], fn[f1])
+    is_feature[two] = cos < np.cos(np.radians(angle_deg))
+    return E[is_feature]
+
+
+def feature_constraints(
+    V: np.ndarray, n_vertices: int, feat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Position constraints of Instant Meshes for vertices on feature curves.
+
+    A vertex on exactly two feature edges lies on a curve: its lattice must have a line through
+    the vertex along the curve tangent ``CQ``. Other feature vertices (curve ends, corners) get
+    ``CQ = 0``, i.e. a lattice point on the vertex itself.
+
+    Returns
+    -------
+    CO : (n, 3) float64
+        Constraint positions (the vertices themselves).
+    CQ : (n, 3) float64
+        Unit curve tangent or zero.
+    corner : (n,) bool
+        Feature vertices that are not on exactly two feature edges.
+    """
+    CO = V.copy()
+    CQ = np.zeros_like(V)
+    deg = np.bincount(feat.ravel(), minlength=n_vertices)
+    # half-edges (vertex, other endpoint), grouped by vertex
+    own = np.concatenate([feat[:, 0], feat[:, 1]])
+    other = np.concatenate([feat[:, 1], feat[:, 0]])
+    order = np.argsort(own, kind="stable")
+    own, other = own[order], other[order]
+    start = np.searchsorted(own, np.arange(n_vertices))
+    curve = np.flatnonzero(deg == 2)
+    t = V[other[start[curve] + 1]] - V[other[start[curve]]]
+    CQ[curve] = t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
+    corner = (deg > 0) & (deg != 2)
+    return CO, CQ, corner
