@@ -15,7 +15,7 @@
 
   function headers() {
     const key = $("api_key").value.trim();
-    return key ? { "X-API-Key": key } : {};
+    return key ? { Authorization: "Bearer " + key } : {};
   }
 
   function setStatus(text, stage, progress) {

@@ -1,0 +1,1 @@
+"""routes: the API's routers (jobs under /v1, health and metrics at the root)."""
