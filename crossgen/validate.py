@@ -163,9 +163,7 @@ def validate_faces(faces: np.ndarray, n_vertices: int, kind: str = "mesh") -> np
     lo, hi = int(f.min()), int(f.max())
     if lo < 0 or hi >= n_vertices:
         bad = lo if lo < 0 else hi
-        raise ValueError(
-            f"{kind}: face index {bad} out of range for {n_vertices} vertices"
-        )
+        raise ValueError(f"{kind}: face index {bad} out of range for {n_vertices} vertices")
     return f
 
 

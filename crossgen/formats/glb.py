@@ -154,8 +154,9 @@ class _Reader:
                 raise ValueError(f"{KIND}: NORMAL and POSITION counts differ")
             lin = matrix[:3, :3]
             offset = sum(len(v) for v in self.V)
-            self.V.append(p @ lin.T + matrix[:3, 3])
-            self.N.append(None if n is None else n @ np.linalg.inv(lin))
+            with np.errstate(invalid="ignore", over="ignore"):  # NaN input is rejected later
+                self.V.append(p @ lin.T + matrix[:3, 3])
+                self.N.append(None if n is None else n @ np.linalg.inv(lin))
             if mode == 4:
                 if "indices" in prim:
                     idx = self.accessor(prim["indices"], "SCALAR", ("u1", "u2", "u4"))
