@@ -157,6 +157,12 @@ def _hash_neighbors(
     return out
 
 
+def _hash_table(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hash table (slots, rows) of ``coords (m, 3)``, load factor at most 1/2."""
+    size = 1 << max(4, int(2 * max(len(coords), 1) - 1).bit_length())
+    return _hash_build(keys(coords), size)
+
+
 def _lookup_offsets(
     table_coords: np.ndarray, query_coords: np.ndarray, offsets: np.ndarray, hi: int
 ) -> np.ndarray:
@@ -165,8 +171,7 @@ def _lookup_offsets(
     Returns ``(q, o) int64`` with ``m`` where the voxel is absent or outside ``[0, hi)``.
     """
     m = len(table_coords)
-    size = 1 << max(4, int(2 * max(m, 1) - 1).bit_length())  # load factor <= 1/2
-    slots, rows = _hash_build(keys(table_coords), size)
+    slots, rows = _hash_table(table_coords)
     out = _hash_neighbors(
         np.ascontiguousarray(query_coords, dtype=np.int64),
         np.ascontiguousarray(offsets, dtype=np.int64),
@@ -367,19 +372,58 @@ def trilinear_table(
     res = _check_res(res)
     points = _check_points(points)
     coords = _check_coords(coords, res)
-    g = np.clip((points + 0.5) * res - 0.5, 0.0, res - 1.0)  # (n, 3) voxel-centre units
-    base = np.clip(np.floor(g), 0, max(res - 2, 0))
-    frac = g - base  # (n, 3) in [0, 1]
-    idx = _lookup_offsets(coords, base.astype(np.int64), CHILD_OFFSETS, res)
-    o = CHILD_OFFSETS.astype(np.float64)  # (8, 3)
-    w = np.prod(np.where(o[None], frac[:, None, :], 1.0 - frac[:, None, :]), axis=2)  # (n, 8)
-    w[idx == len(coords)] = 0.0
-    total = w.sum(axis=1, keepdims=True)
-    missing = total[:, 0] <= 0.0
-    w = np.divide(w, total, out=np.zeros_like(w), where=total > 0)
+    slots, rows = _hash_table(coords)
+    idx, w, missing = _trilinear_kernel(points, res, slots, rows, len(coords))
     if return_missing:
-        return idx, w.astype(np.float32), missing
-    return idx, w.astype(np.float32)
+        return idx, w, missing
+    return idx, w
+
+
+@numba.njit(cache=True)
+def _trilinear_kernel(
+    points: np.ndarray, res: int, slots: np.ndarray, rows: np.ndarray, m: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Fused corner lookup and renormalised weights of :func:`trilinear_table`."""
+    n = points.shape[0]
+    idx = np.full((n, 8), m, dtype=np.int64)
+    w = np.zeros((n, 8), dtype=np.float32)
+    missing = np.zeros(n, dtype=np.bool_)
+    mask = slots.shape[0] - 1
+    top = max(res - 2, 0)
+    base = np.zeros(3, dtype=np.int64)
+    frac = np.zeros(3, dtype=np.float64)
+    wk = np.zeros(8, dtype=np.float64)
+    for i in range(n):
+        for a in range(3):
+            g = min(max((points[i, a] + 0.5) * res - 0.5, 0.0), res - 1.0)
+            b = min(int(np.floor(g)), top)
+            base[a] = b
+            frac[a] = g - b
+        total = 0.0
+        for k in range(8):
+            ox, oy, oz = k >> 2, (k >> 1) & 1, k & 1
+            x, y, z = base[0] + ox, base[1] + oy, base[2] + oz
+            wk[k] = 0.0
+            if x >= res or y >= res or z >= res:
+                continue
+            key = (x << 42) | (y << 21) | z
+            h = (key * _GOLDEN) >> 20 & mask
+            while slots[h] != -1:
+                if slots[h] == key:
+                    idx[i, k] = rows[h]
+                    wx = frac[0] if ox else 1.0 - frac[0]
+                    wy = frac[1] if oy else 1.0 - frac[1]
+                    wz = frac[2] if oz else 1.0 - frac[2]
+                    wk[k] = wx * wy * wz
+                    total += wk[k]
+                    break
+                h = (h + 1) & mask
+        if total > 0.0:
+            for k in range(8):
+                w[i, k] = wk[k] / total
+        else:
+            missing[i] = True
+    return idx, w, missing
 
 
 def _trilinear_table_naive(points, coords, res):

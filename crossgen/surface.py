@@ -23,6 +23,33 @@ from crossgen import sparse
 SDFFunction = Callable[[np.ndarray], np.ndarray]
 
 
+def _occupancy_crop(coords: np.ndarray, res: int, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dense boolean crop of the voxels of ``coords`` dilated by ``radius`` (Chebyshev).
+
+    Returns ``lo (3,) int64`` (voxel index of the crop's first cell) and
+    ``occ (X, Y, Z) bool``.
+    """
+    if radius < 0:
+        raise ValueError(f"radius must be >= 0, not {radius}")
+    coords = np.asarray(coords, dtype=np.int64).reshape(-1, 3)
+    if len(coords) == 0:
+        raise ValueError("no occupied voxels: nothing to extract")
+    lo = np.maximum(coords.min(axis=0) - radius, 0)
+    hi = np.minimum(coords.max(axis=0) + radius + 1, res)
+    occ = np.zeros(tuple(hi - lo), dtype=bool)
+    occ[tuple((coords - lo).T)] = True
+    for axis in range(3):  # separable box dilation, one axis at a time
+        grown = occ.copy()
+        for shift in range(1, radius + 1):
+            src = [slice(None)] * 3
+            dst = [slice(None)] * 3
+            src[axis], dst[axis] = slice(0, -shift), slice(shift, None)
+            grown[tuple(dst)] |= occ[tuple(src)]
+            grown[tuple(src)] |= occ[tuple(dst)]
+        occ = grown
+    return lo, occ
+
+
 def dilate(coords: np.ndarray, res: int, radius: int = 1) -> np.ndarray:
     """Voxels within Chebyshev distance ``radius`` of ``coords``, inside the grid.
 
@@ -36,14 +63,8 @@ def dilate(coords: np.ndarray, res: int, radius: int = 1) -> np.ndarray:
     -------
     dilated : (d, 3) int64, unique, sorted by key
     """
-    if radius < 0:
-        raise ValueError(f"radius must be >= 0, not {radius}")
-    coords = np.asarray(coords, dtype=np.int64).reshape(-1, 3)
-    r = np.arange(-radius, radius + 1)
-    offs = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-    grown = (coords[:, None, :] + offs[None]).reshape(-1, 3)
-    grown = grown[((grown >= 0) & (grown < res)).all(axis=1)]
-    return np.unique(grown, axis=0)
+    lo, occ = _occupancy_crop(coords, res, radius)
+    return np.argwhere(occ) + lo
 
 
 def shell_grid(
@@ -67,20 +88,14 @@ def shell_grid(
     """
     if factor < 1:
         raise ValueError(f"factor must be >= 1, not {factor}")
-    vox = dilate(coords, res, dilation)
-    if len(vox) == 0:
-        raise ValueError("no occupied voxels: nothing to extract")
-    lo, hi = vox.min(axis=0), vox.max(axis=0) + 1
-    shape = tuple((hi - lo) * factor + 1)
-    base = (vox - lo) * factor  # (d, 3) fine index of each voxel's lower corner
-    vertex_mask = np.zeros(shape, dtype=bool)
+    lo, occ = _occupancy_crop(coords, res, dilation)
+    shape = tuple(np.array(occ.shape) * factor + 1)
     cube_mask = np.zeros(shape, dtype=bool)
-    for a in range(factor + 1):
-        for b in range(factor + 1):
-            for c in range(factor + 1):
-                vertex_mask[base[:, 0] + a, base[:, 1] + b, base[:, 2] + c] = True
-                if a < factor and b < factor and c < factor:
-                    cube_mask[base[:, 0] + a, base[:, 1] + b, base[:, 2] + c] = True
+    fine = occ.repeat(factor, 0).repeat(factor, 1).repeat(factor, 2)  # cubes of kept voxels
+    cube_mask[:-1, :-1, :-1] = fine
+    vertex_mask = np.zeros(shape, dtype=bool)
+    for a, b, c in sparse.CHILD_OFFSETS:  # a vertex is sampled when a kept cube touches it
+        vertex_mask[a : shape[0] - 1 + a, b : shape[1] - 1 + b, c : shape[2] - 1 + c] |= fine
     origin = lo * factor
     idx = np.argwhere(vertex_mask)  # (k, 3), C order
     points = (idx + origin) / float(res * factor) - 0.5
