@@ -69,6 +69,7 @@
       const response = await fetch(API + "/jobs", { method: "POST", body: form, headers: headers() });
       if (!response.ok) throw new Error(await problem(response));
       state.job = await response.json();
+      history.replaceState(null, "", "?job=" + encodeURIComponent(state.job.id));
       poll();
     } catch (e) {
       setStatus("Upload failed.", "", 0);
@@ -210,6 +211,13 @@
       state.viewer = new window.CrossgenViewer.Viewer($("viewer"));
     } catch (e) {
       $("viewer-hint").textContent = e.message;
+    }
+    // ?job=<id> follows (or shows) an existing job: reload-safe and shareable with its key
+    const id = new URLSearchParams(location.search).get("job");
+    if (id && /^j[0-9a-f]{24}$/.test(id)) {
+      state.job = { id: id };
+      setStatus("Job " + id + ": loading ...", "", 0);
+      poll();
     }
   }
 

@@ -436,7 +436,9 @@
       const eye = [t[0] + dist * ce * Math.sin(this.azimuth), t[1] + dist * Math.sin(this.elevation),
         t[2] + dist * ce * Math.cos(this.azimuth)];
       const view = lookAt(eye, t, [0, 1, 0]);
-      const proj = perspective(0.7, w / h, Math.max(dist - 2 * r, dist * 0.01), dist + 2 * r);
+      // 0.7 rad across the narrower side, so a phone in portrait sees the whole shape
+      const fovy = w >= h ? 0.7 : 2 * Math.atan(Math.tan(0.35) * h / w);
+      const proj = perspective(fovy, w / h, Math.max(dist - 2 * r, dist * 0.01), dist + 2 * r);
       const mvp = multiply(proj, view);
       const B = this.buffers;
       if (this.layers.surface && B.triangles) {
@@ -461,7 +463,7 @@
         gl.useProgram(p);
         gl.uniformMatrix4fv(gl.getUniformLocation(p, "mvp"), false, mvp);
         gl.uniform1f(gl.getUniformLocation(p, "lift"), lift);
-        gl.uniform1f(gl.getUniformLocation(p, "pointSize"), 11 * dpr);
+        gl.uniform1f(gl.getUniformLocation(p, "pointSize"), 9 * dpr);
         gl.uniform1f(gl.getUniformLocation(p, "round"), mode === gl.POINTS ? 1 : 0);
         this._attrib(p, "position", B[name]);
         this._attrib(p, "color", B[colors]);

@@ -1,0 +1,235 @@
+"""The web page in headless Chromium against the real server (uvicorn, embedded backend).
+
+Uploads a shared mesh through the page, waits for the job to succeed, checks the
+WebGL viewer is drawn and reacts to a drag, that the page's own npz parser reads
+the cross field exactly as numpy does, that a download works, and that the page
+fits a phone screen. Screenshots go to ``$CROSSGEN_SCREENSHOT_DIR`` when set (the
+docs use ``docs/images``), else to the test's temporary folder.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+]
+BACKGROUND = np.array([246, 246, 244])  # the viewer's clear colour (0.965, 0.965, 0.957)
+# start `crossgen serve` through its own module, independent of other subcommands
+SERVE = (
+    "import argparse, sys; from service import cli; p = argparse.ArgumentParser(); "
+    "cli.add_arguments(p); sys.exit(cli.main(p.parse_args(sys.argv[1:])))"
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """Base URL of a live `crossgen serve` (embedded queue, one worker)."""
+    data = tmp_path_factory.mktemp("service-data")
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CROSSGEN_")}
+    env.update(CROSSGEN_QUEUE="embedded", CROSSGEN_WORKERS="1", CROSSGEN_DATA_DIR=str(data))
+    log = open(data / "server.log", "wb")
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SERVE, "--host", "127.0.0.1", "--port", str(port)],
+        cwd=root,
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            with urllib.request.urlopen(base + "/healthz", timeout=2) as r:
+                if r.status == 200:
+                    break
+        except OSError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            log.close()
+            pytest.fail(f"server did not start: {(data / 'server.log').read_text()[-2000:]}")
+        time.sleep(0.3)
+    yield base
+    proc.terminate()
+    try:
+        proc.wait(20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    log.close()
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    if not Path(CHROMIUM).is_file():
+        pytest.fail(f"{CHROMIUM} not found: apt-get install -y chromium")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture
+def shots(tmp_path) -> Path:
+    folder = Path(os.environ.get("CROSSGEN_SCREENSHOT_DIR") or tmp_path)
+    folder.mkdir(parents=True, exist_ok=True)
+    return folder
+
+
+def _drawn_share(png: bytes) -> tuple[float, int]:
+    """Share of pixels that differ from the background, and the number of distinct colours."""
+    pixels = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).reshape(-1, 3).astype(int)
+    drawn = np.abs(pixels - BACKGROUND).max(axis=1) > 8
+    return float(drawn.mean()), len(np.unique(pixels[drawn] // 16, axis=0))
+
+
+def test_upload_run_view_and_download(server, browser, meshes_dir, shots, tmp_path):
+    mesh = meshes_dir / "cad" / "meshes__torus.obj"
+    page = browser.new_page(viewport={"width": 1280, "height": 900})
+    errors: list[str] = []
+    page.on("pageerror", lambda e: errors.append(str(e)))
+    external: list[str] = []
+    # any network request must go to this server (blob: and data: URLs stay in the page)
+    local = (server, "blob:", "data:")
+    page.on("request", lambda r: None if r.url.startswith(local) else external.append(r.url))
+    page.goto(server + "/")
+    assert page.title().startswith("CrossGen")
+    assert page.is_disabled("#submit")  # nothing chosen yet
+
+    page.set_input_files("#file", str(mesh))
+    page.fill("#target_faces", "600")
+    page.select_option("#field", "classical")
+    page.select_option("#surface", "input")
+    page.click("#submit")
+    page.wait_for_selector("body[data-job-status=succeeded]", timeout=180_000)
+    page.wait_for_selector("body[data-viewer=ready]", timeout=30_000)
+    page.wait_for_timeout(300)
+
+    # the viewer canvas shows the mesh: a good share of non-background pixels, several colours
+    canvas = page.locator("#viewer")
+    before = canvas.screenshot()
+    share, colours = _drawn_share(before)
+    assert share > 0.05 and colours > 5, (share, colours)
+    # dragging orbits the view: the picture changes
+    box = canvas.bounding_box()
+    x, y = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    page.mouse.move(x, y)
+    page.mouse.down()
+    page.mouse.move(x + 120, y + 40, steps=6)
+    page.mouse.up()
+    page.wait_for_timeout(200)
+    after = canvas.screenshot()
+    assert (
+        np.abs(
+            np.asarray(Image.open(io.BytesIO(after)), dtype=int)
+            - np.asarray(Image.open(io.BytesIO(before)), dtype=int)
+        )
+        .max(axis=-1)
+        .mean()
+        > 2
+    )
+
+    # previews were loaded into the page
+    for img in ("#preview-field", "#preview-quad"):
+        assert page.eval_on_selector(img, "el => el.complete && el.naturalWidth") > 100
+
+    # every artifact is offered; downloading quad_mesh.obj gives the job's quad mesh
+    job = page.evaluate("window.crossgenApp.job")
+    links = page.eval_on_selector_all("[data-artifact]", "els => els.map(e => e.textContent)")
+    names = sorted(links)
+    assert names == sorted(a["name"] for a in job["artifacts"])
+    assert {"quad_mesh.obj", "cross_field.npz", "preview_field.png", "report.json"} <= set(names)
+    with page.expect_download() as info:
+        page.click("[data-artifact='quad_mesh.obj']")
+    saved = tmp_path / "quad_mesh.obj"
+    info.value.save_as(saved)
+    lines = saved.read_text().splitlines()
+    faces = [ln for ln in lines if ln.startswith("f ")]
+    assert len(faces) > 100 and all(len(f.split()) == 5 for f in faces)
+    shown = page.evaluate("window.crossgenApp.viewer.meshStats")
+    assert shown["polygons"] == len(faces)
+
+    # the page's own zip + npy parser reads cross_field.npz exactly as numpy does
+    url = next(a["url"] for a in job["artifacts"] if a["name"] == "cross_field.npz")
+    with urllib.request.urlopen(server + url) as r:
+        ref = np.load(io.BytesIO(r.read()))
+    parsed = page.evaluate(
+        """async (url) => {
+        const npz = await CrossgenViewer.parseNPZ(await (await fetch(url)).arrayBuffer());
+        const out = {};
+        for (const [k, a] of Object.entries(npz)) {
+            out[k] = {shape: a.shape, data: Array.from(a.data)};
+        }
+        return out;
+    }""",
+        url,
+    )
+    assert sorted(parsed) == sorted(ref.files)
+    for key in ref.files:
+        assert tuple(parsed[key]["shape"]) == ref[key].shape, key
+        np.testing.assert_array_equal(np.array(parsed[key]["data"]), ref[key].ravel(), key)
+
+    page.screenshot(path=str(shots / "web_laptop.png"), full_page=True)
+    assert not errors, errors
+    assert not external, external  # offline: no request leaves the server
+    page.close()
+
+
+def test_page_fits_a_phone_and_follows_a_job_link(server, browser, meshes_dir, shots):
+    import httpx
+
+    mesh = meshes_dir / "cad" / "meshes__torus.obj"
+    with open(mesh, "rb") as f:
+        r = httpx.post(
+            server + "/v1/jobs",
+            files={"file": (mesh.name, f)},
+            data={"field": "classical", "surface": "input", "target_faces": "600"},
+        )
+    assert r.status_code == 202, r.text
+    page = browser.new_page(
+        viewport={"width": 390, "height": 844}, device_scale_factor=2, is_mobile=True
+    )
+    page.goto(f"{server}/?job={r.json()['id']}")
+    page.wait_for_selector("body[data-viewer=ready]", timeout=180_000)
+    assert page.evaluate("window.crossgenApp.job.status") == "succeeded"
+    overflow = page.evaluate("document.documentElement.scrollWidth - window.innerWidth")
+    assert overflow <= 0, f"page is {overflow}px wider than the phone"
+    # one column: the viewer sits below the form and spans the width
+    form, view = page.locator("#job-panel").bounding_box(), page.locator("#viewer").bounding_box()
+    assert view["y"] > form["y"] + form["height"] - 1
+    assert view["width"] > 0.85 * 390
+    page.wait_for_timeout(300)
+    page.locator("#view-panel").scroll_into_view_if_needed()
+    page.screenshot(path=str(shots / "web_phone.png"))
+    page.close()
