@@ -161,6 +161,30 @@ def _draw_discs(centres, colors, depth, image, radius, bias):  # pragma: no cove
                     image[r, c, 2] = colors[k, 2]
 
 
+@numba.njit(cache=True)
+def _shade_pixels(face_id, bary, faces, vn, fn, light, rgb, image):  # pragma: no cover - numba
+    """Two-sided Lambert shading of covered pixels with interpolated vertex normals."""
+    h, w = face_id.shape
+    for r in range(h):
+        for c in range(w):
+            f = face_id[r, c]
+            if f < 0:
+                continue
+            nx = ny = nz = 0.0
+            for j in range(3):
+                b, v = bary[r, c, j], faces[f, j]
+                nx += b * vn[v, 0]
+                ny += b * vn[v, 1]
+                nz += b * vn[v, 2]
+            length = np.sqrt(nx * nx + ny * ny + nz * nz)
+            if length < 1e-6:  # normals cancel (a crease vertex): use the face normal
+                nx, ny, nz, length = fn[f, 0], fn[f, 1], fn[f, 2], 1.0
+            lambert = abs(nx * light[0] + ny * light[1] + nz * light[2]) / length
+            intensity = 0.28 + 0.72 * lambert
+            for k in range(3):
+                image[r, c, k] = min(255.0, intensity * rgb[k])
+
+
 def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals.
 
@@ -206,17 +230,10 @@ def _shade(V, F, camera: Camera, color: Sequence[int]) -> _View:
     _rasterize(screen, F, depth, face_id, bary)
     image = np.zeros((h, w, 3), dtype=np.uint8)
     image[:] = BACKGROUND
-    hit = face_id >= 0
-    fids = face_id[hit]
     vn = vertex_normals(V, F) @ camera.rotation.T  # (n, 3) view space
-    n = np.einsum("kj,kjc->kc", bary[hit], vn[F[fids]])  # (k, 3) interpolated
-    flat = face_normals(V, F) @ camera.rotation.T
-    bad = np.linalg.norm(n, axis=1) < 1e-6
-    n[bad] = flat[fids[bad]]
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    lambert = np.abs(n @ _LIGHT)  # two-sided
-    intensity = 0.28 + 0.72 * lambert
-    image[hit] = np.clip(np.outer(intensity, color), 0, 255).astype(np.uint8)
+    flat = face_normals(V, F) @ camera.rotation.T  # (f, 3) view space
+    rgb = np.asarray(color, dtype=np.float64)
+    _shade_pixels(face_id, bary, F, vn, flat, _LIGHT, rgb, image)
     return _View(camera, screen, depth, face_id, image)
 
 
