@@ -191,3 +191,77 @@ def test_field_preview_rejects_bad_input(change, message):
     args.update(change)
     with pytest.raises(ValueError, match=message):
         preview.render_field_preview(**args)
+
+
+# ---------------------------------------------------------------- pipeline: preview stage, batch
+
+
+@pytest.fixture(scope="module")
+def small_torus_obj(tmp_path_factory):
+    from crossgen import io
+
+    V, F, _ = _torus(24, 10)
+    path = tmp_path_factory.mktemp("inputs") / "torus.obj"
+    io.save_obj(path, V, F)
+    return path
+
+
+def test_run_writes_previews_and_no_previews_skips_them(small_torus_obj, tmp_path):
+    from crossgen import pipeline
+
+    options = pipeline.RunOptions(field="classical", target_faces=120)
+    report = pipeline.run(small_torus_obj, tmp_path / "a", options)
+    for name in ("preview_field.png", "preview_quad.png"):
+        assert name in pipeline.ARTIFACTS
+        image = np.asarray(Image.open(tmp_path / "a" / name).convert("RGB"))
+        views = len(preview.DEFAULT_VIEWS)
+        assert image.shape[1] == views * 420 and image.shape[0] > 420  # default size + caption
+        assert (~_is_color(image, preview.BACKGROUND, tol=2)).mean() > 0.05
+    assert report["seconds"]["preview"] > 0
+    options.previews = False
+    pipeline.run(small_torus_obj, tmp_path / "b", options)
+    assert not list((tmp_path / "b").glob("preview_*.png"))
+    assert (tmp_path / "b" / "cross_field.npz").is_file()
+
+
+def test_batch_run_continues_past_bad_files(small_torus_obj, tmp_path, capsys):
+    import shutil
+
+    from crossgen import pipeline
+
+    folder = tmp_path / "in"
+    folder.mkdir()
+    shutil.copy(small_torus_obj, folder / "ring.obj")
+    (folder / "broken.obj").write_text("v 0 0 nan\nf 1 2 3\n")
+    (folder / "notes.txt").write_text("not an input")  # ignored: not a shape suffix
+    args = pipeline_args(folder, tmp_path / "out")
+    code = pipeline.main(args)
+    assert code == 1  # one input failed
+    assert (tmp_path / "out" / "ring" / "quad_mesh.obj").is_file()
+    assert (tmp_path / "out" / "ring" / "preview_quad.png").is_file()
+    assert not (tmp_path / "out" / "notes").exists()
+    err = capsys.readouterr().err
+    assert "broken.obj:" in err and "ring.obj:" not in err
+    only_bad = tmp_path / "bad"
+    only_bad.mkdir()
+    shutil.copy(folder / "broken.obj", only_bad / "broken.obj")
+    summary = pipeline.run_folder(only_bad, tmp_path / "out2", progress_bar=False)
+    assert summary["succeeded"] == {} and list(summary["failed"]) == ["broken.obj"]
+    message = summary["failed"]["broken.obj"]  # the reader's one-line reason
+    assert message and "\n" not in message and "Traceback" not in message
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no mesh or point cloud"):
+        pipeline.run_folder(tmp_path / "empty", tmp_path / "x")
+
+
+def pipeline_args(input_path, outdir):
+    """Parsed `crossgen run` arguments for a fast classical run."""
+    import argparse
+
+    from crossgen import pipeline
+
+    parser = argparse.ArgumentParser()
+    pipeline.add_arguments(parser)
+    return parser.parse_args(
+        [str(input_path), "-o", str(outdir), "--field", "classical", "--target-faces", "120"]
+    )
