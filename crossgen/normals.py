@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from scipy.sparse import coo_matrix
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
@@ -41,11 +41,30 @@ def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
     (n, 3) float64
         Eigenvector of the smallest covariance eigenvalue per point, sign arbitrary.
     """
-    nb = points[neighbors]  # (n, k, 3)
-    centered = nb - nb.mean(axis=1, keepdims=True)
-    cov = np.einsum("nki,nkj->nij", centered, centered)  # (n, 3, 3)
+    cov = _covariances(points, neighbors)  # (n, 3, 3)
     _, vecs = np.linalg.eigh(cov)
     return np.ascontiguousarray(vecs[:, :, 0])
+
+
+@numba.njit(cache=True)
+def _covariances(points, neighbors):
+    """Covariance matrix ``(n, 3, 3)`` of each point's neighbourhood."""
+    n, k = neighbors.shape
+    cov = np.zeros((n, 3, 3))
+    for i in range(n):
+        mean = np.zeros(3)
+        for j in range(k):
+            mean += points[neighbors[i, j]]
+        mean /= k
+        for j in range(k):
+            d = points[neighbors[i, j]] - mean
+            for a in range(3):
+                for b in range(a, 3):
+                    cov[i, a, b] += d[a] * d[b]
+        for a in range(3):
+            for b in range(a):
+                cov[i, a, b] = cov[i, b, a]
+    return cov
 
 
 def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
@@ -71,37 +90,47 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
     k = int(min(k, len(p)))
     dist, idx = cKDTree(p).query(p, k=k, workers=-1)
     normals = pca_normals(p, idx)
-    signs = _orient(p, normals, idx)
+    signs, labels = _orient(p, normals, idx)
     normals *= signs[:, None]
     area = np.maximum(dist[:, -1], 1e-12) ** 2  # local area ~ squared kNN radius
-    return _vote(p, normals, area, _components(len(p), idx)[1])
+    return _vote(p, normals, area, labels)
 
 
 def _graph(p: np.ndarray, normals: np.ndarray, idx: np.ndarray):
+    """Symmetric-use kNN graph (CSR) with the orientation cost of the module docstring."""
     n, k = idx.shape
     rows = np.repeat(np.arange(n), k - 1)
     cols = idx[:, 1:].reshape(-1)
-    e = p[cols] - p[rows]
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-300)
-    ni, nj = normals[rows], normals[cols]
-    cost = (
-        1.0
-        - np.abs(np.einsum("ij,ij->i", ni, nj))
-        + 0.5 * (np.abs(np.einsum("ij,ij->i", ni, e)) + np.abs(np.einsum("ij,ij->i", nj, e)))
-        + 1e-6  # zero would mean "no edge" to scipy
-    )
     keep = rows != cols
-    return coo_matrix((cost[keep], (rows[keep], cols[keep])), shape=(n, n)).tocsr()
+    rows, cols = rows[keep], cols[keep]
+    cost = _edge_costs(p, normals, rows, cols)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))])  # rows are sorted
+    return csr_matrix((cost, cols, indptr), shape=(n, n))
 
 
-def _components(n: int, idx: np.ndarray) -> tuple[int, np.ndarray]:
-    rows = np.repeat(np.arange(n), idx.shape[1])
-    adj = coo_matrix((np.ones(rows.size), (rows, idx.reshape(-1))), shape=(n, n))
-    return connected_components(adj, directed=False)
+@numba.njit(cache=True)
+def _edge_costs(p, normals, rows, cols):
+    """``1 - |n_i . n_j| + (|n_i . e| + |n_j . e|) / 2 + 1e-6`` per edge (zero means no edge)."""
+    cost = np.zeros(rows.shape[0])
+    for t in range(rows.shape[0]):
+        i, j = rows[t], cols[t]
+        ex, ey, ez = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+        length = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if length > 0:
+            ex, ey, ez = ex / length, ey / length, ez / length
+        ax, ay, az = normals[i, 0], normals[i, 1], normals[i, 2]
+        bx, by, bz = normals[j, 0], normals[j, 1], normals[j, 2]
+        nn = abs(ax * bx + ay * by + az * bz)
+        ne = abs(ax * ex + ay * ey + az * ez) + abs(bx * ex + by * ey + bz * ez)
+        cost[t] = 1.0 - nn + 0.5 * ne + 1e-6
+    return cost
 
 
-def _orient(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """Signs ``(n,)`` of +-1 making the normals consistent along the spanning tree."""
+def _orient(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Signs ``(n,)`` of +-1 making the normals consistent along the spanning tree.
+
+    Also returns the connected-component label ``(n,)`` of each point.
+    """
     tree = minimum_spanning_tree(_graph(p, normals, idx))
     tree = tree + tree.T
     n_comp, labels = connected_components(tree, directed=False)
@@ -113,7 +142,7 @@ def _orient(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> np.ndarray:
         order, parent = breadth_first_order(tree, seed, directed=False)
         seed_sign = 1.0 if normals[seed] @ (p[seed] - centroid) >= 0 else -1.0
         _propagate(order, parent, normals, seed_sign, signs)
-    return signs
+    return signs, labels
 
 
 @numba.njit(cache=True)
