@@ -22,6 +22,7 @@ from fastapi.staticfiles import StaticFiles
 
 from crossgen import __version__
 from service.config import Settings, get_settings
+from service.inspect import Inspector
 from service.limits import BodySizeLimit
 from service.metrics import build_registry
 from service.queue import open_backend
@@ -55,6 +56,7 @@ def _reaper(app: FastAPI, stop: threading.Event) -> None:
 
 @asynccontextmanager
 async def _lifespan(app: FastAPI):
+    threading.Thread(target=app.state.inspector.start, daemon=True).start()
     stop = threading.Event()
     thread = threading.Thread(target=_reaper, args=(app, stop), name="reaper", daemon=True)
     thread.start()
@@ -63,6 +65,7 @@ async def _lifespan(app: FastAPI):
     finally:
         stop.set()
         thread.join(5)
+        app.state.inspector.close()
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -78,6 +81,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.settings = settings
     app.state.backend = open_backend(settings)
     app.state.registry = build_registry(app.state.backend)
+    app.state.inspector = Inspector(settings.inspectors, settings.inspect_timeout_s)
     app.include_router(jobs.router)
     app.include_router(health.router)
     if settings.cors_origins:

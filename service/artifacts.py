@@ -134,6 +134,9 @@ class RedisStore(ArtifactStore):
                 f"artifacts are {total} bytes, above the {self.max_bytes}-byte cap"
             )
         pipe = self.client.pipeline(transaction=True)
+        stale = [self._key(job_id, n) for n in ARTIFACT_NAMES if n not in files]
+        if stale:  # outputs of an earlier attempt
+            pipe.delete(*stale)
         for name, data in files.items():
             pipe.set(self._key(job_id, name), data, ex=self.ttl_s)
         pipe.execute()

@@ -35,7 +35,7 @@ def main(args: argparse.Namespace) -> int:
     get_settings.cache_clear()
     backend = RedisBackend(get_settings())
     backend.ping()
-    preload()
+    preload(backend.settings.warmup)
     worker = SimpleWorker([RQ_QUEUE], connection=backend.client, name=args.name)
     worker.work(burst=args.burst, with_scheduler=False, logging_level="WARNING")
     return 0

@@ -33,6 +33,8 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=64 * 2**20, ge=1024)  # 413 above
     max_elements: int = Field(default=5_000_000, ge=10)  # vertices + faces, 422 above
     max_target_faces: int = Field(default=200_000, ge=0)
+    inspect_timeout_s: float = Field(default=20.0, gt=0)  # parse time allowed per upload
+    inspectors: int = Field(default=2, ge=1)  # processes that parse uploads for the API
     job_timeout_s: float = Field(default=600.0, gt=0)  # a running job is killed after this
     max_active_jobs: int = Field(default=200, ge=1)  # queued + running; 429 above
     retry_after_s: int = Field(default=10, ge=1)  # Retry-After header of a 429
@@ -40,6 +42,7 @@ class Settings(BaseSettings):
     lease_s: float = Field(default=15.0, gt=0)  # a running job without heartbeat is lost
     # workers started by `crossgen serve` for the embedded backend
     workers: int = Field(default=2, ge=0)
+    warmup: bool = True  # workers run one tiny job at start so forked jobs start warm
     # security: an empty list turns authentication off
     api_keys: Annotated[list[str], NoDecode] = []
     cors_origins: Annotated[list[str], NoDecode] = []

@@ -9,9 +9,14 @@ from __future__ import annotations
 
 import json
 
+from starlette.exceptions import HTTPException
 
-class BodyTooLarge(Exception):
-    """Raised inside ``receive`` once the cap is passed."""
+
+class BodyTooLarge(HTTPException):
+    """Raised inside ``receive`` once the cap is passed (an HTTP 413 for the app's handlers)."""
+
+    def __init__(self, max_bytes: int) -> None:
+        super().__init__(413, f"upload larger than the {max_bytes}-byte limit")
 
 
 class BodySizeLimit:
@@ -36,7 +41,7 @@ class BodySizeLimit:
             if message["type"] == "http.request":
                 seen += len(message.get("body", b""))
                 if seen > self.max_bytes:
-                    raise BodyTooLarge()
+                    raise BodyTooLarge(self.max_bytes)
             return message
 
         async def tracking_send(message):

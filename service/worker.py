@@ -23,8 +23,12 @@ IDLE_SLEEP_S = 0.2
 REAP_EVERY_S = 2.0
 
 
-def preload() -> None:
-    """Import the pipeline once in the worker, so every forked job starts warm."""
+def preload(warm: bool = True) -> None:
+    """Import the pipeline once in the worker, so every forked job starts warm.
+
+    With ``warm``, also run one tiny job here: the numba functions it loads from
+    the on-disk cache are then inherited by every forked job process.
+    """
     import crossgen.pipeline  # noqa: F401
 
     for name in ("crossgen.io", "crossgen.field", "crossgen.quad", "crossgen.runtime"):
@@ -32,6 +36,28 @@ def preload() -> None:
             __import__(name)
         except ImportError as exc:  # a stage that is not installed fails inside its job
             log.warning("preload %s: %s", name, exc)
+    if warm:
+        _warm_up()
+
+
+def _warm_up() -> None:
+    """One small classical job on an analytic ellipsoid (failures only logged)."""
+    import tempfile
+    from pathlib import Path
+
+    try:
+        from crossgen import analytic, io
+        from crossgen.pipeline import RunOptions, run
+
+        shape = analytic.make_shape("ellipsoid", faces=600, seed=0)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "warm.obj"
+            io.save_obj(path, shape.V, shape.F)
+            t0 = time.perf_counter()
+            run(path, Path(tmp) / "out", RunOptions(field="classical", target_faces=50))
+        log.info("warm-up job took %.2f s", time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - a cold worker still works
+        log.warning("warm-up failed: %s", exc)
 
 
 def serve_forever(settings: Settings, *, burst: bool = False) -> int:
@@ -41,7 +67,7 @@ def serve_forever(settings: Settings, *, burst: bool = False) -> int:
     signal.signal(signal.SIGINT, lambda *_: stopping.append(True))
     parent = os.getppid()
     backend = EmbeddedBackend(settings)
-    preload()
+    preload(settings.warmup)
     me, last_reap = worker_id(), 0.0
     log.info("embedded worker %s on %s", me, settings.sqlite_path)
     while not stopping and os.getppid() == parent:

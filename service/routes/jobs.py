@@ -1,9 +1,10 @@
 """jobs.py: the ``/v1`` job routes: create, get, list, download, cancel, delete, generate.
 
-Uploads are checked before a job is queued: the format is recognised from the
-content (``crossgen.io.sniff_format``, 415 otherwise), the file is parsed with
-the element-count limit (``crossgen.io.load_bytes``, 422 with the reason), the
-options are validated (422). Only then is the job stored and queued (202).
+Uploads are checked before a job is queued, in sandbox processes
+(:mod:`service.inspect`): the format is recognised from the content (415
+otherwise), the file is parsed with the element-count limit (422 with the
+reason, also for a parse that runs too long), the options are validated (422).
+Only then is the job stored and queued (202).
 """
 
 from __future__ import annotations
@@ -13,10 +14,22 @@ import json
 import re
 from typing import Annotated, Literal
 
-from fastapi import APIRouter, File, Form, Header, HTTPException, Path, Query, Response, UploadFile
+from fastapi import (
+    APIRouter,
+    File,
+    Form,
+    Header,
+    HTTPException,
+    Path,
+    Query,
+    Request,
+    Response,
+    UploadFile,
+)
 from fastapi.responses import FileResponse
 
 from service.deps import BackendDep, OwnerDep, SettingsDep
+from service.inspect import UploadRejected
 from service.queue.base import (
     FINAL,
     IdempotencyConflict,
@@ -76,18 +89,12 @@ def _read_upload(upload: UploadFile, settings) -> bytes:
     return data
 
 
-def _inspect_shape(data: bytes, name: str, max_elements: int) -> str:
+def _inspect_shape(request: Request, data: bytes, name: str, max_elements: int) -> str:
     """Format of a mesh or point-cloud upload; HTTP 415/422 when it is not usable."""
-    from crossgen import io
-
     try:
-        fmt = io.sniff_format(data, name)
-    except ValueError as exc:
-        raise HTTPException(415, f"unsupported upload: {_line(exc)}") from None
-    try:
-        io.load_bytes(data, name, max_elements=max_elements)
-    except ValueError as exc:
-        raise HTTPException(422, f"invalid {fmt} upload: {_line(exc)}") from None
+        fmt, _ = request.app.state.inspector.inspect(data, name, max_elements)
+    except UploadRejected as exc:
+        raise HTTPException(exc.status, exc.reason) from None
     return fmt
 
 
@@ -135,6 +142,7 @@ def _accepted(job: JobRecord, replayed: bool, response: Response) -> JobPublic:
 
 @router.post("/jobs", status_code=202, response_model=JobPublic, responses=CREATE_ERRORS)
 def create_job(
+    request: Request,
     response: Response,
     backend: BackendDep,
     settings: SettingsDep,
@@ -155,7 +163,7 @@ def create_job(
         raise HTTPException(422, f"target_faces above this server's {settings.max_target_faces}")
     data = _read_upload(file, settings)
     name = _safe_name(file.filename)
-    fmt = _inspect_shape(data, name, settings.max_elements)
+    fmt = _inspect_shape(request, data, name, settings.max_elements)
     options = {
         "field": field,
         "surface": surface,
