@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from crossgen.mesh import face_normals
+from crossgen.mesh import face_normals, vertex_normals
 
 # (azimuth, elevation) in degrees of the default views: front-left, front-right, from above-behind
 DEFAULT_VIEWS: tuple[tuple[float, float], ...] = ((-35.0, 20.0), (55.0, 15.0), (150.0, 55.0))
@@ -183,26 +183,6 @@ def _shade_pixels(face_id, bary, faces, vn, fn, light, rgb, image):  # pragma: n
             intensity = 0.28 + 0.72 * lambert
             for k in range(3):
                 image[r, c, k] = min(255.0, intensity * rgb[k])
-
-
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
-
-    Parameters
-    ----------
-    V : (n, 3) float64
-    F : (f, 3) int64
-
-    Returns
-    -------
-    normals : (n, 3) float64, zero for vertices of no (or only degenerate) faces
-    """
-    fn = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])  # (f, 3), |.| = 2 area
-    vn = np.zeros((len(V), 3))
-    for j in range(3):
-        np.add.at(vn, F[:, j], fn)
-    length = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, length, out=np.zeros_like(vn), where=length > 0)
 
 
 @dataclass
@@ -431,7 +411,10 @@ def irregular_vertices(QV: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.nd
     A vertex is irregular when its valence (edges at it) differs from 4 inside, or
     from 3 on the boundary (boundary corners of valence 2 count as regular). The
     index in quarters is ``4 - valence`` inside and ``3 - valence`` on the boundary,
-    so valence 3 inside reads as +1 (+1/4), valence 5 as -1.
+    so valence 3 inside reads as +1 (+1/4), valence 5 as -1. These are the markers of
+    :func:`render_quad_preview`; their count is the one of
+    :func:`crossgen.metrics.quad_valence_singularities` (the figure in captions), except
+    that every valence-2 boundary vertex is taken as a corner here.
 
     Parameters
     ----------
@@ -517,9 +500,60 @@ def render_quad_preview(
     return image
 
 
-def _index_counts(index: np.ndarray) -> str:
-    pos, neg = int((index == 1).sum()), int((index == -1).sum())
-    return f"{pos} at +1/4, {neg} at -1/4, {len(index) - pos - neg} other"
+def field_caption(index: np.ndarray, faces: int, title: str = "", euler: int | None = None) -> str:
+    """Key figures of a cross field: faces and singularities by index (crossgen.metrics).
+
+    Parameters
+    ----------
+    index : (s,) int64
+        Singularity indices in quarters.
+    faces : int
+        Triangles of the surface.
+    title : str
+        Leading words (input name, method).
+    euler : int, optional
+        Euler characteristic of the surface; the caption then says whether the
+        indices sum to it (Poincare-Hopf).
+    """
+    from crossgen.metrics import singularity_summary
+
+    s = singularity_summary(index, euler)
+    by = s["by_index"]
+    other = s["count"] - by.get(1, 0) - by.get(-1, 0)
+    text = (
+        f"{faces:,} triangles, {s['count']} field singularities ({by.get(1, 0)} at +1/4, "
+        f"{by.get(-1, 0)} at -1/4, {other} other; index sum {s['sum_quarters']}/4"
+    )
+    if euler is not None:
+        text += f", Euler characteristic {euler}{'' if s['sum_ok'] else ' (mismatch)'}"
+    return (f"{title}: " if title else "") + text + ")"
+
+
+def quad_caption(QV: np.ndarray, Q: np.ndarray, title: str = "", seconds: float | None = None):
+    """Key figures of a quad mesh from :func:`crossgen.metrics.quad_quality`.
+
+    Parameters
+    ----------
+    QV : (m, 3) float64
+    Q : (q, 4) int64
+    title : str
+        Leading words (input name, method).
+    seconds : float, optional
+        Extraction time to show.
+    """
+    from crossgen.metrics import quad_quality
+
+    m = quad_quality(QV, Q)
+    text = (
+        f"{m['faces']:,} quads, {m['singular_vertices']} singular vertices, "
+        f"Jacobian ratio {m['jacobian_ratio']:.2f}, angle distortion "
+        f"{m['angle_distortion_deg']:.1f} deg, area std/mean {m['area_distortion']:.2f}"
+    )
+    if m["open_edges"] or m["non_manifold_edges"]:
+        text += f", {m['open_edges']} open / {m['non_manifold_edges']} non-manifold edges"
+    if seconds is not None:
+        text += f", {seconds:.1f} s"
+    return (f"{title}: " if title else "") + text
 
 
 def write_previews(
@@ -533,6 +567,7 @@ def write_previews(
     QV: np.ndarray | None = None,
     Q: np.ndarray | None = None,
     title: str = "",
+    quad_seconds: float | None = None,
     size: int = 420,
 ) -> list[str]:
     """Write ``preview_field.png`` (and ``preview_quad.png`` when quads are given) to outdir.
@@ -554,6 +589,8 @@ def write_previews(
         The quad mesh.
     title : str
         First words of both captions (input name, field method).
+    quad_seconds : float, optional
+        Quad extraction time for the caption.
     size : int
         Side of each view in pixels.
 
@@ -561,33 +598,24 @@ def write_previews(
     -------
     names : list of str, the files written
     """
+    from crossgen.mesh import euler_characteristic
+
     outdir = Path(outdir)
+    F = np.asarray(F)
     index = np.asarray(singular_index, dtype=np.int64).reshape(-1)
-    lead = f"{title}: " if title else ""
-    field_caption = (
-        f"{lead}{len(F):,} triangles, {len(index)} field singularities "
-        f"({_index_counts(index)}; index sum {int(index.sum())}/4)"
-    )
     render_field_preview(
         V,
         F,
         u,
         singular_vertices=singular_vertices,
         singular_index=index,
-        caption=field_caption,
+        caption=field_caption(index, len(F), title, euler_characteristic(F)),
         size=size,
         path=outdir / "preview_field.png",
     )
     names = ["preview_field.png"]
     if QV is not None and Q is not None and len(Q) > 0:
-        ids, qindex = irregular_vertices(QV, Q)
-        val3, val5 = int((qindex == 1).sum()), int((qindex == -1).sum())
-        quad_caption = (
-            f"{lead}{len(Q):,} quads, {len(QV):,} vertices, {len(ids)} irregular "
-            f"(valence 3: {val3}, valence 5: {val5}, other: {len(ids) - val3 - val5})"
-        )
-        render_quad_preview(
-            QV, Q, caption=quad_caption, size=size, path=outdir / "preview_quad.png"
-        )
+        caption = quad_caption(QV, Q, title, quad_seconds)
+        render_quad_preview(QV, Q, caption=caption, size=size, path=outdir / "preview_quad.png")
         names.append("preview_quad.png")
     return names

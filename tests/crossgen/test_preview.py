@@ -161,6 +161,21 @@ def test_irregular_vertices_of_cube_torus_and_open_grid():
     # removing one interior quad makes an inner boundary: its 4 corners get valence 4 on a boundary
     ids, index = preview.irregular_vertices(GV, np.delete(GQ, 4, axis=0))
     assert sorted(ids.tolist()) == [5, 6, 9, 10] and (index == -1).all()
+    # the markers agree in number with the metric's singular vertices on all of these
+    from crossgen.metrics import quad_valence_singularities
+
+    for MV, MQ in [(V, Q), (TV, TQ), (GV, GQ), (GV, np.delete(GQ, 4, axis=0))]:
+        assert len(preview.irregular_vertices(MV, MQ)[0]) == sum(quad_valence_singularities(MQ, MV))
+
+
+def test_captions_state_the_key_figures():
+    V, Q = _cube_quads()
+    text = preview.quad_caption(V, Q, "cube", seconds=1.25)
+    assert text.startswith("cube: 6 quads, 8 singular vertices") and text.endswith("1.2 s")
+    text = preview.field_caption(np.array([1, 1, -1, 2]), 100, "x", euler=0)
+    assert "4 field singularities (2 at +1/4, 1 at -1/4, 1 other; index sum 3/4" in text
+    assert "(mismatch)" in text
+    assert "mismatch" not in preview.field_caption(np.ones(8, int), 100, euler=2)
 
 
 def test_quad_preview_marks_irregular_vertices_and_draws_edges(tmp_path):
