@@ -168,6 +168,7 @@ def run(
                 preview.write_previews(
                     outdir, surf_v, surf_f, u, singular_vertices=sing_v,
                     singular_index=sing_idx, QV=quad_v, Q=quads, title=title,
+                    quad_seconds=report.seconds.get("quad"),
                 )  # fmt: skip
         report.warnings.extend(str(w.message) for w in caught)
 
