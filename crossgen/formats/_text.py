@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import io as pyio
+from collections.abc import Sequence
+
 import numpy as np
 
 
@@ -90,3 +93,40 @@ def split_lines(data: bytes) -> list[bytes]:
     if b"#" in data:
         lines = [line.split(b"#", 1)[0] for line in lines]
     return [line for line in lines if line.strip()]
+
+
+def parse_table(
+    blob: bytes, dtype: type = np.float64, usecols: Sequence[int] | None = None
+) -> np.ndarray | None:
+    """Rows of whitespace-separated numbers, all of one length, as a 2-D array (C speed).
+
+    ``usecols`` picks columns (the others are not converted, so a keyword column such
+    as OBJ's ``v`` can be skipped). Returns None when the rows differ in length or a
+    value does not parse, so the caller can fall back to a slower path that names the
+    offending value.
+    """
+    if not blob.strip():
+        return None
+    try:
+        return np.loadtxt(pyio.BytesIO(blob), dtype=dtype, ndmin=2, comments=None, usecols=usecols)
+    except ValueError:
+        return None
+
+
+def select_lines(data: bytes, starts: np.ndarray, ends: np.ndarray, mask: np.ndarray) -> bytes:
+    """The selected lines of ``data`` (each with its newline), joined in file order.
+
+    Parameters
+    ----------
+    starts, ends : (l,) int64
+        Offset of each line's first byte and of its terminating newline.
+    mask : (l,) bool
+        Lines to keep; contiguous runs are copied as one slice each.
+    """
+    sel = np.flatnonzero(mask)
+    if len(sel) == 0:
+        return b""
+    breaks = np.flatnonzero(np.diff(sel) != 1)
+    first = sel[np.concatenate([[0], breaks + 1])]
+    last = sel[np.concatenate([breaks, [len(sel) - 1]])]
+    return b"".join(data[a : b + 1] for a, b in zip(starts[first], ends[last], strict=True))

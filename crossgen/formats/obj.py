@@ -15,7 +15,14 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw
-from crossgen.formats._text import fan_triangulate, require_text, to_floats, to_ints
+from crossgen.formats._text import (
+    fan_triangulate,
+    parse_table,
+    require_text,
+    select_lines,
+    to_floats,
+    to_ints,
+)
 
 KIND = "OBJ"
 _NOT_VERTEX_REF = re.compile(rb"/\S*")
@@ -27,58 +34,62 @@ def read(data: bytes, max_elements: int) -> Raw:
     require_text(KIND, data)
     if b"\t" in data or b"\r" in data:
         data = data.replace(b"\t", b" ").replace(b"\r", b" ")
-    lines = data.split(b"\n")
-    heads = np.array([line[:3] for line in lines], dtype="S3")
-    is_v = np.char.startswith(heads, b"v ")
-    is_vn = heads == b"vn "
-    is_f = np.char.startswith(heads, b"f ")
+    if not data.endswith(b"\n"):
+        data += b"\n"
+    buf = np.frombuffer(data, dtype=np.uint8)
+    ends = np.flatnonzero(buf == 10)  # the newline closing each line
+    starts = np.concatenate([[0], ends[:-1] + 1])
+    padded = np.concatenate([buf, np.zeros(3, dtype=np.uint8)])
+    c0, c1, c2 = padded[starts], padded[starts + 1], padded[starts + 2]
+    is_v = (c0 == ord("v")) & (c1 == ord(" "))
+    is_vn = (c0 == ord("v")) & (c1 == ord("n")) & (c2 == ord(" "))
+    is_f = (c0 == ord("f")) & (c1 == ord(" "))
     n_v, n_f = int(is_v.sum()), int(is_f.sum())
     validate.check_total(KIND, n_v, n_f, max_elements)
     if n_v == 0:
         raise ValueError(f"{KIND}: no vertex ('v x y z') lines found")
-    lines_v = [lines[i] for i in np.flatnonzero(is_v)]
-    V = _rows(lines_v, "vertex")
-    N = None
+    V = _rows(select_lines(data, starts, ends, is_v), n_v, "vertex")
     vn = None
     if is_vn.any():
-        vn = _rows([lines[i] for i in np.flatnonzero(is_vn)], "normal")
+        vn = _rows(select_lines(data, starts, ends, is_vn), int(is_vn.sum()), "normal")
     if n_f == 0:
-        if vn is not None and len(vn) == len(V):
-            N = vn
-        return Raw(V, None, N)
-    f_at = np.flatnonzero(is_f)
-    bodies = [lines[i][2:] for i in f_at]
-    text = b"\n".join(bodies)
+        return Raw(V, None, vn if vn is not None and len(vn) == n_v else None)
+    text = select_lines(data, starts, ends, is_f)
     vtext = _NOT_VERTEX_REF.sub(b"", text) if b"/" in text else text
-    tokens = vtext.split()
-    if len(tokens) == 3 * n_f:
-        counts = np.full(n_f, 3, dtype=np.int64)
-    else:
-        counts = np.array([len(b.split()) for b in bodies], dtype=np.int64)
-    idx = to_ints(KIND, "face index", tokens)
-    v_before = np.cumsum(is_v)[f_at]
-    idx = _resolve(idx, counts, v_before, n_v, "vertex")
+    idx, counts = _polygons(vtext, n_f)
+    f_at = np.flatnonzero(is_f)
+    idx = _resolve(idx, counts, np.cumsum(is_v)[f_at], n_v, "vertex")
     F = fan_triangulate(KIND, idx, counts)
-    if vn is not None and text.count(b"/") == 2 * len(tokens):
-        nref = _NOT_NORMAL_REF.sub(b"", text).split()
-        if len(nref) == len(tokens):
-            nidx = to_ints(KIND, "normal index", nref)
+    N = None
+    if vn is not None and text.count(b"/") == 2 * len(idx):
+        nidx, ncounts = _polygons(_NOT_NORMAL_REF.sub(b"", text), n_f)
+        if np.array_equal(ncounts, counts):
             nidx = _resolve(nidx, counts, np.cumsum(is_vn)[f_at], len(vn), "normal")
             N = _scatter_normals(len(V), idx, vn[nidx])
     return Raw(V, F, N)
 
 
-def _rows(lines: list[bytes], what: str) -> np.ndarray:
-    """First three numbers after the keyword of each line, ``(len(lines), 3) float64``."""
-    text = b" ".join(line.split(b" ", 1)[1] if b" " in line else b"" for line in lines)
-    tokens = text.split()
-    if len(tokens) == 3 * len(lines):
-        return to_floats(KIND, what, tokens).reshape(-1, 3)
-    rows = [line.split()[1:4] for line in lines]
+def _rows(blob: bytes, n: int, what: str) -> np.ndarray:
+    """The three numbers after the keyword of each of the ``n`` lines, ``(n, 3) float64``."""
+    table = parse_table(blob, usecols=(1, 2, 3))
+    if table is not None and table.shape[0] == n:
+        return table
+    rows = [line.split()[1:4] for line in blob.split(b"\n")[:n]]
     short = next((i for i, r in enumerate(rows) if len(r) < 3), None)
     if short is not None:
         raise ValueError(f"{KIND}: {what} {short + 1} has fewer than 3 coordinates")
     return to_floats(KIND, what, [t for r in rows for t in r]).reshape(-1, 3)
+
+
+def _polygons(blob: bytes, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat indices and corner counts of the ``n`` ``f`` lines in ``blob``."""
+    width = len(blob[: blob.find(b"\n")].split())
+    table = parse_table(blob, np.int64, usecols=range(1, width)) if width > 1 else None
+    if table is not None and table.shape[0] == n:
+        return table.reshape(-1), np.full(n, width - 1, dtype=np.int64)
+    lines = [line.split()[1:] for line in blob.split(b"\n")[:n]]
+    counts = np.array([len(line) for line in lines], dtype=np.int64)
+    return to_ints(KIND, "face index", [t for line in lines for t in line]), counts
 
 
 def _resolve(

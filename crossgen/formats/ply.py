@@ -16,7 +16,7 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw
-from crossgen.formats._text import fan_triangulate, require_text, to_floats
+from crossgen.formats._text import fan_triangulate, parse_table, require_text, to_floats
 
 KIND = "PLY"
 _TYPES = {
@@ -263,6 +263,40 @@ def _read_ascii(body: bytes, elements: list[_Element]) -> dict:
         _check_element(element)
     need = sum(e.count * len(e.props) for e in elements if e.name in ("vertex", "face"))
     validate.check_fits(KIND, "values", need, 2, len(body) + 1)
+    tables = _read_ascii_lines(body, elements)
+    return tables if tables is not None else _read_ascii_tokens(body, elements)
+
+
+def _read_ascii_lines(body: bytes, elements: list[_Element]) -> dict | None:
+    """Fast path: one vertex row per line, then one ``k i1 .. ik`` face per line.
+
+    Returns None when the file does not have that layout (the token walker then runs).
+    """
+    vertex = elements[0]
+    face = elements[1] if len(elements) > 1 else None
+    if vertex.name != "vertex" or vertex.has_lists or vertex.count == 0:
+        return None
+    if face is not None and (face.name != "face" or len(face.props) != 1 or not face.has_lists):
+        return None
+    n_f = face.count if face is not None else 0
+    ends = np.flatnonzero(np.frombuffer(body, dtype=np.uint8) == 10)
+    if len(ends) < vertex.count + n_f:
+        return None
+    split = int(ends[vertex.count - 1]) + 1
+    rows = parse_table(body[:split])
+    if rows is None or rows.shape != (vertex.count, len(vertex.props)):
+        return None
+    tables: dict = {"vertex": {p.name: rows[:, i] for i, p in enumerate(vertex.props)}}
+    if n_f:
+        faces = parse_table(body[split : int(ends[vertex.count + n_f - 1]) + 1], np.int64)
+        if faces is None or faces.shape[0] != n_f or (faces[:, 0] != faces.shape[1] - 1).any():
+            return None
+        tables["face"] = (faces[:, 1:].reshape(-1), faces[:, 0].copy())
+    return tables
+
+
+def _read_ascii_tokens(body: bytes, elements: list[_Element]) -> dict:
+    """General path: all values as one token stream, walked element by element."""
     tokens = body.split()
     values = to_floats(KIND, "element data", tokens)
     tables: dict = {}

@@ -1,0 +1,137 @@
+"""bm_io.py: load times of large meshes per format and normal estimation time.
+
+Not collected by pytest (a benchmark, not a test). Run from the repository root:
+
+    python tests/crossgen/bm_io.py [--grid 1000] [--repeats 3]
+
+Prints one Markdown table row per measurement (median seconds of ``--repeats``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from crossgen import io, normals, sample
+from crossgen.formats.glb import write_glb
+from crossgen.formats.stl import merge_corners
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
+
+
+def torus(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """A closed ``n x n`` grid torus: ``n^2`` vertices, ``2 n^2`` triangles."""
+    a, b = np.meshgrid(
+        np.linspace(0, 2 * np.pi, n, endpoint=False),
+        np.linspace(0, 2 * np.pi, n, endpoint=False),
+        indexing="ij",
+    )
+    V = np.stack(
+        [(1 + 0.3 * np.cos(b)) * np.cos(a), (1 + 0.3 * np.cos(b)) * np.sin(a), 0.3 * np.sin(b)], -1
+    ).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    q = np.stack(
+        [i * n + j, ((i + 1) % n) * n + j, ((i + 1) % n) * n + (j + 1) % n, i * n + (j + 1) % n], -1
+    ).reshape(-1, 4)
+    return V, np.concatenate([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+
+
+def ply_ascii(V: np.ndarray, F: np.ndarray) -> bytes:
+    head = "\n".join(
+        ["ply", "format ascii 1.0", f"element vertex {len(V)}"]
+        + [f"property float {c}" for c in "xyz"]
+        + [f"element face {len(F)}", "property list uchar int vertex_indices", "end_header\n"]
+    )
+    verts = ("{:.7g} {:.7g} {:.7g}\n" * len(V)).format(*V.ravel().tolist())
+    faces = ("3 {} {} {}\n" * len(F)).format(*F.ravel().tolist())
+    return (head + verts + faces).encode()
+
+
+def stl_binary(V: np.ndarray, F: np.ndarray) -> bytes:
+    tri = np.zeros(len(F), dtype=[("n", "<f4", 3), ("c", "<f4", (3, 3)), ("a", "<u2")])
+    tri["c"] = V[F]
+    return b"\0" * 80 + np.uint32(len(F)).tobytes() + tri.tobytes()
+
+
+def timed(fn, repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median process CPU seconds of ``repeats`` calls."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return statistics.median(wall), statistics.median(cpu)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grid", type=int, default=1000, help="torus grid side (n^2 vertices)")
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    rows = []
+    V, F = torus(args.grid)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        io.save_obj(d / "t.obj", V, F)
+        io.save_ply(d / "t.ply", V, F)
+        (d / "ta.ply").write_bytes(ply_ascii(V, F))
+        (d / "t.stl").write_bytes(stl_binary(V, F))
+        (d / "t.glb").write_bytes(write_glb(V, F))
+        io.save_npz(d / "t.npz", vertices=V, faces=F)
+        for name, label in [
+            ("t.obj", "OBJ ascii"),
+            ("ta.ply", "PLY ascii"),
+            ("t.ply", "PLY binary"),
+            ("t.stl", "STL binary"),
+            ("t.glb", "GLB"),
+            ("t.npz", "NPZ"),
+        ]:
+            size = (d / name).stat().st_size
+            s = timed(lambda n=name: io.load(d / n), args.repeats)
+            rows.append(
+                (f"load {label}, synthetic torus {len(V)} v / {len(F)} f, {size / 1e6:.0f} MB", s)
+            )
+    for name in [
+        "organic/libigl-tutorial-data__armadillo.obj",
+        "organic/meshes__skull.obj",
+        "cad/ForgeScan__abc1.stl",
+        "organic/common-3d-test-models__horse.ply",
+    ]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            s = timed(lambda n=name: io.load(SHARED / n), args.repeats)
+            shape = io.load(SHARED / name)
+        size = (SHARED / name).stat().st_size / 1e6
+        rows.append(
+            (
+                f"load shared {name} ({len(shape.faces)} f, {size:.1f} MB)",
+                s,
+            )
+        )
+    corners = np.random.default_rng(0).random((300_000, 3))
+    rows.append(
+        ("STL vertex merge, 300k corners", timed(lambda: merge_corners(corners), args.repeats))
+    )
+    bunny = io.load(SHARED / "organic/pmp-data__bunny.off")
+    pts, _, _ = sample.sample_surface(bunny.vertices, bunny.faces, 150_000, seed=0)
+    normals.estimate_normals(pts[:1000])  # compile the numba kernel outside the timing
+    rows.append(
+        (
+            "estimate_normals, 150k points (pmp bunny), k=16",
+            timed(lambda: normals.estimate_normals(pts), args.repeats),
+        )
+    )
+    print("| measurement | median wall s | median CPU s |\n|---|---|---|")
+    for label, (wall, cpu) in rows:
+        print(f"| {label} | {wall:.3f} | {cpu:.3f} |")
+
+
+if __name__ == "__main__":
+    main()
