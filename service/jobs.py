@@ -83,6 +83,15 @@ def _workdir(backend: Backend, job: JobRecord) -> Path:
     return Path(tempfile.mkdtemp(prefix=f"{job.id}-{job.attempts}-", dir=root))
 
 
+def _named_input(stored: Path, workdir: Path, name: str) -> Path:
+    """The upload under the client's (sanitised) file name, as `crossgen run` would see it."""
+    safe = Path(name).name.lstrip(".") or "upload"
+    named = workdir / "input" / safe
+    named.parent.mkdir()
+    os.symlink(stored.resolve(), named)
+    return named
+
+
 def execute(backend: Backend, job: JobRecord, worker: str, stop=lambda: False) -> str:
     """Run the claimed ``job`` to a final state; returns the outcome code.
 
@@ -92,7 +101,7 @@ def execute(backend: Backend, job: JobRecord, worker: str, stop=lambda: False) -
     settings = backend.settings
     workdir = _workdir(backend, job)
     try:
-        input_path = backend.input_path(job.id, workdir)
+        input_path = _named_input(backend.input_path(job.id, workdir), workdir, job.input_name)
         outdir = workdir / "out"
         code, detail = _supervise(backend, job, worker, input_path, outdir, stop)
         if code == "ok":

@@ -77,7 +77,7 @@ CREATE_ERRORS = {
 def _safe_name(name: str | None) -> str:
     """A display-only version of the client's file name."""
     base = re.split(r"[\\/]", name or "")[-1]
-    return re.sub(r"[^A-Za-z0-9._-]", "_", base)[:120] or "upload"
+    return re.sub(r"[^A-Za-z0-9._-]", "_", base).lstrip(".")[:120] or "upload"
 
 
 def _read_upload(upload: UploadFile, settings) -> bytes:

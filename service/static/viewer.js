@@ -203,15 +203,18 @@
       gl_FragColor = vec4(color * (0.3 + 0.7 * lambert), 1.0);
     }`;
   const LINE_VS = `
-    attribute vec3 position; attribute vec3 color; uniform mat4 mvp; uniform float lift;
-    uniform float pointSize; varying vec3 vColor;
+    attribute vec3 position; attribute vec3 color; attribute vec3 normal;
+    uniform mat4 mvp; uniform mat4 view; uniform float lift; uniform float fade;
+    uniform float pointSize; varying vec3 vColor; varying float vFacing;
     void main() {
       vColor = color; gl_Position = mvp * vec4(position, 1.0);
+      vFacing = fade > 0.5 ? abs((mat3(view) * normal).z) : 1.0;
       gl_Position.z -= lift * gl_Position.w; gl_PointSize = pointSize;
     }`;
   const LINE_FS = `
-    precision mediump float; varying vec3 vColor; uniform float round;
+    precision mediump float; varying vec3 vColor; varying float vFacing; uniform float round;
     void main() {
+      if (vFacing < 0.3) discard; // crosses seen edge-on near the silhouette clutter the view
       if (round > 0.5) {
         vec2 d = gl_PointCoord - vec2(0.5);
         float r = length(d);
@@ -286,10 +289,12 @@
     const count = Math.ceil(n / stride);
     const half = 0.38 * spacing * Math.sqrt(stride); // arm length: under half the spacing
     const seg = new Float32Array(count * 12);
+    const segNormals = new Float32Array(count * 12);
     let w = 0;
     for (let i = 0; i < n; i += stride) {
       const lift = N ? 0.15 * half : 0;
       const c = [0, 1, 2].map((d) => P[i * 3 + d] + (N ? N[i * 3 + d] * lift : 0));
+      for (let k = 0; N && k < 4; k++) segNormals.set(N.subarray(i * 3, i * 3 + 3), w + 3 * k);
       for (const D of [U, V]) {
         for (const s of [-half, half]) {
           seg[w++] = c[0] + s * D[i * 3]; seg[w++] = c[1] + s * D[i * 3 + 1]; seg[w++] = c[2] + s * D[i * 3 + 2];
@@ -302,7 +307,10 @@
     for (let i = 0; i < sing.length / 3; i++) {
       colors.set(SING_COLORS[index[i]] || SING_COLORS.other, i * 3);
     }
-    return { crosses: seg.subarray(0, w), singularities: new Float32Array(sing), singColors: colors };
+    return {
+      crosses: seg.subarray(0, w), crossNormals: N ? segNormals.subarray(0, w) : null,
+      singularities: new Float32Array(sing), singColors: colors,
+    };
   }
 
   function bounds(positions) {
@@ -378,6 +386,8 @@
       const f = fieldBuffers(npz, spacing, maxCrosses || 6000);
       this._upload("crosses", f.crosses);
       this._upload("crossColors", constantColors(f.crosses.length / 3, [0.09, 0.13, 0.27]));
+      this.fadeCrosses = f.crossNormals !== null;
+      if (f.crossNormals) this._upload("crossNormals", f.crossNormals);
       this._upload("singularities", f.singularities);
       this._upload("singColors", f.singColors);
       this.draw();
@@ -465,8 +475,12 @@
         gl.uniform1f(gl.getUniformLocation(p, "lift"), lift);
         gl.uniform1f(gl.getUniformLocation(p, "pointSize"), 9 * dpr);
         gl.uniform1f(gl.getUniformLocation(p, "round"), mode === gl.POINTS ? 1 : 0);
+        const fade = name === "crosses" && this.fadeCrosses;
+        gl.uniform1f(gl.getUniformLocation(p, "fade"), fade ? 1 : 0);
+        gl.uniformMatrix4fv(gl.getUniformLocation(p, "view"), false, view);
         this._attrib(p, "position", B[name]);
         this._attrib(p, "color", B[colors]);
+        if (fade) this._attrib(p, "normal", B.crossNormals);
         gl.drawArrays(mode, 0, B[name].count);
         this._disableAttribs();
       }
