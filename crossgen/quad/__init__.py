@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from crossgen.mesh import face_areas, face_normals
+from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
 from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth
 
 __all__ = ["quad_mesh"]
@@ -114,17 +114,16 @@ def quad_mesh(
     V, F, parent = prepare.refine_long_edges(V, F, 0.5 * scale)
     u = u[parent]
     n = len(V)
-    N = prepare.vertex_normals(V, F)
+    N = vertex_normals(V, F)
+    N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
     Qv = prepare.face_field_to_vertices(V, F, N, u)
-    E, _ = prepare.unique_edges(F)
+    E, FE = unique_edges(F)
     feat = prepare.feature_edges(V, F, feature_angle)
     CO, CQ, corner = prepare.feature_constraints(V, n, feat)
     on_feature = np.zeros(n, dtype=bool)
     on_feature[feat.ravel()] = True
     boundary = np.zeros(n, dtype=bool)
-    Eb, FE = prepare.unique_edges(F)
-    open_edge = np.bincount(FE.ravel(), minlength=len(Eb)) == 1
-    boundary[Eb[open_edge].ravel()] = True
+    boundary[E[np.bincount(FE.ravel(), minlength=len(E)) == 1].ravel()] = True
 
     ptr, idx, w = hierarchy.csr_from_edges(E, n)
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
@@ -141,7 +140,10 @@ def quad_mesh(
     G = extract.prune_dangling(G, len(P))
     if len(G) == 0:
         raise ValueError("the mesh is too small for the requested quad size")
-    face_ptr, face_idx = extract.walk_faces(P, PN, G)
+    face_ptr, face_idx = extract.manifold_faces(P, PN, G)
+    G, removed = extract.remove_diagonals(P, face_ptr, face_idx, G)
+    if removed:
+        face_ptr, face_idx = extract.manifold_faces(P, PN, G)
     faces = [face_idx[a:b] for a, b in zip(face_ptr[:-1], face_ptr[1:], strict=True)]
     faces = cleanup.drop_hole_faces(faces, P, PN, pb)
     faces = cleanup.cut_large_polygons(faces, P)

@@ -212,3 +212,89 @@ def walk_faces(P: np.ndarray, PN: np.ndarray, G: np.ndarray) -> tuple[np.ndarray
     pos = np.searchsorted(key[sorted_key_order], dst * m + src)
     rev = sorted_key_order[pos].astype(np.int64)
     return _walk_faces(ptr, dst.astype(np.int64), src.astype(np.int64), rev)
+
+
+def manifold_faces(
+    P: np.ndarray, PN: np.ndarray, G: np.ndarray, max_rounds: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
+    """Faces of ``G`` after removing bridges (edges with the same face on both sides).
+
+    A bridge would give a face that runs along one edge twice; the pure-quad split of such a face
+    is not edge-manifold. Bridges are deleted (and dangling vertices pruned) until none is left.
+
+    Returns ``(face_ptr, face_idx)`` as :func:`walk_faces`.
+    """
+    m = len(P)
+    for _ in range(max_rounds):
+        face_ptr, face_idx = walk_faces(P, PN, G)
+        sizes = np.diff(face_ptr)
+        face = np.repeat(np.arange(len(sizes)), sizes)
+        nxt = face_idx[
+            (np.arange(len(face_idx)) - face_ptr[face] + 1) % sizes[face] + face_ptr[face]
+        ]
+        key = np.sort(np.stack([face_idx, nxt], 1), axis=1)
+        order = np.lexsort((face, key[:, 1], key[:, 0]))
+        k, f = key[order], face[order]
+        # each undirected edge has exactly two sides, adjacent after the sort
+        same = f[0::2] == f[1::2]
+        if not same.any():
+            return face_ptr, face_idx
+        bridge = {tuple(e) for e in k[0::2][same].tolist()}
+        G = np.array([e for e in G.tolist() if tuple(e) not in bridge], dtype=np.int64).reshape(
+            -1, 2
+        )
+        G = prune_dangling(G, m)
+        if len(G) == 0:
+            break
+    return walk_faces(P, PN, G)
+
+
+def remove_diagonals(
+    P: np.ndarray, face_ptr: np.ndarray, face_idx: np.ndarray, G: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Delete edges between two triangles that together form a well-shaped quad.
+
+    An edge is a diagonal candidate when both its faces are triangles; its score is
+    ``|d - e| / min(d, e)`` with ``d`` its length and ``e`` the diagonal of a square with the
+    mean side of the quad. Candidates are taken best first, each triangle at most once.
+
+    Returns the remaining edges and the number removed.
+    """
+    sizes = np.diff(face_ptr)
+    tri = np.flatnonzero(sizes == 3)
+    if len(tri) < 2:
+        return G, 0
+    T = face_idx[face_ptr[tri][:, None] + np.arange(3)]  # (t, 3)
+    he = np.stack([T, np.roll(T, -1, axis=1)], axis=2).reshape(-1, 2)
+    owner = np.repeat(np.arange(len(T)), 3)
+    opposite = T[np.repeat(np.arange(len(T)), 3), (np.tile(np.arange(3), len(T)) + 2) % 3]
+    key = np.sort(he, axis=1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    k, o, opp = key[order], owner[order], opposite[order]
+    same = np.flatnonzero((k[1:] == k[:-1]).all(axis=1))
+    if len(same) == 0:
+        return G, 0
+    a, b = k[same, 0], k[same, 1]
+    c, d = opp[same], opp[same + 1]
+    ok = c != d
+    sides = (
+        np.linalg.norm(P[a] - P[c], axis=1)
+        + np.linalg.norm(P[c] - P[b], axis=1)
+        + np.linalg.norm(P[b] - P[d], axis=1)
+        + np.linalg.norm(P[d] - P[a], axis=1)
+    )
+    expected = sides / 4.0 * np.sqrt(2.0)
+    diag = np.linalg.norm(P[a] - P[b], axis=1)
+    score = np.abs(diag - expected) / np.maximum(np.minimum(diag, expected), 1e-30)
+    used = np.zeros(len(T), dtype=bool)
+    drop = set()
+    for i in np.argsort(score, kind="stable"):
+        t0, t1 = o[same[i]], o[same[i] + 1]
+        if not ok[i] or used[t0] or used[t1] or score[i] > 0.5:
+            continue
+        used[t0] = used[t1] = True
+        drop.add((int(a[i]), int(b[i])))
+    if not drop:
+        return G, 0
+    keep = np.array([tuple(e) not in drop for e in G.tolist()], dtype=bool)
+    return G[keep], len(drop)

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from crossgen.mesh import face_areas, face_normals
+from crossgen import mesh
+from crossgen.mesh import face_areas, unique_edges
 
 
 def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
@@ -37,21 +38,6 @@ def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, n
     used, F3 = np.unique(F2, return_inverse=True)
     V2 = V[first[used]].astype(np.float64)
     return V2, F3.reshape(-1, 3).astype(np.int64), keep
-
-
-def unique_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Undirected edges of a triangle mesh and each face-corner's edge.
-
-    Returns
-    -------
-    E : (e, 2) int64
-        Sorted vertex pairs.
-    FE : (f, 3) int64
-        ``FE[f, k]`` is the edge from corner ``k`` to corner ``k + 1``.
-    """
-    he = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
-    E, inv = np.unique(np.sort(he, axis=1), axis=0, return_inverse=True)
-    return E, inv.reshape(-1, 3)
 
 
 def refine_long_edges(
@@ -123,25 +109,6 @@ def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.n
     return np.concatenate(out).astype(np.int64), np.concatenate(par)
 
 
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Angle-weighted unit vertex normals, ``(n, 3) float64``."""
-    N = np.zeros_like(V)
-    fn = face_normals(V, F)
-    for k in range(3):
-        a = V[F[:, (k + 1) % 3]] - V[F[:, k]]
-        b = V[F[:, (k + 2) % 3]] - V[F[:, k]]
-        cos = np.einsum("ij,ij->i", a, b) / np.maximum(
-            np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-30
-        )
-        ang = np.arccos(np.clip(cos, -1.0, 1.0))
-        np.add.at(N, F[:, k], fn * ang[:, None])
-    length = np.linalg.norm(N, axis=1, keepdims=True)
-    bad = length[:, 0] < 1e-12
-    N = N / np.maximum(length, 1e-30)
-    N[bad] = (0.0, 0.0, 1.0)
-    return N
-
-
 def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     """Barycentric dual area per vertex, ``(n,) float64``."""
     A = np.zeros(len(V))
@@ -195,22 +162,16 @@ def face_field_to_vertices(
 
 
 def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 45.0) -> np.ndarray:
-    """Boundary edges and edges whose dihedral angle exceeds ``angle_deg``, ``(k, 2) int64``.
+    """Sharp edges (dihedral angle above ``angle_deg``) plus open and non-manifold edges.
 
-    Non-manifold edges (more than two faces) count as features too.
+    Returns ``(k, 2) int64`` vertex pairs.
     """
-    E, FE = unique_edges(F)
-    fn = face_normals(V, F)
-    count = np.bincount(FE.ravel(), minlength=len(E))
-    order = np.argsort(FE.ravel(), kind="stable")
-    faces_of = (order // 3).astype(np.int64)
-    start = np.concatenate([[0], np.cumsum(count)[:-1]])
-    is_feature = count != 2
-    two = np.flatnonzero(count == 2)
-    f0, f1 = faces_of[start[two]], faces_of[start[two] + 1]
-    cos = np.einsum("ij,ij->i", fn[f0], fn[f1])
-    is_feature[two] = cos < np.cos(np.radians(angle_deg))
-    return E[is_feature]
+    from crossgen.field import feature_edges as sharp_edges
+
+    E, _, count = mesh.edge_faces(F)
+    sharp = np.zeros(len(E), dtype=bool)
+    sharp[sharp_edges(V, F, angle_deg)] = True
+    return E[sharp | (count != 2)]
 
 
 def feature_constraints(
