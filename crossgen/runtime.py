@@ -35,7 +35,9 @@ log = logging.getLogger(__name__)
 
 MODEL_FORMAT = "crossgen-onnx/1"
 MAX_POINTS = 5_000_000  # points accepted by encode / sdf / cross_field in one call
-CHUNK = 131_072  # head queries per graph run (bounds the (chunk, 8, c) gather)
+CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather and ORT's arena
+# (measured on a 150k-point full pass: 131072 -> 1310 MiB peak RSS, 32768 -> 902 MiB at
+# the same CPU time; arena off: 514 MiB but 40% more CPU)
 ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
 _DEFAULT_DIRS = (
     Path(__file__).resolve().parents[1] / "models" / "default",  # source checkout
@@ -294,8 +296,10 @@ class Predictor:
             idx, w, missing = sparse.trilinear_table(
                 chunk, state.coords, state.res, return_missing=True
             )
-            val = self._head(self._sdf, self._graphs["sdf"], state, idx, w).reshape(-1)
-            val[missing] = np.nan
+            val = np.full(len(chunk), np.nan, dtype=np.float32)
+            if not missing.all():  # the head runs only where some corner exists
+                ok = ~missing
+                val[ok] = self._head(self._sdf, self._graphs["sdf"], state, idx[ok], w[ok])
             out[lo : lo + len(chunk)] = val
         return out
 
@@ -348,9 +352,15 @@ class Predictor:
         """
         from crossgen import surface
 
-        return surface.extract_shell_surface(
+        V, F = surface.extract_shell_surface(
             lambda p: self.sdf(state, p), state.coords, state.res, factor=factor, dilation=1
         )
+        if len(F) == 0:
+            raise ValueError(
+                "the model's SDF has no zero crossing inside the occupied shell: "
+                "no surface to extract (try --surface input for a mesh)"
+            )
+        return V, F
 
     # ------------------------------------------------------------------ plumbing
 

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from training.config import preset
-from training.model import CrossGen, build_model
+from training.model import CrossGen, build_model, reconstruct
 
 FACTS = {"step": 7, "validation": {"ae_aniso": 0.5, "iou": 0.25}, "data": {"shapes": 3}}
 
@@ -21,6 +22,14 @@ def tiny_model() -> CrossGen:
     with torch.no_grad():  # push occupancy logits up so pruning keeps a real shell
         for level in model.decoder:
             level.occ.bias.add_(0.5)
+    # centre the SDF head on a blob so that its zero level set crosses the shell
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(5000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    q = 0.3 * d + rng.normal(scale=0.02, size=d.shape)
+    out = reconstruct(model, 0.3 * d, d, q[:10], q)
+    with torch.no_grad():
+        model.sdf_head.mlp[-1].bias.sub_(float(np.median(out["sdf"])) / model.cfg.sdf_scale)
     return model
 
 

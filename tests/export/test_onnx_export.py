@@ -12,8 +12,9 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
-from crossgen import runtime
+from crossgen import runtime, sparse
 from export import onnx_export
 from export.__main__ import main as export_main
 from training.config import ModelConfig
@@ -118,15 +119,13 @@ def test_extract_surface_runs_in_the_shell(tiny_export) -> None:
     pred = runtime.Predictor(tiny_export)
     state = pred.encode(pts, nrm)
     V, F = pred.extract_surface(state)
-    assert V.ndim == 2 and V.shape[1] == 3 and F.dtype == np.int64
-    if len(F):  # a random model's zero set, where it has one, stays near the kept cells
-        from crossgen import sparse
-
-        centers = sparse.voxel_centers(state.coords, state.res)
-        from scipy.spatial import cKDTree
-
-        dist, _ = cKDTree(centers).query(V)
-        assert dist.max() <= 2.0 * np.sqrt(3) / state.res
+    assert V.ndim == 2 and V.shape[1] == 3 and F.dtype == np.int64 and len(F) > 0
+    # the zero set stays near the kept cells (within the one-voxel dilation)
+    centers = sparse.voxel_centers(state.coords, state.res)
+    dist, _ = cKDTree(centers).query(V)
+    assert dist.max() <= 2.0 * np.sqrt(3) / state.res
+    # and the SDF is ~0 at its vertices
+    assert np.nanmax(np.abs(pred.sdf(state, V))) < 1e-3
 
 
 def test_bad_input_fails_before_any_graph_runs(tiny_export) -> None:
@@ -157,3 +156,30 @@ def test_cli_exports_and_rejects_missing_checkpoint(tiny_checkpoint, tmp_path, c
     assert not list(out.glob(".export-*"))  # no temporary folder left behind
     assert export_main([str(tmp_path / "nope.pt"), "-o", str(out)]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_cross_field_far_points_use_the_nearest_cell(tiny_export) -> None:
+    pts, nrm = _blob(20_000, seed=5)
+    pred = runtime.Predictor(tiny_export)
+    state = pred.encode(pts, nrm)
+    far = np.array([[0.47, 0.43, 0.41], [-0.46, 0.013, 0.44]])  # no ties between cells
+    far_n = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    assert np.isnan(pred.sdf(state, far)).all()  # no cell near: SDF undefined
+    u = pred.cross_field(state, far, far_n)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)
+    # equals the field of a point at the nearest cell's centre
+    centers = sparse.voxel_centers(state.coords, state.res)
+    nearest = centers[np.argmin(((centers[:, None] - far[None]) ** 2).sum(-1), axis=0)]
+    np.testing.assert_allclose(u, pred.cross_field(state, nearest, far_n), atol=1e-5)
+
+
+def test_bench_full_pass_reports_every_stage(tiny_export) -> None:
+    from crossgen.bench.runtime import full_pass
+
+    pts, nrm = _blob(5000, seed=6)
+    pred = runtime.Predictor(tiny_export)
+    out = full_pass(pred, pts, nrm)
+    assert out["sdf mesh faces"] > 0
+    for key in ("tables_encoder", "encoder", "decoder_0", "decoder_1", "surface (all)"):
+        assert out[key] >= 0.0
+    assert out["total: points -> cross field at points"] >= out["encoder"]
