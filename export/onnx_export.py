@@ -41,7 +41,9 @@ ALLOWED_OPS = frozenset(
 )  # fmt: skip
 
 #: Checkpoint entries copied into model.json when present and JSON-serialisable.
-CHECKPOINT_FACTS = ("step", "seed", "data", "split", "train_config", "validation", "metrics")
+CHECKPOINT_FACTS = (
+    "step", "seed", "info", "data", "split", "train_config", "validation", "metrics",
+)  # fmt: skip
 
 
 class EncoderGraph(nn.Module):
