@@ -159,7 +159,7 @@ class _Reader:
                 self.N.append(None if n is None else n @ np.linalg.inv(lin))
             if mode == 4:
                 if "indices" in prim:
-                    idx = self.accessor(prim["indices"], "SCALAR", ("u1", "u2", "u4"))
+                    idx = self.accessor(prim["indices"], "SCALAR", ("u1", "u2", "u4"), 3)
                 else:
                     idx = np.arange(len(p))
                 if len(idx) % 3:
@@ -175,11 +175,16 @@ class _Reader:
                     tri = tri[:, [0, 2, 1]]
                 self.F.append(tri + offset)
 
-    def accessor(self, index: object, kind: str, dtypes: tuple[str, ...]) -> np.ndarray:
-        """Read accessor ``index`` as a ``(count, width)`` array, every bound checked first."""
+    def accessor(
+        self, index: object, kind: str, dtypes: tuple[str, ...], per_element: int = 1
+    ) -> np.ndarray:
+        """Read accessor ``index`` as a ``(count, width)`` array, every bound checked first.
+
+        ``per_element`` items make one element of the limit (3 indices make a face).
+        """
         acc = self.accessors[_index(index, len(self.accessors), "accessor")]
         count = validate.parse_count(KIND, "accessor", acc.get("count", -1))
-        self.elements += count
+        self.elements += -(-count // per_element)
         if self.elements > self.limit:
             raise ValueError(
                 f"{KIND}: accessors declare {self.elements} elements, more than the limit of "
