@@ -123,13 +123,14 @@ def _check_points(points: np.ndarray, name: str = "points", limit: int = MAX_POI
 
 
 def _check_normals(normals: np.ndarray, n: int) -> np.ndarray:
+    """Unit ``normals`` for ``n`` points; zero rows (degenerate faces) stay zero."""
     nrm = _check_points(normals, "normals")
     if len(nrm) != n:
         raise ValueError(f"normals have {len(nrm)} rows but points have {n}")
     length = np.linalg.norm(nrm, axis=1, keepdims=True)
-    if (length < 1e-12).any():
-        raise ValueError(f"normals: {int((length < 1e-12).sum())} rows have zero length")
-    return nrm / length
+    if (length < 1e-12).all():
+        raise ValueError("normals are all zero")
+    return np.divide(nrm, length, out=np.zeros_like(nrm), where=length >= 1e-12)
 
 
 # ---------------------------------------------------------------------------- predictor
@@ -401,7 +402,8 @@ def tangent_unit(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
     Returns
     -------
     u : (n, 3) float64, unit and tangent; where ``a`` is (nearly) parallel to the
-        normal, an arbitrary fixed tangent direction is used instead
+        normal, the coordinate axis least aligned with the normal, projected, is used
+        instead (a zero normal leaves ``a`` unprojected)
     """
     a = np.asarray(a, dtype=np.float64)
     n = np.asarray(normals, dtype=np.float64)
@@ -409,8 +411,8 @@ def tangent_unit(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
     length = np.linalg.norm(u, axis=1)
     bad = length < 1e-8
     if bad.any():
-        # cross the normal with the coordinate axis it is least aligned with
-        axis = np.eye(3)[np.argmin(np.abs(n[bad]), axis=1)]
-        u[bad] = np.cross(n[bad], axis)
+        nb = n[bad]
+        axis = np.eye(3)[np.argmin(np.abs(nb), axis=1)]
+        u[bad] = axis - np.einsum("ij,ij->i", axis, nb)[:, None] * nb
         length[bad] = np.linalg.norm(u[bad], axis=1)
     return u / length[:, None]

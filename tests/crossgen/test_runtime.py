@@ -89,7 +89,14 @@ def test_check_points_size_cap() -> None:
 def test_check_normals() -> None:
     with pytest.raises(ValueError, match="rows but points have"):
         runtime._check_normals(np.ones((4, 3)), 5)
-    with pytest.raises(ValueError, match="zero length"):
+    with pytest.raises(ValueError, match="all zero"):
         runtime._check_normals(np.zeros((5, 3)), 5)
-    out = runtime._check_normals(np.full((5, 3), 2.0), 5)
-    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)
+    raw = np.full((5, 3), 2.0)
+    raw[2] = 0.0  # a degenerate face's normal stays zero
+    out = runtime._check_normals(raw, 5)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), [1, 1, 0, 1, 1])
+
+
+def test_tangent_unit_with_zero_normal() -> None:
+    u = runtime.tangent_unit(np.array([[0.0, 3.0, 4.0], [0.0, 0.0, 0.0]]), np.zeros((2, 3)))
+    np.testing.assert_allclose(u, [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]])
