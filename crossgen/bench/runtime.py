@@ -3,10 +3,12 @@
 Input: ``samples/spot.obj`` normalised and sampled to 150,000 points (20,000 with
 ``--quick``). Model: :func:`crossgen.runtime.find_model_dir` (``CROSSGEN_MODEL_DIR``
 or the shipped ``models/default``). Rows: median wall seconds over ``--repeats``
-per stage (voxelize + tables, each graph, heads, marching cubes), the two end-to-end
-totals with their targets, the peak resident memory of a fresh process doing one
-full pass, and the classical field (:func:`crossgen.field.classical_cross_field`)
-on the same mesh side by side with the learned field on that mesh's faces.
+per stage (voxelize + tables, each graph, heads, marching cubes) with the median
+process CPU seconds (all threads; a view of the cost that other load on the machine
+does not inflate), the two end-to-end totals with their targets, the peak resident
+memory of a fresh process doing one full pass, and the classical field
+(:func:`crossgen.field.classical_cross_field`) on the same mesh side by side with the
+learned field on that mesh's faces.
 """
 
 from __future__ import annotations
@@ -35,46 +37,62 @@ def _input(points: int, seed: int = 0):
     return V, shape.faces, pts, nrm
 
 
-def full_pass(pred, pts: np.ndarray, nrm: np.ndarray) -> dict[str, float]:
+class _Clock:
+    """Wall and process-CPU seconds (all threads) of a block: ``with clock: ...``."""
+
+    def __enter__(self) -> _Clock:
+        self.wall, self.cpu = time.perf_counter(), time.process_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.wall = time.perf_counter() - self.wall
+        self.cpu = time.process_time() - self.cpu
+
+
+def full_pass(pred, pts: np.ndarray, nrm: np.ndarray) -> dict[str, tuple[float, float]]:
     """One timed pass: encode, field at the points, SDF mesh, field at its faces.
 
-    Returns seconds per stage (the encode's own stages included).
+    Returns ``stage -> (wall seconds, CPU seconds)``; the encode's own stages carry
+    wall time only (CPU NaN); two count rows carry the count as wall value.
     """
     from crossgen import mesh, surface
 
-    out: dict[str, float] = {}
-    t0 = time.perf_counter()
-    state = pred.encode(pts, nrm)
-    out["encode"] = time.perf_counter() - t0
-    out.update(state.seconds)
-    t = time.perf_counter()
-    pred.cross_field(state, pts, nrm)
-    out["cross field head at points"] = time.perf_counter() - t
-    sdf_time = [0.0]
+    out: dict[str, tuple[float, float]] = {}
+    with _Clock() as c:
+        state = pred.encode(pts, nrm)
+    out["encode"] = (c.wall, c.cpu)
+    out.update({k: (v, float("nan")) for k, v in state.seconds.items()})
+    with _Clock() as c:
+        pred.cross_field(state, pts, nrm)
+    out["cross field head at points"] = (c.wall, c.cpu)
+    sdf_time = [0.0, 0.0]
 
     def timed_sdf(p: np.ndarray) -> np.ndarray:
-        t1 = time.perf_counter()
-        value = pred.sdf(state, p)
-        sdf_time[0] += time.perf_counter() - t1
+        with _Clock() as q:
+            value = pred.sdf(state, p)
+        sdf_time[0] += q.wall
+        sdf_time[1] += q.cpu
         return value
 
-    t = time.perf_counter()
-    V, F = surface.extract_shell_surface(timed_sdf, state.coords, state.res, factor=2)
-    out["surface (all)"] = time.perf_counter() - t
-    out["surface: SDF head queries"] = sdf_time[0]
-    out["surface: grid + marching cubes"] = out["surface (all)"] - sdf_time[0]
-    t = time.perf_counter()
-    if len(F):
-        pred.cross_field(state, V[F].mean(axis=1), mesh.face_normals(V, F))
-    out["cross field head at SDF faces"] = time.perf_counter() - t
-    out["total: points -> cross field at points"] = (
-        out["encode"] + out["cross field head at points"]
-    )
+    with _Clock() as c:
+        V, F = surface.extract_shell_surface(timed_sdf, state.coords, state.res, factor=2)
+    out["surface (all)"] = (c.wall, c.cpu)
+    out["surface: SDF head queries"] = (sdf_time[0], sdf_time[1])
+    out["surface: grid + marching cubes"] = (c.wall - sdf_time[0], c.cpu - sdf_time[1])
+    with _Clock() as c:
+        if len(F):
+            pred.cross_field(state, V[F].mean(axis=1), mesh.face_normals(V, F))
+    out["cross field head at SDF faces"] = (c.wall, c.cpu)
+    enc, head, surf, faces = (out[k] for k in (
+        "encode", "cross field head at points", "surface (all)", "cross field head at SDF faces"
+    ))  # fmt: skip
+    out["total: points -> cross field at points"] = (enc[0] + head[0], enc[1] + head[1])
     out["total: SDF mesh + cross field"] = (
-        out["encode"] + out["surface (all)"] + out["cross field head at SDF faces"]
+        enc[0] + surf[0] + faces[0],
+        enc[1] + surf[1] + faces[1],
     )
-    out["sdf mesh faces"] = float(len(F))
-    out["final cells"] = float(len(state.coords))
+    out["sdf mesh faces"] = (float(len(F)), float("nan"))
+    out["final cells"] = (float(len(state.coords)), float("nan"))
     return out
 
 
@@ -105,16 +123,19 @@ def run(args: argparse.Namespace) -> list[dict]:
     load = os.getloadavg()[0]
     rows = []
     for key in runs[0]:
-        values = [r[key] for r in runs]
+        wall = [r[key][0] for r in runs]
+        cpu = [r[key][1] for r in runs]
         is_count = key in ("sdf mesh faces", "final cells")
-        row = {
-            "stage": key,
-            "points": points,
-            "median": statistics.median(values) if not is_count else int(values[0]),
-            "unit": "count" if is_count else "s",
-            "target": TARGETS.get(key, ""),
-        }
-        rows.append(row)
+        rows.append(
+            {
+                "stage": key,
+                "points": points,
+                "median": int(wall[0]) if is_count else statistics.median(wall),
+                "unit": "count" if is_count else "s",
+                "cpu_s": "" if np.isnan(cpu[0]) else statistics.median(cpu),
+                "target": TARGETS.get(key, ""),
+            }
+        )
     rows.append(
         {"stage": "peak RSS, one full pass in a fresh process", "points": points,
          "median": peak_memory_mb(points), "unit": "MiB", "target": 2048}

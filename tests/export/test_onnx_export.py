@@ -179,7 +179,8 @@ def test_bench_full_pass_reports_every_stage(tiny_export) -> None:
     pts, nrm = _blob(5000, seed=6)
     pred = runtime.Predictor(tiny_export)
     out = full_pass(pred, pts, nrm)
-    assert out["sdf mesh faces"] > 0
+    assert out["sdf mesh faces"][0] > 0
     for key in ("tables_encoder", "encoder", "decoder_0", "decoder_1", "surface (all)"):
-        assert out[key] >= 0.0
-    assert out["total: points -> cross field at points"] >= out["encoder"]
+        assert out[key][0] >= 0.0
+    wall, cpu = out["total: points -> cross field at points"]
+    assert wall >= out["encoder"][0] and cpu > 0.0
