@@ -185,6 +185,9 @@ class Predictor:
         opts.inter_op_num_threads = 1
         opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        # no busy-waiting between ops: on the shared 2-core machine, 2 spinning threads cost
+        # 0.298 CPU-s / 0.745 s wall per 5 x 32k head runs, 2 idle-waiting 0.197 / 0.505
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         graphs = spec["graphs"]
 
         def session(g: dict) -> ort.InferenceSession:
