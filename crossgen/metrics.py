@@ -274,7 +274,7 @@ def _point_to_surface(points: np.ndarray, V: np.ndarray, F: np.ndarray) -> np.nd
     from crossgen.quad.smooth import SurfaceProjector
 
     diag = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
-    Vr, Fr, _ = refine_long_edges(V, F, diag / 64.0)  # short triangles: reliable candidates
+    Vr, Fr, _, _ = refine_long_edges(V, F, diag / 64.0)  # short triangles: reliable candidates
     closest = SurfaceProjector(Vr, Fr, np.zeros((0, 2), np.int64), k=16).to_surface(points)
     return np.linalg.norm(points - closest, axis=1)
 

@@ -21,6 +21,7 @@ from scipy.spatial import cKDTree
 
 from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
 from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth
+from crossgen.quad.scale import conformal_scale
 
 __all__ = ["quad_mesh"]
 
@@ -64,6 +65,7 @@ def quad_mesh(
     seed: int = 0,
     feature_angle: float = 45.0,
     smooth_iterations: int = 3,
+    adaptive_scale: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -86,6 +88,9 @@ def quad_mesh(
         Dihedral angle in degrees above which an edge is a sharp feature.
     smooth_iterations : int
         Smoothing and reprojection passes.
+    adaptive_scale : bool
+        Scale the lattice by the conformal factor that makes the field integrable
+        (:mod:`crossgen.quad.scale`); fewer irregular vertices, less uniform quad sizes.
 
     Returns
     -------
@@ -104,14 +109,22 @@ def quad_mesh(
     if len(F) == 0:
         raise ValueError("mesh has no non-degenerate faces")
     u = _tangent_field(V, F, u[keep])
-    area = float(face_areas(V, F).sum())
+    fa = face_areas(V, F)
+    area = float(fa.sum())
     if edge_length is not None:
         scale = 2.0 * float(edge_length)
     else:
         count = target_faces if target_faces is not None else max(len(F) // 8, 100)
         scale = 2.0 * np.sqrt(area / count)
+    S = np.full(len(V), scale)
+    if adaptive_scale:
+        phi = conformal_scale(V, F, u)
+        va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
+        # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
+        S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))
 
-    V, F, parent = prepare.refine_long_edges(V, F, 0.5 * scale)
+    V, F, parent, S = prepare.refine_long_edges(V, F, 0.5 * S, vertex_data=S)
+    S = S[:, 0]
     u = u[parent]
     n = len(V)
     N = vertex_normals(V, F)
@@ -129,13 +142,13 @@ def quad_mesh(
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
     base = hierarchy.Level(
         V, N, prepare.vertex_areas(V, F), ptr, idx, w, phase_ptr, phase_idx,
-        np.zeros((0, 2), np.int64), Qv, CO, CQ, on_feature.astype(np.float64),
+        np.zeros((0, 2), np.int64), Qv, CO, CQ, on_feature.astype(np.float64), S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
-    O = position.solve_positions(levels, maps, scale, rng)
+    O = position.solve_positions(levels, maps, rng)
 
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
-        V, N, Qv, O, E, scale, (boundary, on_feature, corner)
+        V, N, Qv, O, E, S, (boundary, on_feature, corner)
     )
     G = extract.prune_dangling(G, len(P))
     if len(G) == 0:

@@ -25,7 +25,7 @@ from crossgen.quad.prepare import tangent_frames
 
 
 @numba.njit(cache=True)
-def _classify(E, V, N, Q, O, s):
+def _classify(E, V, N, Q, O, S):
     """Per edge: 0 collapse, 1 unit step, 2 ignored; and the lattice error."""
     m = len(E)
     kind = np.full(m, 2, dtype=np.int64)
@@ -39,12 +39,12 @@ def _classify(E, V, N, Q, O, s):
             (Q[i, 0], Q[i, 1], Q[i, 2]), ni, (Q[j, 0], Q[j, 1], Q[j, 2]), nj
         )
         a0, b0, a1, b1, d2 = compat_position_extrinsic_index_4(
-            (V[i, 0], V[i, 1], V[i, 2]), ni, qi, (O[i, 0], O[i, 1], O[i, 2]),
-            (V[j, 0], V[j, 1], V[j, 2]), nj, qj, (O[j, 0], O[j, 1], O[j, 2]), s,
+            (V[i, 0], V[i, 1], V[i, 2]), ni, qi, (O[i, 0], O[i, 1], O[i, 2]), S[i],
+            (V[j, 0], V[j, 1], V[j, 2]), nj, qj, (O[j, 0], O[j, 1], O[j, 2]), S[j],
         )  # fmt: skip
         da = abs(a0 - a1)
         db = abs(b0 - b1)
-        err[e] = d2
+        err[e] = d2 / (S[i] * S[j])
         if da == 0 and db == 0:
             kind[e] = 0
         elif da + db == 1:
@@ -94,7 +94,7 @@ def extract_graph(
     Q: np.ndarray,
     O: np.ndarray,
     E: np.ndarray,
-    scale: float,
+    S: np.ndarray,
     flags: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
     """Collapse the input graph into the lattice graph.
@@ -105,8 +105,8 @@ def extract_graph(
         Positions, normals, orientation and solved lattice origins of the input vertices.
     E : (e, 2) int64
         Input edges.
-    scale : float
-        Lattice spacing.
+    S : (n,) float64
+        Lattice spacing per vertex.
     flags : three (n,) bool
         Boundary, feature and corner flags of the input vertices.
 
@@ -119,7 +119,7 @@ def extract_graph(
     out_flags : three (m,) bool
         A flag is set when any merged input vertex has it.
     """
-    kind, err = _classify(E, V, N, Q, O, scale)
+    kind, err = _classify(E, V, N, Q, O, S)
     unit = E[kind == 1]
     root = _collapse(len(V), E[kind == 0], err[kind == 0], unit)
     r_unit = root[unit]
@@ -135,7 +135,7 @@ def extract_graph(
     m = int(keep.sum())
     vid = new_id[root]  # output vertex of each input vertex (-1 if dropped)
     member = vid >= 0
-    wgt = np.exp(-9.0 * np.sum((O - V) ** 2, axis=1) / scale**2) + 1e-12
+    wgt = np.exp(-9.0 * np.sum((O - V) ** 2, axis=1) / S**2) + 1e-12
     P = np.zeros((m, 3))
     PN = np.zeros((m, 3))
     wsum = np.zeros(m)

@@ -34,6 +34,8 @@ class Level:
         Orientation field representative.
     CO, CQ : (n, 3) float64, COw : (n,) float64
         Position constraints (see ``prepare.feature_constraints``).
+    S : (n,) float64
+        Lattice spacing.
     """
 
     V: np.ndarray
@@ -49,6 +51,7 @@ class Level:
     CO: np.ndarray
     CQ: np.ndarray
     COw: np.ndarray
+    S: np.ndarray
 
 
 def csr_from_edges(
@@ -151,7 +154,8 @@ def downsample(level: Level, rng: np.random.Generator) -> tuple[Level, np.ndarra
     phase_ptr, phase_idx = colour_phases(ptr, idx, rng)
     Q = _merge_orientations(level.Q, level.N, to_upper, A, level.A, N)
     CO, CQ, COw = _merge_constraints(level, to_upper, V, N)
-    coarse = Level(V, N, A, ptr, idx, ww, phase_ptr, phase_idx, to_upper, Q, CO, CQ, COw)
+    S = (level.S[a] * Aa + level.S[bb] * Ab) / np.maximum(A, 1e-30)
+    coarse = Level(V, N, A, ptr, idx, ww, phase_ptr, phase_idx, to_upper, Q, CO, CQ, COw, S)
     return coarse, to_lower
 
 

@@ -1,9 +1,10 @@
 """position.py: the 4-PoSy position field on a given orientation field (Instant Meshes style).
 
-Each vertex ``i`` carries an origin ``O_i`` near ``V_i`` in its tangent plane; together with the
-cross ``Q_i`` and the scale ``s`` it spans the lattice ``{O_i + s (a q + b t)}``, ``t = n x q``,
-``a, b`` integers. Gauss-Seidel sweeps make neighbouring lattices agree; each update averages the
-pairwise closest lattice points and re-anchors ``O_i`` at the lattice point nearest ``V_i``.
+Each vertex ``i`` carries an origin ``O_i`` near ``V_i`` in its tangent plane; with the cross
+``Q_i`` and the local spacing ``s_i`` it spans the lattice ``{O_i + s_i (a q + b t)}``,
+``t = n x q``, ``a, b`` integers. Gauss-Seidel sweeps make neighbouring lattices agree; each
+update averages the pairwise closest lattice points and re-anchors ``O_i`` at the lattice point
+nearest ``V_i``.
 """
 
 from __future__ import annotations
@@ -95,31 +96,31 @@ def position_round_4(o, q, n, p, s):
 
 
 @numba.njit(cache=True)
-def compat_position_extrinsic_index_4(p0, n0, q0, o0, p1, n1, q1, o1, s):
+def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
     """Closest pair of lattice points of the two lattices near the middle point.
 
-    Returns the integer coordinates (a0, b0), (a1, b1) of the two points in their own lattices
-    and the squared distance between them.
+    Each lattice has its own spacing (``s0``, ``s1``). Returns the integer coordinates
+    (a0, b0), (a1, b1) of the two points in their own lattices and their squared distance.
     """
     t0 = _cross(n0, q0)
     t1 = _cross(n1, q1)
     m = middle_point(p0, n0, p1, n1)
     d0 = _sub(m, o0)
     d1 = _sub(m, o1)
-    a0 = np.floor(_dot(q0, d0) / s)
-    b0 = np.floor(_dot(t0, d0) / s)
-    a1 = np.floor(_dot(q1, d1) / s)
-    b1 = np.floor(_dot(t1, d1) / s)
+    a0 = np.floor(_dot(q0, d0) / s0)
+    b0 = np.floor(_dot(t0, d0) / s0)
+    a1 = np.floor(_dot(q1, d1) / s1)
+    b1 = np.floor(_dot(t1, d1) / s1)
     # difference of the two cell corners (i = j = 0) and of the unit steps
-    base = _sub(_add(o0, _mul(_add(_mul(q0, a0), _mul(t0, b0)), s)),
-                _add(o1, _mul(_add(_mul(q1, a1), _mul(t1, b1)), s)))  # fmt: skip
+    base = _sub(_add(o0, _mul(_add(_mul(q0, a0), _mul(t0, b0)), s0)),
+                _add(o1, _mul(_add(_mul(q1, a1), _mul(t1, b1)), s1)))  # fmt: skip
     best = np.inf
     bi = 0
     bj = 0
     for i in range(4):
-        c0 = _add(base, _mul(_add(_mul(q0, float(i & 1)), _mul(t0, float(i >> 1))), s))
+        c0 = _add(base, _mul(_add(_mul(q0, float(i & 1)), _mul(t0, float(i >> 1))), s0))
         for j in range(4):
-            d = _sub(c0, _mul(_add(_mul(q1, float(j & 1)), _mul(t1, float(j >> 1))), s))
+            d = _sub(c0, _mul(_add(_mul(q1, float(j & 1)), _mul(t1, float(j >> 1))), s1))
             e = _dot(d, d)
             if e < best:
                 best = e
@@ -135,29 +136,30 @@ def compat_position_extrinsic_index_4(p0, n0, q0, o0, p1, n1, q1, o1, s):
 
 
 @numba.njit(cache=True)
-def compat_position_extrinsic_4(p0, n0, q0, o0, p1, n1, q1, o1, s):
+def compat_position_extrinsic_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
     """The closest pair of lattice points (c0, c1) of the two lattices near their middle point."""
     t0 = _cross(n0, q0)
     t1 = _cross(n1, q1)
-    a0, b0, a1, b1, _ = compat_position_extrinsic_index_4(p0, n0, q0, o0, p1, n1, q1, o1, s)
-    c0 = _add(o0, _mul(_add(_mul(q0, float(a0)), _mul(t0, float(b0))), s))
-    c1 = _add(o1, _mul(_add(_mul(q1, float(a1)), _mul(t1, float(b1))), s))
+    a0, b0, a1, b1, _ = compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1)
+    c0 = _add(o0, _mul(_add(_mul(q0, float(a0)), _mul(t0, float(b0))), s0))
+    c1 = _add(o1, _mul(_add(_mul(q1, float(a1)), _mul(t1, float(b1))), s1))
     return c0, c1
 
 
 @numba.njit(cache=True)
-def _update_vertex(i, V, N, Q, O, ptr, idx, w, CO, CQ, COw, s):
+def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw):
     """One Gauss-Seidel update of ``O[i]`` (Instant Meshes' position smoothing step)."""
     vi = _vec(V, i)
     ni = _vec(N, i)
     qi = _vec(Q, i)
     acc = _vec(O, i)
+    si = S[i]
     wsum = 0.0
     for e in range(ptr[i], ptr[i + 1]):
         j = idx[e]
         wj = w[e]
         a, b = compat_position_extrinsic_4(
-            vi, ni, qi, acc, _vec(V, j), _vec(N, j), _vec(Q, j), _vec(O, j), s
+            vi, ni, qi, acc, si, _vec(V, j), _vec(N, j), _vec(Q, j), _vec(O, j), S[j]
         )
         acc = _mul(_add(_mul(a, wsum), _mul(b, wj)), 1.0 / (wsum + wj))
         wsum += wj
@@ -169,30 +171,29 @@ def _update_vertex(i, V, N, Q, O, ptr, idx, w, CO, CQ, COw, s):
         d = _sub(d, _mul(cq, _dot(cq, d)))
         acc = _add(acc, _mul(d, cw))
         acc = _sub(acc, _mul(ni, _dot(ni, _sub(acc, vi))))
-    r = position_round_4(acc, qi, ni, vi, s)
+    r = position_round_4(acc, qi, ni, vi, si)
     O[i, 0] = r[0]
     O[i, 1] = r[1]
     O[i, 2] = r[2]
 
 
 @numba.njit(cache=True, parallel=True)
-def _sweep_parallel(V, N, Q, O, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, s):
+def _sweep_parallel(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx):
     for c in range(len(phase_ptr) - 1):
         for t in prange(phase_ptr[c], phase_ptr[c + 1]):
-            _update_vertex(phase_idx[t], V, N, Q, O, ptr, idx, w, CO, CQ, COw, s)
+            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw)
 
 
 @numba.njit(cache=True)
-def _sweep_serial(V, N, Q, O, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, s):
+def _sweep_serial(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx):
     for c in range(len(phase_ptr) - 1):
         for t in range(phase_ptr[c], phase_ptr[c + 1]):
-            _update_vertex(phase_idx[t], V, N, Q, O, ptr, idx, w, CO, CQ, COw, s)
+            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw)
 
 
 def solve_positions(
     levels: list[Level],
     maps: list[np.ndarray],
-    scale: float,
     rng: np.random.Generator,
     iterations: int = 6,
     final_iterations: int = 12,
@@ -213,15 +214,15 @@ def solve_positions(
     top = levels[-1]
     e1, e2 = tangent_frames(top.N)
     xy = rng.uniform(-1.0, 1.0, size=(len(top.V), 2))
-    O = top.V + scale * (xy[:, :1] * e1 + xy[:, 1:] * e2)
+    O = top.V + top.S[:, None] * (xy[:, :1] * e1 + xy[:, 1:] * e2)
     for li in range(len(levels) - 1, -1, -1):
         lv = levels[li]
         sweeps = final_iterations if li == 0 else iterations
         for _ in range(sweeps):
             sweep = _sweep_parallel if parallel and len(lv.V) > 20_000 else _sweep_serial
             sweep(
-                lv.V, lv.N, lv.Q, O, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,
-                lv.phase_ptr, lv.phase_idx, scale,
+                lv.V, lv.N, lv.Q, O, lv.S, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,
+                lv.phase_ptr, lv.phase_idx,
             )  # fmt: skip
         if li > 0:
             O = O[maps[li - 1]]  # prolong: each fine vertex copies its coarse node

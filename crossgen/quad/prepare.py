@@ -41,12 +41,27 @@ def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, n
 
 
 def refine_long_edges(
-    V: np.ndarray, F: np.ndarray, max_len: float, max_faces: int = 1_500_000
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    V: np.ndarray,
+    F: np.ndarray,
+    max_len: float | np.ndarray,
+    max_faces: int = 1_500_000,
+    vertex_data: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """Split every edge longer than ``max_len`` at its midpoint until none is left.
 
     Each pass marks the long edges and splits each face by the pattern of its marked edges
     (1 -> 2, 2 -> 3 or 3 -> 4 triangles), so the mesh stays conforming and keeps its orientation.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (f, 3) int64
+    max_len : float or (n,) float64
+        Longest allowed edge, globally or per vertex (an edge uses the smaller of its two ends).
+    max_faces : int
+        Refinement stops before exceeding this many faces.
+    vertex_data : (n, k) float64, optional
+        Per-vertex values, linearly interpolated onto new vertices.
 
     Returns
     -------
@@ -54,19 +69,26 @@ def refine_long_edges(
     F2 : (g, 3) int64
     parent : (g,) int64
         Input face each output face lies in.
+    data2 : (m, k) float64 or None
     """
-    if max_len <= 0:
+    limit = np.broadcast_to(np.asarray(max_len, dtype=np.float64), (len(V),)).copy()
+    if not (limit > 0).all():
         raise ValueError("max_len must be positive")
+    data = None if vertex_data is None else np.asarray(vertex_data, np.float64).reshape(len(V), -1)
     parent = np.arange(len(F))
     while True:
         E, FE = unique_edges(F)
         length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
-        long_edge = length > max_len
+        long_edge = length > np.minimum(limit[E[:, 0]], limit[E[:, 1]])
         if not long_edge.any() or len(F) * 2 > max_faces:
-            return V, F, parent
+            return V, F, parent, data
         mid = np.full(len(E), -1, dtype=np.int64)
         mid[long_edge] = len(V) + np.arange(long_edge.sum())
-        V = np.vstack([V, 0.5 * (V[E[long_edge, 0]] + V[E[long_edge, 1]])])
+        ea, eb = E[long_edge, 0], E[long_edge, 1]
+        V = np.vstack([V, 0.5 * (V[ea] + V[eb])])
+        limit = np.concatenate([limit, 0.5 * (limit[ea] + limit[eb])])
+        if data is not None:
+            data = np.vstack([data, 0.5 * (data[ea] + data[eb])])
         F, parent = _split_faces(F, mid[FE], parent)
 
 

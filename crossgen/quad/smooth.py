@@ -42,7 +42,10 @@ def _closest_on_triangle(p, a, b, c):
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
-    denom = 1.0 / (va + vb + vc)
+    total = va + vb + vc
+    if total <= 1e-300:  # degenerate triangle
+        return a
+    denom = 1.0 / total
     return a + ab * (vb * denom) + ac * (vc * denom)
 
 
