@@ -128,12 +128,31 @@
       link.download = a.name;
       link.textContent = a.name;
       link.dataset.artifact = a.name;
+      link.addEventListener("click", (e) => downloadWithKey(e, a));
       const size = document.createElement("span");
       size.textContent = formatBytes(a.bytes);
       li.append(link, size);
       list.append(li);
     }
     $("downloads").hidden = artifacts.length === 0;
+  }
+
+  /** With an API key a plain link cannot send it: fetch with the header, save from a blob. */
+  async function downloadWithKey(event, artifact) {
+    if (!$("api_key").value.trim()) return; // keys off: the plain link works
+    event.preventDefault();
+    try {
+      const url = URL.createObjectURL(await fetchArtifact(artifact, "blob"));
+      const a = document.createElement("a");
+      a.href = url;
+      a.download = artifact.name;
+      document.body.append(a);
+      a.click();
+      a.remove();
+      setTimeout(() => URL.revokeObjectURL(url), 10000);
+    } catch (e) {
+      showError(e.message);
+    }
   }
 
   async function fetchArtifact(artifact, kind) {

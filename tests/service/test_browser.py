@@ -9,7 +9,9 @@ docs use ``docs/images``), else to the test's temporary folder.
 
 from __future__ import annotations
 
+import contextlib
 import io
+import json
 import os
 import socket
 import subprocess
@@ -49,13 +51,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory):
-    """Base URL of a live `crossgen serve` (embedded queue, one worker)."""
-    data = tmp_path_factory.mktemp("service-data")
+@contextlib.contextmanager
+def _serve(data: Path, **env_extra: str):
+    """Run `crossgen serve` (embedded queue, one worker) on a free port; yields its base URL."""
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("CROSSGEN_")}
     env.update(CROSSGEN_QUEUE="embedded", CROSSGEN_WORKERS="1", CROSSGEN_DATA_DIR=str(data))
+    env.update(env_extra)
     log = open(data / "server.log", "wb")
     root = Path(__file__).resolve().parents[2]
     proc = subprocess.Popen(
@@ -67,25 +69,59 @@ def server(tmp_path_factory):
     )
     base = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
-    while True:
-        try:
-            with urllib.request.urlopen(base + "/healthz", timeout=2) as r:
-                if r.status == 200:
-                    break
-        except OSError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            log.close()
-            pytest.fail(f"server did not start: {(data / 'server.log').read_text()[-2000:]}")
-        time.sleep(0.3)
-    yield base
-    proc.terminate()
     try:
-        proc.wait(20)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-    log.close()
+        while True:
+            try:
+                with urllib.request.urlopen(base + "/healthz", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                pytest.fail(f"server did not start: {(data / 'server.log').read_text()[-2000:]}")
+            time.sleep(0.3)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory):
+    """Base URL of a live server without API keys."""
+    with _serve(tmp_path_factory.mktemp("service-data")) as base:
+        yield base
+
+
+@pytest.fixture(scope="module")
+def small_torus(tmp_path_factory) -> Path:
+    """A 480-triangle torus OBJ: a quick job."""
+    from crossgen import io as cio
+
+    a, b = np.meshgrid(
+        np.linspace(0, 2 * np.pi, 24, endpoint=False),
+        np.linspace(0, 2 * np.pi, 10, endpoint=False),
+        indexing="ij",
+    )
+    V = np.stack(
+        [(1 + 0.35 * np.cos(b)) * np.cos(a), 0.35 * np.sin(b), (1 + 0.35 * np.cos(b)) * np.sin(a)],
+        -1,
+    ).reshape(-1, 3)
+    i, j = (x.ravel() for x in np.meshgrid(np.arange(24), np.arange(10), indexing="ij"))
+    q = [
+        (i % 24) * 10 + j % 10,
+        ((i + 1) % 24) * 10 + j % 10,
+        ((i + 1) % 24) * 10 + (j + 1) % 10,
+        (i % 24) * 10 + (j + 1) % 10,
+    ]
+    F = np.concatenate([np.stack([q[0], q[1], q[2]], 1), np.stack([q[0], q[2], q[3]], 1)])
+    path = tmp_path_factory.mktemp("inputs") / "ring.obj"
+    cio.save_obj(path, V, F)
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -206,15 +242,15 @@ def test_upload_run_view_and_download(server, browser, meshes_dir, shots, tmp_pa
     page.close()
 
 
-def test_page_fits_a_phone_and_follows_a_job_link(server, browser, meshes_dir, shots):
+def test_page_fits_a_phone_and_follows_a_job_link(server, browser, small_torus, shots):
     import httpx
 
-    mesh = meshes_dir / "cad" / "meshes__torus.obj"
+    mesh = small_torus
     with open(mesh, "rb") as f:
         r = httpx.post(
             server + "/v1/jobs",
             files={"file": (mesh.name, f)},
-            data={"field": "classical", "surface": "input", "target_faces": "600"},
+            data={"field": "classical", "surface": "input", "target_faces": "150"},
         )
     assert r.status_code == 202, r.text
     page = browser.new_page(
@@ -233,3 +269,26 @@ def test_page_fits_a_phone_and_follows_a_job_link(server, browser, meshes_dir, s
     page.locator("#view-panel").scroll_into_view_if_needed()
     page.screenshot(path=str(shots / "web_phone.png"))
     page.close()
+
+
+def test_api_key_is_asked_for_and_used_for_downloads(browser, small_torus, tmp_path):
+    with _serve(tmp_path, CROSSGEN_API_KEYS="s3cret") as base:
+        page = browser.new_page()
+        page.goto(base + "/")
+        page.set_input_files("#file", str(small_torus))
+        page.fill("#target_faces", "100")
+        page.select_option("#field", "classical")
+        page.click("#submit")
+        page.wait_for_selector("#error:not([hidden])")
+        assert "API key" in page.text_content("#error")  # the server's 401 reason, readable
+        page.fill("#api_key", "s3cret")
+        page.click("#submit")
+        page.wait_for_selector("body[data-job-status=succeeded]", timeout=120_000)
+        page.wait_for_selector("body[data-viewer=ready]", timeout=30_000)
+        with page.expect_download() as info:
+            page.click("[data-artifact='report.json']")
+        saved = tmp_path / "report.json"
+        info.value.save_as(saved)
+        report = json.loads(saved.read_text())
+        assert report["counts"]["input_faces"] == 480
+        page.close()
