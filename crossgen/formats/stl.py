@@ -71,6 +71,19 @@ def merge_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     F : (f, 3) int64
     """
     corners = np.ascontiguousarray(corners + 0.0)  # turns -0.0 into 0.0
-    keys = corners.view(np.dtype((np.void, corners.dtype.itemsize * 3))).ravel()
-    _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    bits = corners.view(np.uint64)  # (3 f, 3)
+    # hash the bit patterns (multiplications wrap mod 2^64), merge equal hashes, then
+    # verify: a hash collision between different corners falls back to exact rows
+    key = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+    key ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)
+    key ^= bits[:, 2] * np.uint64(0x165667B19E3779F9)
+    order = np.argsort(key)
+    sorted_key = key[order]
+    new = np.concatenate([[True], sorted_key[1:] != sorted_key[:-1]])
+    inverse = np.zeros(len(key), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    first = order[new]  # one representative corner per distinct key
+    if not np.array_equal(bits[first][inverse], bits):
+        rows = bits.view(np.dtype((np.void, 24))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     return corners[first], inverse.reshape(-1, 3).astype(np.int64)
