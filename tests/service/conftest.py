@@ -193,10 +193,16 @@ def live_factory(backend_name, tmp_path, request):
     servers: list[LiveServer] = []
     url = request.getfixturevalue("redis_url") if backend_name == "redis" else None
 
-    def make(rq_workers: int = 1, **kw) -> LiveServer:
+    def make(rq_workers: int = 1, share: LiveServer | None = None, **kw) -> LiveServer:
+        """A server; with ``share``, on the same job table (folder, or Redis unflushed)."""
         kw.setdefault("workers", 1)
-        data = tmp_path / f"data{len(servers)}"
-        server = LiveServer(make_settings(backend_name, data, url, **kw), rq_workers=rq_workers)
+        if share is not None:
+            settings = share.settings.model_copy(update=kw)
+        else:
+            settings = make_settings(backend_name, tmp_path / f"data{len(servers)}", url, **kw)
+        server = LiveServer(
+            settings, rq_workers=rq_workers, log_dir=tmp_path / f"logs{len(servers)}"
+        )
         servers.append(server)
         return server
 

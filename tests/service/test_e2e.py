@@ -24,10 +24,18 @@ from tests.service.conftest import SPHERE, LiveServer, make_settings, submit, wa
 def live(request, tmp_path_factory):
     url = request.getfixturevalue("redis_url") if request.param == "redis" else None
     data = tmp_path_factory.mktemp(f"live-{request.param}")
-    settings = make_settings(request.param, data, url, workers=1, inspect_timeout_s=5)
+    settings = make_settings(request.param, data, url, workers=1, inspect_timeout_s=2)
     server = LiveServer(settings).start()
     yield server
     server.stop()
+
+
+@pytest.fixture(scope="module")
+def sphere_local(meshes_dir, tmp_path_factory):
+    """`crossgen run` on the sphere once, the reference for both backends."""
+    out = tmp_path_factory.mktemp("sphere-local")
+    run(meshes_dir / SPHERE, out, RunOptions(field="classical", target_faces=100, previews=True))
+    return out
 
 
 def download_all(url: str, job: dict) -> dict[str, bytes]:
@@ -63,7 +71,7 @@ def assert_same_artifacts(served: dict[str, bytes], local_dir) -> None:
             assert data == local[name], name
 
 
-def test_mesh_upload_matches_crossgen_run(live, meshes_dir, tmp_path):
+def test_mesh_upload_matches_crossgen_run(live, meshes_dir, sphere_local):
     path = meshes_dir / SPHERE
     r = submit(live.url, path, field="classical", target_faces=100, previews=True)
     assert r.status_code == 202, r.text
@@ -72,10 +80,7 @@ def test_mesh_upload_matches_crossgen_run(live, meshes_dir, tmp_path):
     assert job["progress"] == 1.0 and job["attempts"] == 1 and job["timings"]["quad"] >= 0
     names = {a["name"] for a in job["artifacts"]}
     assert {"cross_field.npz", "quad_mesh.obj", "report.json", "preview_field.png"} <= names
-    served = download_all(live.url, job)
-    opts = RunOptions(field="classical", target_faces=100, previews=True)
-    run(path, tmp_path / "local", opts)
-    assert_same_artifacts(served, tmp_path / "local")
+    assert_same_artifacts(download_all(live.url, job), sphere_local)
     metrics = httpx.get(f"{live.url}/metrics").text
     assert 'crossgen_stage_duration_seconds_count{stage="quad"}' in metrics
 
