@@ -102,6 +102,44 @@ def _cores() -> int:
     return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
 
 
+def read_spec(model_dir: str | os.PathLike, expected_format: str) -> dict:
+    """``model_dir/model.json`` as a dict, checked to declare ``expected_format``.
+
+    Raises
+    ------
+    ValueError
+        When the file is unreadable, not JSON, or of another format.
+    """
+    spec_path = Path(model_dir) / "model.json"
+    try:
+        spec = json.loads(spec_path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"cannot read {spec_path}: {exc}") from None
+    if not isinstance(spec, dict) or spec.get("format") != expected_format:
+        found = spec.get("format") if isinstance(spec, dict) else None
+        raise ValueError(f"{spec_path}: format {found!r}, expected {expected_format}")
+    return spec
+
+
+def session_options(threads: int | None = None):
+    """ONNX Runtime session options used for every crossgen graph.
+
+    ``threads`` intra-op threads (default: the usable cores), one inter-op thread,
+    all graph optimisations, and no busy-waiting between ops: on the shared 2-core
+    machine 2 spinning threads cost 0.298 CPU-s / 0.745 s wall per 5 x 32k head
+    runs, 2 idle-waiting ones 0.197 / 0.505 (docs/BENCHMARKS.md).
+    """
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads or _cores()
+    opts.inter_op_num_threads = 1
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    return opts
+
+
 # ---------------------------------------------------------------------------- validation
 
 
@@ -169,26 +207,18 @@ class Predictor:
         import onnxruntime as ort
 
         self.model_dir = Path(model_dir)
+        spec = self.spec = read_spec(self.model_dir, MODEL_FORMAT)
         spec_path = self.model_dir / "model.json"
         try:
-            spec = json.loads(spec_path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ValueError(f"cannot read {spec_path}: {exc}") from None
-        if spec.get("format") != MODEL_FORMAT:
-            raise ValueError(f"{spec_path}: format {spec.get('format')!r}, expected {MODEL_FORMAT}")
-        self.spec = spec
-        self.input_res = int(spec["input_res"])
-        self.latent_res = int(spec["latent_res"])
-        self.encoder_levels = int(spec["encoder_levels"])
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = threads or _cores()
-        opts.inter_op_num_threads = 1
-        opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        # no busy-waiting between ops: on the shared 2-core machine, 2 spinning threads cost
-        # 0.298 CPU-s / 0.745 s wall per 5 x 32k head runs, 2 idle-waiting 0.197 / 0.505
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        graphs = spec["graphs"]
+            self.input_res = int(spec["input_res"])
+            self.latent_res = int(spec["latent_res"])
+            self.encoder_levels = int(spec["encoder_levels"])
+            graphs = spec["graphs"]
+            for key in ("encoder", "decoder", "sdf", "cross_field"):
+                graphs[key]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{spec_path}: missing or malformed entry {exc}") from None
+        opts = session_options(threads)
 
         def session(g: dict) -> ort.InferenceSession:
             path = self.model_dir / g["file"]

@@ -94,7 +94,15 @@ def example_inputs(model: CrossGen, points: int = 4000, seed: int = 0) -> dict:
     return {"encoder": enc, "decoder": dec, "heads": (x.numpy().copy(), idx, w)}
 
 
-def _export(module: nn.Module, args: tuple, path: Path, inputs: list, outputs: list, axes: dict):
+def export_graph(
+    module: nn.Module, args: tuple, path: Path, inputs: list, outputs: list, axes: dict
+) -> dict:
+    """Trace ``module`` on numpy ``args`` to ``path`` (TorchScript exporter, :data:`OPSET`).
+
+    ``axes`` are the dynamic axes by input/output name. The ops are checked against
+    :data:`ALLOWED_OPS`. Returns the graph's model.json entry
+    ``{file, inputs, outputs, sha256}``.
+    """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
         torch.onnx.export(
@@ -176,13 +184,13 @@ def export_model(
     axes.update({n: {0: f"m_{i}"} for i, n in enumerate(nbr_names)})
     axes.update({n: {0: f"m_{i + 1}"} for i, n in enumerate(down_names)})
     graphs: dict = {}
-    graphs["encoder"] = _export(
+    graphs["encoder"] = export_graph(
         EncoderGraph(model), tuple(ex["encoder"]), tmp / "encoder.onnx",
         ["feats", *nbr_names, *down_names], ["mu", "logvar"], axes,
     )  # fmt: skip
     graphs["decoder"] = []
     for i, (level, args) in enumerate(zip(model.decoder, ex["decoder"], strict=True)):
-        spec = _export(
+        spec = export_graph(
             level, args, tmp / f"decoder_{i}.onnx", ["parent_feats", "child_nbr"],
             ["child_feats", "occ_logit"],
             {"parent_feats": {0: "p"}, "child_nbr": {0: "c"}, "child_feats": {0: "c"},
@@ -191,11 +199,11 @@ def export_model(
         spec["res"] = cfg.latent_res << (i + 1)
         graphs["decoder"].append(spec)
     head_axes = {"feats": {0: "m"}, "idx": {0: "n"}, "w": {0: "n"}}
-    graphs["sdf"] = _export(
+    graphs["sdf"] = export_graph(
         model.sdf_head, ex["heads"], tmp / "sdf_head.onnx", ["feats", "idx", "w"], ["sdf"],
         {**head_axes, "sdf": {0: "n"}},
     )  # fmt: skip
-    graphs["cross_field"] = _export(
+    graphs["cross_field"] = export_graph(
         model.cf_head, ex["heads"], tmp / "cross_field_head.onnx", ["feats", "idx", "w"], ["cf"],
         {**head_axes, "cf": {0: "n"}},
     )  # fmt: skip

@@ -100,3 +100,18 @@ def test_check_normals() -> None:
 def test_tangent_unit_with_zero_normal() -> None:
     u = runtime.tangent_unit(np.array([[0.0, 3.0, 4.0], [0.0, 0.0, 0.0]]), np.zeros((2, 3)))
     np.testing.assert_allclose(u, [[0.0, 0.6, 0.8], [1.0, 0.0, 0.0]])
+
+
+def test_model_json_missing_entries(tmp_path) -> None:
+    (tmp_path / "model.json").write_text(json.dumps({"format": runtime.MODEL_FORMAT}))
+    with pytest.raises(ValueError, match="missing or malformed entry 'input_res'"):
+        runtime.Predictor(tmp_path)
+    spec = {"format": runtime.MODEL_FORMAT, "input_res": 64, "latent_res": 16}
+    spec |= {"encoder_levels": 2, "graphs": {"encoder": {"file": "encoder.onnx"}}}
+    (tmp_path / "model.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="'decoder'"):
+        runtime.Predictor(tmp_path)
+    spec["graphs"] |= {"decoder": [], "sdf": {}, "cross_field": {}}
+    (tmp_path / "model.json").write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="graph file 'encoder.onnx' is missing"):
+        runtime.Predictor(tmp_path)
