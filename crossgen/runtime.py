@@ -93,6 +93,25 @@ def load_predictor(model_dir: str | os.PathLike | None = None) -> Predictor:
     return _load_cached(str(path))
 
 
+def predict_cross_field(
+    points: np.ndarray, normals: np.ndarray, model_dir: str | os.PathLike | None = None
+) -> np.ndarray:
+    """One-shot: the learned cross field at a point cloud's own points.
+
+    Parameters
+    ----------
+    points : (n, 3) float, unit-cube frame
+    normals : (n, 3) float, outward normals
+    model_dir : model folder (default: :func:`find_model_dir`)
+
+    Returns
+    -------
+    u : (n, 3) float64, unit, tangent to ``normals``
+    """
+    pred = load_predictor(model_dir)
+    return pred.cross_field(pred.encode(points, normals), points, normals)
+
+
 @functools.lru_cache(maxsize=4)
 def _load_cached(path: str) -> Predictor:
     return Predictor(path)

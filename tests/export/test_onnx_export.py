@@ -112,6 +112,9 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     assert good.mean() > 0.9
     assert np.abs(u[good] - u_torch[good]).max() <= ATOL
     np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
+    # the one-shot wrapper and the cached loader give the same field
+    assert runtime.load_predictor(tiny_export) is runtime.load_predictor(tiny_export)
+    np.testing.assert_array_equal(runtime.predict_cross_field(pts, nrm, tiny_export), u)
 
 
 def test_extract_surface_runs_in_the_shell(tiny_export) -> None:
