@@ -219,3 +219,24 @@ def test_sampler_is_deterministic_by_seed_and_onnx_matches_torch(tiny_data, tmp_
     occ_o = generate.sample_occupancy(onnx_model.occupancy, cond, onnx_model.config, seed=5,
                                       steps=4)  # fmt: skip
     assert (occ_o != occ_a).mean() < 0.01
+
+
+def test_evaluate_summarises_generated_samples(tiny_data, tmp_path):
+    from export.diffusion import export_models
+    from training.diffusion.evaluate import evaluate
+
+    # 2^3 sdf samples per cell keep the surface small (16^3 fine grid)
+    cfg = DiffusionConfig(grid=8, latent_channels=8, sketch_size=64, **TINY)
+    models = build_models(cfg)
+    # every cell occupied, every code inside: the decoded surface is the grid's closed box
+    torch.nn.init.constant_(models["occupancy_denoiser"].unet.out.bias, 1.0)
+    torch.nn.init.constant_(models["latent_denoiser"].unet.out.bias, -0.5)
+    export_models(models, cfg, tmp_path / "model")
+    summary = evaluate(tmp_path / "model", tiny_data, tmp_path / "eval", sketches=1, seeds=2,
+                       steps=2, target_faces=100, split="train")  # fmt: skip
+    assert summary["samples"] == 2 and summary["sketches"] == 1
+    assert summary["closed_and_quad_share"] == 1.0
+    assert 0.0 < summary["mean_silhouette_iou"] < 0.6  # a box is not a chair
+    assert summary["mean_pairwise_chamfer"] == pytest.approx(0.0, abs=1e-3)  # seeds agree
+    assert summary["mean_chamfer_to_truth"] > 0.02
+    assert (tmp_path / "eval" / "summary.json").is_file()
