@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _closest_on_triangle(p, a, b, c):
     """Closest point to p on triangle abc (Voronoi-region case analysis)."""
     ab = b - a
@@ -54,6 +54,7 @@ def _project_triangles(points, cand, V, F):
     out = np.zeros_like(points)
     for i in range(len(points)):
         best = np.inf
+        out[i] = V[F[cand[i, 0], 0]]
         for t in cand[i]:
             q = _closest_on_triangle(points[i], V[F[t, 0]], V[F[t, 1]], V[F[t, 2]])
             d = np.sum((q - points[i]) ** 2)

@@ -1,0 +1,215 @@
+"""Tests of crossgen.quad: pure quads, manifold, closed, oriented, on surface, deterministic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crossgen import io, metrics
+from crossgen.mesh import face_normals
+from crossgen.normalize import Normalization
+from crossgen.quad import quad_mesh
+from crossgen.quad.scale import conformal_scale
+from crossgen.quad.smooth import SurfaceProjector
+
+CLOSED = [
+    "cad/ForgeScan__abc6.stl",
+    "primitive/pmp-data__sphere_low.off",
+    "organic/libigl-tests-data__bunny_small.off",
+]
+OPEN = [
+    "primitive/libigl-tests-data__hemisphere.obj",
+    "primitive/libigl-tests-data__halftunnel.off",
+]
+TARGET = 1200
+
+
+def torus(R: float = 1.0, r: float = 0.4, nu: int = 200, nv: int = 80):
+    """Grid torus with outward faces and its exact principal (toroidal) direction per face."""
+    a = np.linspace(0, 2 * np.pi, nu, endpoint=False)
+    b = np.linspace(0, 2 * np.pi, nv, endpoint=False)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    ring = R + r * np.cos(B)
+    V = np.stack([ring * np.cos(A), ring * np.sin(A), r * np.sin(B)], -1).reshape(-1, 3)
+    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    v00, v01 = i * nv + j, i * nv + (j + 1) % nv
+    v10, v11 = ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv
+    F = np.concatenate(
+        [np.stack([v00, v10, v11], -1).reshape(-1, 3), np.stack([v00, v11, v01], -1).reshape(-1, 3)]
+    )
+    c = V[F].mean(axis=1)
+    ang = np.arctan2(c[:, 1], c[:, 0])
+    u = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
+    return V, F, u
+
+
+def axis_field(V, F):
+    """A cheap cross field: the x axis projected into each face (the y axis near +-x normals).
+
+    Smooth except where it switches axes; enough for the topological invariants tested here
+    (the classical field is exercised by the bench and the pipeline tests).
+    """
+    n = face_normals(V, F)
+    axis = np.where(np.abs(n[:, :1]) < 0.8, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = axis - n * np.einsum("ij,ij->i", axis, n)[:, None]
+    return u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+def _load(meshes_dir, name):
+    shape = io.load(meshes_dir / name)
+    V = Normalization.fit(shape.vertices).apply(shape.vertices)
+    return V, shape.faces, axis_field(V, shape.faces)
+
+
+def _signed_volume(V, F):
+    F = F if F.shape[1] == 3 else np.concatenate([F[:, [0, 1, 2]], F[:, [0, 2, 3]]])
+    return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6)
+
+
+def _open_degree(Q, n):
+    E = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1)
+    E, count = np.unique(E, axis=0, return_counts=True)
+    return np.bincount(E[count == 1].ravel(), minlength=n)
+
+
+@pytest.fixture(scope="module")
+def torus_result():
+    V, F, u = torus()
+    return (V, F, u), quad_mesh(V, F, u, target_faces=2000, seed=0)
+
+
+@pytest.mark.parametrize("name", CLOSED)
+def test_closed_mesh_gives_closed_oriented_pure_quads(meshes_dir, name):
+    V, F, u = _load(meshes_dir, name)
+    QV, Q = quad_mesh(V, F, u, target_faces=TARGET, seed=0)
+    assert QV.dtype == np.float64 and Q.dtype == np.int64 and Q.shape[1] == 4
+    q = metrics.quad_quality(QV, Q, V, F)
+    assert q["quad_share"] == 1.0  # every face has four distinct corners
+    assert q["non_manifold_edges"] == 0
+    assert q["open_edges"] == 0  # closed input -> closed output
+    assert q["orientation_consistency"] == 1.0
+    # outward like the input: the enclosed volumes agree in sign and roughly in size
+    vin, vout = _signed_volume(V, F), _signed_volume(QV, Q)
+    assert vin > 0 and 0.8 * vin < vout < 1.2 * vin
+    assert 0.6 * TARGET < len(Q) < 1.6 * TARGET
+    assert q["chamfer"] < 0.01
+
+
+@pytest.mark.parametrize("name", OPEN)
+def test_open_mesh_keeps_closed_boundary_loops(meshes_dir, name):
+    V, F, u = _load(meshes_dir, name)
+    QV, Q = quad_mesh(V, F, u, target_faces=TARGET, seed=0)
+    q = metrics.quad_quality(QV, Q, V, F)
+    assert q["quad_share"] == 1.0 and q["non_manifold_edges"] == 0
+    assert q["orientation_consistency"] == 1.0
+    deg = _open_degree(Q, len(QV))
+    assert deg.sum() > 0  # the boundary is kept open
+    assert set(np.unique(deg[deg > 0])) <= {2, 4}  # loops close (4 only at a pinch)
+    # boundary vertices lie on the input's boundary curves
+    proj = SurfaceProjector(V, F, np.zeros((0, 2), np.int64))
+    on_b = np.flatnonzero(deg > 0)
+    dist = np.linalg.norm(proj.to_surface(QV[on_b]) - QV[on_b], axis=1)
+    assert dist.max() < 1e-6
+    # outward like the input: each quad's normal agrees with the closest input face
+    centre = QV[Q].mean(axis=1)
+    qn = np.cross(QV[Q[:, 2]] - QV[Q[:, 0]], QV[Q[:, 3]] - QV[Q[:, 1]])
+    qn /= np.linalg.norm(qn, axis=1, keepdims=True)
+    nearest = np.argmin(((V[F].mean(axis=1)[None] - centre[:200, None]) ** 2).sum(-1), axis=1)
+    agree = np.einsum("ij,ij->i", qn[:200], face_normals(V, F)[nearest])
+    assert np.mean(agree > 0) > 0.95
+
+
+def test_features_are_kept(meshes_dir):
+    """Vertices of the CAD part sit on its sharp edges, and the sharp edges carry vertices."""
+    V, F, u = _load(meshes_dir, "cad/ForgeScan__abc6.stl")
+    QV, Q = quad_mesh(V, F, u, target_faces=TARGET, seed=0)
+    from crossgen.quad.prepare import feature_edges
+
+    feat = feature_edges(V, F, 45.0)
+    assert len(feat) > 0
+    curves = SurfaceProjector(V, F, feat)
+    h = np.median(np.linalg.norm(QV[Q[:, 1]] - QV[Q[:, 0]], axis=1))
+    # samples along the sharp edges are close to some output vertex
+    t = np.linspace(0, 1, 5)[:, None, None]
+    samples = (V[feat[:, 0]][None] * (1 - t) + V[feat[:, 1]][None] * t).reshape(-1, 3)
+    from scipy.spatial import cKDTree
+
+    gap, _ = cKDTree(QV).query(samples)
+    assert np.quantile(gap, 0.9) < 0.75 * h
+    # output vertices near a sharp edge lie on it (face centres of quads straddling an edge
+    # the field does not follow are the exception)
+    d = np.linalg.norm(curves.to_curves(QV) - QV, axis=1)
+    near = d < 0.1 * h
+    assert near.sum() > 20 and np.mean(d[near] < 1e-9) > 0.9
+
+
+def test_torus_principal_field_gives_near_regular_grid(torus_result):
+    (V, F, u), (QV, Q) = torus_result
+    q = metrics.quad_quality(QV, Q)
+    assert q["quad_share"] == 1.0 and q["open_edges"] == 0 and q["non_manifold_edges"] == 0
+    # a torus has Euler characteristic 0: V - E + F of the quad mesh must be 0
+    E = np.unique(np.sort(np.stack([Q, np.roll(Q, -1, 1)], 2).reshape(-1, 2), 1), axis=0)
+    assert len(np.unique(Q)) - len(E) + len(Q) == 0
+    assert q["singular_vertices"] <= 0.03 * q["vertices"]
+    assert q["jacobian_ratio"] > 0.85 and q["angle_distortion_deg"] < 10.0
+
+
+def test_quad_edges_follow_the_field(torus_result):
+    (V, F, u), (QV, Q) = torus_result
+    d = QV[Q[:, 1]] - QV[Q[:, 0]]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    c = QV[Q].mean(axis=1)
+    ang = np.arctan2(c[:, 1], c[:, 0])
+    toroidal = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
+    cos = np.abs(np.einsum("ij,ij->i", d, toroidal))
+    aligned = np.maximum(cos, np.sqrt(np.clip(1 - cos**2, 0, 1)))  # along u or along n x u
+    assert np.median(aligned) > np.cos(np.radians(5.0))
+
+
+def test_conformal_scale_on_torus_is_log_radius():
+    V, F, u = torus(nu=120, nv=48)
+    phi = conformal_scale(V, F, u)
+    rho = np.linalg.norm(V[:, :2], axis=1)
+    slope = np.polyfit(np.log(rho), phi, 1)[0]
+    assert abs(slope - 1.0) < 0.05
+    rotated = conformal_scale(V, F, np.cross(face_normals(V, F), u))  # another representative
+    assert np.allclose(rotated, phi, atol=1e-8)
+
+
+def test_deterministic_given_seed():
+    V, F, u = torus(nu=90, nv=36)
+    a = quad_mesh(V, F, u, target_faces=500, seed=3)
+    b = quad_mesh(V, F, u, target_faces=500, seed=3)
+    assert np.array_equal(a[1], b[1]) and np.array_equal(a[0], b[0])
+
+
+def test_edge_length_sets_density():
+    V, F, u = torus(nu=90, nv=36)
+    QV, Q = quad_mesh(V, F, u, edge_length=0.1, seed=0)
+    h = np.linalg.norm(QV[Q] - QV[np.roll(Q, -1, axis=1)], axis=2)
+    assert 0.07 < np.median(h) < 0.14
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"u": np.zeros((3, 3))}, "cross field u"),
+        ({"target_faces": 0}, "target_faces"),
+        ({"edge_length": -1.0}, "edge_length"),
+    ],
+)
+def test_bad_input_raises(kwargs, message):
+    V, F, u = torus(nu=30, nv=12)
+    args = {"u": u, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        quad_mesh(V, F, args.pop("u"), **args)
+
+
+def test_bad_faces_raise():
+    V, F, u = torus(nu=30, nv=12)
+    with pytest.raises(ValueError, match="out of range"):
+        quad_mesh(V, F + len(V), u)
+    with pytest.raises(ValueError, match="finite"):
+        bad = V.copy()
+        bad[0, 0] = np.nan
+        quad_mesh(bad, F, u)
