@@ -74,9 +74,7 @@ def merge_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     bits = corners.view(np.uint64)  # (3 f, 3)
     # hash the bit patterns (multiplications wrap mod 2^64), merge equal hashes, then
     # verify: a hash collision between different corners falls back to exact rows
-    key = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
-    key ^= bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F)
-    key ^= bits[:, 2] * np.uint64(0x165667B19E3779F9)
+    key = _mix64(_mix64(_mix64(bits[:, 0]) ^ bits[:, 1]) ^ bits[:, 2])
     order = np.argsort(key)
     sorted_key = key[order]
     new = np.concatenate([[True], sorted_key[1:] != sorted_key[:-1]])
@@ -87,3 +85,10 @@ def merge_corners(corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         rows = bits.view(np.dtype((np.void, 24))).ravel()
         _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
     return corners[first], inverse.reshape(-1, 3).astype(np.int64)
+
+
+def _mix64(h: np.ndarray) -> np.ndarray:
+    """The splitmix64 finaliser: every input bit affects every output bit."""
+    h = (h ^ (h >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    h = (h ^ (h >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return h ^ (h >> np.uint64(31))

@@ -3,8 +3,11 @@
 Not collected by pytest (a benchmark, not a test). Run from the repository root:
 
     python tests/crossgen/bm_io.py [--grid 1000] [--repeats 3]
+    python tests/crossgen/bm_io.py --sweep
 
 Prints one Markdown table row per measurement (median seconds of ``--repeats``).
+``--sweep`` instead prints, for every watertight single-component shared mesh, the
+share of estimated normals (20k samples) that agree in sign with the outward normals.
 """
 
 from __future__ import annotations
@@ -74,7 +77,11 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", type=int, default=1000, help="torus grid side (n^2 vertices)")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sweep", action="store_true", help="normal sign agreement per mesh")
     args = ap.parse_args()
+    if args.sweep:
+        sweep()
+        return
     rows = []
     V, F = torus(args.grid)
     with tempfile.TemporaryDirectory() as tmp:
@@ -131,6 +138,28 @@ def main() -> None:
     print("| measurement | median wall s | median CPU s |\n|---|---|---|")
     for label, (wall, cpu) in rows:
         print(f"| {label} | {wall:.3f} | {cpu:.3f} |")
+
+
+def sweep() -> None:
+    import csv
+
+    rows = list(csv.DictReader(open(SHARED / "SOURCES.csv")))
+    rows = [r for r in rows if r["watertight"] == "True" and r["components"] == "1"]
+    shares = []
+    print("| mesh | agreement |\n|---|---|")
+    for r in rows:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            shape = io.load(SHARED / r["file"])
+        V, F = shape.vertices, shape.faces
+        pts, ref, _ = sample.sample_surface(V, F, 20_000, seed=0)
+        volume = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum()
+        ref *= np.sign(volume)  # outward reference
+        share = float(np.mean(np.einsum("ij,ij->i", normals.estimate_normals(pts), ref) > 0))
+        shares.append(share)
+        print(f"| {r['file']} | {share:.4f} |")
+    ok = sum(s >= 0.95 for s in shares)
+    print(f"\n{ok} of {len(shares)} meshes at >= 0.95; median {statistics.median(shares):.4f}")
 
 
 if __name__ == "__main__":

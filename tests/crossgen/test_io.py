@@ -15,6 +15,7 @@ import pytest
 
 from crossgen import io
 from crossgen.formats.glb import write_glb
+from crossgen.formats.stl import merge_corners
 
 BASE = "primitive/pmp-data__sphere_low.off"
 
@@ -319,6 +320,16 @@ end_header
 """
     shape = io.load_bytes(text)
     np.testing.assert_array_equal(shape.faces, [[0, 1, 2]])
+
+
+def test_stl_corner_merge_is_exact():
+    rng = np.random.default_rng(6)
+    V = np.vstack([rng.random((300, 3)), [[0.0, 0.0, 0.0]]])
+    corners = V[rng.integers(0, len(V), 3000)]
+    corners[:3] = [[-0.0, 0.0, 0.0], [0.0, -0.0, -0.0], [0.0, 0.0, 0.0]]  # one point
+    W, G = merge_corners(corners)
+    np.testing.assert_array_equal(W[G].reshape(-1, 3), corners + 0.0)
+    assert len(W) == len(np.unique(corners + 0.0, axis=0))
 
 
 def test_glb_node_transforms_are_applied(base):
