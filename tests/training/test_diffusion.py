@@ -240,3 +240,21 @@ def test_evaluate_summarises_generated_samples(tiny_data, tmp_path):
     assert summary["mean_pairwise_chamfer"] == pytest.approx(0.0, abs=1e-3)  # seeds agree
     assert summary["mean_chamfer_to_truth"] > 0.02
     assert (tmp_path / "eval" / "summary.json").is_file()
+
+
+def test_autoencoder_cells_are_the_encoders_latent_cells():
+    from training.config import ModelConfig
+    from training.diffusion.latents import autoencoder_cells
+    from training.model import build_model
+
+    torch.manual_seed(0)
+    cfg = ModelConfig(input_res=32, latent_res=8, encoder_channels=(8, 8, 16), latent_dim=12,
+                      decoder_channels=(12, 8))  # fmt: skip
+    model = build_model(cfg).eval()
+    g = shapes.generate_shape("airplane", 0, res=40)
+    occ, codes = autoencoder_cells(model, g.vertices, g.faces, points=20_000)
+    assert occ.shape == (8, 8, 8) and codes.shape == (8, 8, 8, 12)
+    # occupied cells are exactly those the surface passes through
+    cells = np.unique(np.clip(((g.vertices + 0.5) * 8).astype(int), 0, 7), axis=0)
+    assert occ[tuple(cells.T)].all() and occ.sum() <= len(cells) + 8
+    assert np.abs(codes[occ]).sum(axis=1).min() > 0 and not codes[~occ].any()

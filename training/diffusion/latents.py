@@ -4,8 +4,8 @@ For each generated shape (:mod:`training.diffusion.shapes`) one record holds its
 sketches from every canonical view (:mod:`crossgen.sketch`), its occupancy on the
 coarse latent grid and the codes of the occupied cells. Codec ``sdf``
 (:func:`crossgen.generate.encode_sdf_cells`): 4^3 truncated signed distances per cell,
-taken from the shape's exact implicit function. (Codec ``autoencoder`` needs the
-trained encoder's latent mean per cell; see docs/MODEL.md, Diffusion.)
+taken from the shape's exact implicit function. Codec ``autoencoder``
+(:func:`autoencoder_cells`): the trained encoder's latent mean at its latent cells.
 
 Split: a shape whose seed is ``9 mod 10`` is held out (test); the rest trains.
 The dataset is one ``.npz``; codes are stored sparsely (occupied cells only), float16.
@@ -57,6 +57,42 @@ def shape_record(
         "category": category,
         "seed": seed,
     }
+
+
+def autoencoder_cells(
+    model, V: np.ndarray, F: np.ndarray, *, points: int = 50_000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Codec ``autoencoder``: the trained encoder's latent mean at its occupied latent cells.
+
+    Parameters
+    ----------
+    model : a :class:`training.model.CrossGen` in eval mode (torch)
+    V, F : (n, 3), (f, 3) the shape in the unit-cube frame
+
+    Returns
+    -------
+    occ : (r, r, r) bool, ``r = model.cfg.latent_res``
+    codes : (r, r, r, latent_dim) float32, ``mu``, zero on empty cells
+    """
+    import torch
+
+    from crossgen import sparse
+    from crossgen.sample import sample_surface
+
+    cfg = model.cfg
+    pts, nrm, _ = sample_surface(V, F, points, seed=seed)
+    coords0, feats0, _ = sparse.voxelize(np.clip(pts, -0.5, 0.5 - 1e-6), nrm, cfg.input_res)
+    coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
+    with torch.no_grad():
+        mu, _ = model.encoder(torch.from_numpy(feats0), [torch.from_numpy(a) for a in nbr],
+                              [torch.from_numpy(a) for a in down])  # fmt: skip
+    r = cfg.latent_res
+    occ = np.zeros((r, r, r), bool)
+    codes = np.zeros((r, r, r, mu.shape[1]), np.float32)
+    i, j, k = coords[-1].T
+    occ[i, j, k] = True
+    codes[i, j, k] = mu.numpy()
+    return occ, codes
 
 
 def _record(args: tuple) -> dict:
