@@ -21,6 +21,7 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw, glb, obj, off, ply, points, stl
+from crossgen.formats._text import is_float
 
 FORMATS = ("obj", "ply", "off", "stl", "glb", "xyz", "npy", "npz")
 _EXTENSIONS = {f".{f}": f for f in FORMATS}
@@ -111,17 +112,9 @@ def _sniff_text(head: bytes) -> str | None:
     if any(line.split()[0] in (b"v", b"vn", b"vt", b"f", b"o", b"g", b"mtllib") for line in lines):
         return "obj"
     words = lines[0].replace(b",", b" ").split()
-    if len(words) in (3, 6) and all(_is_number(w) for w in words):
+    if len(words) in (3, 6) and all(is_float(w) for w in words):
         return "xyz"
     return None
-
-
-def _is_number(word: bytes) -> bool:
-    try:
-        float(word)
-    except ValueError:
-        return False
-    return True
 
 
 def load(path: str | os.PathLike, *, max_elements: int = validate.MAX_ELEMENTS) -> Shape:
@@ -159,7 +152,7 @@ def load_bytes(data: bytes, name: str = "", *, max_elements: int = validate.MAX_
     the format, and in error messages.
     """
     limit = validate.check_limit(max_elements)
-    if not data or not data.strip():
+    if not data or (len(data) <= 65536 and not data.strip()):
         raise ValueError(f"{name or 'input'}: file is empty")
     fmt = sniff_format(data, name)
     kind = fmt.upper()

@@ -19,7 +19,7 @@ def to_floats(kind: str, what: str, tokens: list) -> np.ndarray:
     try:
         return np.array(tokens, dtype=np.float64)
     except ValueError:
-        bad = next(t for t in tokens if not _is_float(t))
+        bad = next(t for t in tokens if not is_float(t))
         raise ValueError(f"{kind}: {what}: {_show(bad)} is not a number") from None
 
 
@@ -32,7 +32,8 @@ def to_ints(kind: str, what: str, tokens: list) -> np.ndarray:
         raise ValueError(f"{kind}: {what}: {_show(bad)} is not an integer") from None
 
 
-def _is_float(token: bytes) -> bool:
+def is_float(token: bytes) -> bool:
+    """True when ``token`` parses as a float."""
     try:
         float(token)
     except ValueError:

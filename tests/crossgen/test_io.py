@@ -415,6 +415,13 @@ def test_truncated_mesh_files_are_rejected(fmt, base):
     _one_line_error(data, f"x.{EXT.get(fmt, fmt)}", KIND.get(fmt, fmt.upper()))
 
 
+@pytest.mark.parametrize("fmt", ["xyz", "npy"])
+def test_truncated_point_files_are_rejected(fmt, base):
+    data = encode_xyz(base.vertices) if fmt == "xyz" else encode_npy(base.vertices)
+    cut = data.rindex(b"\n", 0, len(data) - 1) + 3 if fmt == "xyz" else len(data) - 100
+    _one_line_error(data[:cut], f"x.{fmt}", fmt.upper())
+
+
 @pytest.mark.parametrize("ext", ["obj", "ply", "off", "stl", "glb", "xyz", "npy", "npz"])
 @pytest.mark.parametrize("seed", [0, 1])
 def test_random_bytes_are_rejected(ext, seed):
