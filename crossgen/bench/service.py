@@ -11,12 +11,9 @@ p95, and throughput (jobs per second of wall time).
 from __future__ import annotations
 
 import argparse
-import json
 import tempfile
 import threading
 import time
-import urllib.request
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -30,45 +27,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     return None
 
 
-def _post_job(url: str, body: bytes, name: str, form: dict) -> dict:
-    """POST a multipart upload with the standard library (no extra client dependency)."""
-    boundary = uuid.uuid4().hex
-    parts = []
-    for key, value in form.items():
-        head = f'--{boundary}\r\nContent-Disposition: form-data; name="{key}"\r\n\r\n'
-        parts.append(f"{head}{value}\r\n".encode())
-    parts.append(
-        f'--{boundary}\r\nContent-Disposition: form-data; name="file"; filename="{name}"\r\n'
-        f"Content-Type: application/octet-stream\r\n\r\n".encode()
-        + body
-        + b"\r\n"
-    )
-    data = b"".join(parts) + f"--{boundary}--\r\n".encode()
-    req = urllib.request.Request(
-        f"{url}/v1/jobs",
-        data=data,
-        headers={"Content-Type": f"multipart/form-data; boundary={boundary}"},
-    )
-    with urllib.request.urlopen(req, timeout=60) as r:
-        return json.loads(r.read())
-
-
-def _get(url: str) -> dict:
-    with urllib.request.urlopen(url, timeout=30) as r:
-        return json.loads(r.read())
-
-
 def _client(url: str, body: bytes, count: int, out: list, lock: threading.Lock) -> None:
-    form = {"field": "classical", "target_faces": "100", "previews": "false"}
+    from service.client import Client
+
+    client = Client(url)
     for _ in range(count):
         t0 = time.perf_counter()
-        job = _post_job(url, body, "ellipsoid.obj", form)
-        while job["status"] not in ("succeeded", "failed", "cancelled"):
-            if time.perf_counter() - t0 > JOB_DEADLINE_S:
-                job["status"] = "lost"
-                break
-            time.sleep(0.1)
-            job = _get(f"{url}/v1/jobs/{job['id']}")
+        job = client.submit(
+            body, "ellipsoid.obj", field="classical", target_faces=100, previews=False
+        )
+        try:
+            job = client.wait(job["id"], timeout_s=JOB_DEADLINE_S)
+        except TimeoutError:
+            job["status"] = "lost"
         with lock:
             out.append((job["id"], job["status"], job["attempts"], time.perf_counter() - t0))
 
@@ -106,7 +77,9 @@ def load_test(backend: str, jobs: int = 40, clients: int = 8, workers: int = 2) 
             for t in threads:
                 t.join()
             wall = time.perf_counter() - t0
-            listed = _get(f"{stack.url}/v1/jobs?limit=100")["total"]
+            from service.client import Client
+
+            listed = Client(stack.url).get_json("/v1/jobs?limit=100")["total"]
         finally:
             stack.stop()
             if redis_proc is not None:

@@ -46,7 +46,10 @@ def _model_info(model_dir: str | None) -> dict | None:
         from crossgen import runtime
     except ImportError:
         return None
-    path = runtime.find_model_dir(model_dir)
+    try:
+        path = runtime.find_model_dir(model_dir)
+    except ValueError as exc:  # a named folder without model.json
+        return {"path": str(model_dir), "error": str(exc)[:300]}
     if path is None:
         return None
     try:
