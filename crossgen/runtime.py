@@ -21,17 +21,15 @@ from __future__ import annotations
 
 import functools
 import json
-import logging
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from crossgen import sparse
-
-log = logging.getLogger(__name__)
 
 MODEL_FORMAT = "crossgen-onnx/1"
 MAX_POINTS = 5_000_000  # points accepted by encode / sdf / cross_field in one call
@@ -315,7 +313,10 @@ class Predictor:
             child_feats, logit = self._run(sess, g, {"parent_feats": feats_l, "child_nbr": table})
             keep = logit.reshape(-1) > 0.0
             if not keep.any():  # as training.model.reconstruct: keep the likeliest cell
-                log.warning("decoder level %d predicted no occupied cell", i)
+                warnings.warn(
+                    f"decoder level {i} predicted no occupied cell; kept the likeliest one",
+                    stacklevel=2,
+                )
                 keep[int(np.argmax(logit))] = True
             coords, feats_l = child[keep], child_feats[keep]
             seconds[f"decoder_{i}"] = time.perf_counter() - t
