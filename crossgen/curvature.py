@@ -46,7 +46,9 @@ def face_shape_tensors(V: np.ndarray, F: np.ndarray, vn: np.ndarray | None = Non
     V : (n, 3) float
     F : (f, 3) int
     vn : (n, 3) float, optional
-        Unit vertex normals; angle-weighted normals by default.
+        Unit vertex normals; Max-weighted normals by default (see
+        :func:`crossgen.mesh.vertex_normals`: with angle weights the direction error
+        on marching-cubes meshes is several times larger).
 
     Returns
     -------
@@ -56,7 +58,7 @@ def face_shape_tensors(V: np.ndarray, F: np.ndarray, vn: np.ndarray | None = Non
     """
     V, F = _check_mesh(V, F)
     if vn is None:
-        vn = mesh.vertex_normals(V, F)
+        vn = mesh.vertex_normals(V, F, weighting="max")
     p = V[F]  # (f, 3, 3) corner positions
     nv = vn[F]  # (f, 3, 3) corner normals
     e = p[:, [2, 0, 1]] - p[:, [1, 2, 0]]  # (f, 3 edges, 3) edge i opposite corner i
@@ -142,7 +144,7 @@ def vertex_curvature(
         Unit principal directions, tangent to the vertex normal, ``d2 = n x d1``.
     """
     V, F = _check_mesh(V, F)
-    vn = mesh.vertex_normals(V, F)
+    vn = mesh.vertex_normals(V, F, weighting="max")
     Tv = _vertex_tensors(V, F, vn, rings)
     return _eig_tangent(Tv, vn)
 
@@ -175,7 +177,7 @@ def face_curvature(
         Unit directions in the face plane, ``d2 = n_f x d1``.
     """
     V, F = _check_mesh(V, F)
-    vn = mesh.vertex_normals(V, F)
+    vn = mesh.vertex_normals(V, F, weighting="max")
     Tv = _vertex_tensors(V, F, vn, rings)
     Tf = Tv[F].mean(axis=1)
     return _eig_tangent(Tf, mesh.face_normals(V, F))

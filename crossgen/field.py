@@ -38,11 +38,12 @@ Derivation of the solve: ``E`` is a Hermitian quadratic form. Expanding,
 ``E = z^H (L + A) z - 2 Re(z^H A q) + const`` with the connection Laplacian
 ``L_ff += w, L_gg += w, L_gf = -w r, L_fg = -w conj(r)`` and ``A = diag(a)``.
 Setting the Wirtinger gradient to zero gives the single sparse Hermitian positive
-definite system ``(L + A) z = A q``, solved once with a sparse LU (SuperLU). A
-connected component without any alignment target gets the smoothest field
-instead: the eigenvector of ``L`` with the smallest eigenvalue, by inverse
-iteration with the same factorisation. Finally ``alpha_f = arg(z_f) / 4`` and
-``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
+definite system ``(L + A) z = A q``, solved once by Jacobi-preconditioned
+conjugate gradients started at the targets (:mod:`crossgen._pcg`; linear memory,
+unlike a sparse LU whose fill grows fast on large meshes). A connected component
+without any alignment target gets the smoothest field instead: the eigenvector
+of ``L`` with the smallest eigenvalue, by inverse iteration with a sparse LU.
+Finally ``alpha_f = arg(z_f) / 4`` and ``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
 
 The mesh should be consistently oriented (a manifold with outward or inward
 normals; the field does not depend on which).
@@ -57,6 +58,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from crossgen import curvature, mesh
+from crossgen._pcg import pcg_hermitian
 
 log = logging.getLogger(__name__)
 
@@ -122,11 +124,12 @@ def classical_cross_field(
     V: np.ndarray,
     F: np.ndarray,
     *,
-    curvature_weight: float = 2000.0,
+    curvature_weight: float = 30000.0,
     feature_angle_deg: float = 30.0,
     feature_weight: float = 50.0,
     boundary_weight: float = 50.0,
-    curvature_rings: int = 1,
+    curvature_rings: int = 2,
+    solver_rtol: float = 1e-6,
 ) -> np.ndarray:
     """Smoothest 4-RoSy field with soft curvature, feature and boundary alignment.
 
@@ -150,6 +153,8 @@ def classical_cross_field(
         Per-face weight pulling faces on open boundaries to the boundary direction.
     curvature_rings : int
         Extra one-ring smoothing passes of the curvature tensors.
+    solver_rtol : float
+        Relative residual at which the conjugate-gradient solve stops.
 
     Returns
     -------
@@ -210,31 +215,34 @@ def classical_cross_field(
     cols = np.concatenate([f, g, f, g, np.arange(nf)])
     eps = 1e-9 * (w.mean() if len(w) else 1.0)
     vals = np.concatenate([w, w, -w * r, -w * np.conj(r), diag + eps]).astype(np.complex128)
-    M = sp.csc_matrix((vals, (rows, cols)), shape=(nf, nf))
-    lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A")
-    z = lu.solve(rhs)
-    z = _fill_unconstrained(lu, z, diag, f, g, nf)
+    M = sp.csr_matrix((vals, (rows, cols)), shape=(nf, nf))
+    x0 = rhs / (M.diagonal().real)  # start from the targets
+    z, iters = pcg_hermitian(M, rhs, x0, rtol=solver_rtol)
+    log.debug("cross field: %d faces, %d CG iterations", nf, iters)
+    z = _fill_unconstrained(M, z, diag, f, g, nf)
 
     alpha = np.angle(z) / 4.0
     u = np.cos(alpha)[:, None] * e1 + np.sin(alpha)[:, None] * e2
     return u
 
 
-def _fill_unconstrained(lu, z, diag, f, g, nf) -> np.ndarray:
+def _fill_unconstrained(M, z, diag, f, g, nf) -> np.ndarray:
     """Smoothest field (inverse iteration) on components that have no target."""
     adj = sp.coo_matrix((np.ones(len(f)), (f, g)), shape=(nf, nf))
     ncomp, label = sp.csgraph.connected_components(adj, directed=False)
     has_target = np.bincount(label, weights=diag, minlength=ncomp) > 0
-    free = ~has_target[label]
-    if not free.any():
+    free = np.flatnonzero(~has_target[label])
+    if not len(free):
         return z
+    lu = spla.splu(sp.csc_matrix(M[free][:, free]), permc_spec="MMD_AT_PLUS_A")
     rng = np.random.default_rng(0)
-    x = np.where(free, rng.standard_normal(nf) + 1j * rng.standard_normal(nf), 0.0)
+    x = rng.standard_normal(len(free)) + 1j * rng.standard_normal(len(free))
     for _ in range(30):
         x = lu.solve(x)
-        x = np.where(free, x, 0.0)
         x /= np.linalg.norm(x)
-    return np.where(free, x, z)
+    z = z.copy()
+    z[free] = x
+    return z
 
 
 def singularities(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -236,12 +236,35 @@ def euler_characteristic(F: np.ndarray) -> int:
     return int(len(np.unique(F)) - len(edges) + len(F))
 
 
-def vertex_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Angle-weighted unit vertex normals, ``(n, 3) float64`` (zero for isolated vertices)."""
+def vertex_normals(V: np.ndarray, F: np.ndarray, weighting: str = "angle") -> np.ndarray:
+    """Unit vertex normals, ``(n, 3) float64`` (zero for isolated vertices).
+
+    Parameters
+    ----------
+    weighting : {"angle", "area", "max"}
+        Face normal weights: corner angle, face area, or Max (1999)
+        ``|e1 x e2| / (|e1|^2 |e2|^2)`` for the two corner edges, which is exact for
+        vertices on a sphere and the most accurate on irregular meshes (curvature
+        estimation uses it).
+    """
     V = np.asarray(V, dtype=np.float64)
     F = _check_faces(F)
+    if weighting not in ("angle", "area", "max"):
+        raise ValueError(f"weighting must be angle, area or max, not {weighting!r}")
     fn = face_normals(V, F)
-    w = corner_angles(V, F)
+    if weighting == "angle":
+        w = corner_angles(V, F)
+    else:
+        w = np.zeros(F.shape)
+        for k in range(3):
+            a = V[F[:, (k + 1) % 3]] - V[F[:, k]]
+            b = V[F[:, (k + 2) % 3]] - V[F[:, k]]
+            area2 = np.linalg.norm(np.cross(a, b), axis=1)
+            if weighting == "area":
+                w[:, k] = area2
+            else:
+                den = (a * a).sum(1) * (b * b).sum(1)
+                w[:, k] = np.divide(area2, den, out=np.zeros_like(den), where=den > 0)
     idx = F.reshape(-1)
     out = np.stack(
         [np.bincount(idx, (w * fn[:, c : c + 1]).reshape(-1), len(V)) for c in range(3)], axis=1
