@@ -131,11 +131,19 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("checkpoint")
+    p.add_argument(
+        "--latent-checkpoint", default=None, help="latent denoiser from this run (--stages latent)"
+    )
     p.add_argument("-o", "--outdir", default="models/diffusion")
     p.add_argument("--name", default="diffusion")
     p.add_argument("--version", default="0")
     args = p.parse_args(argv)
     models, cfg = load_checkpoint(args.checkpoint)
+    if args.latent_checkpoint:
+        latent, cfg_latent = load_checkpoint(args.latent_checkpoint)
+        if cfg_latent.to_dict() != cfg.to_dict():
+            raise ValueError("the two checkpoints were trained with different configs")
+        models["latent_denoiser"] = latent["latent_denoiser"]
     export_models(models, cfg, args.outdir, name=args.name, version=args.version)
     diffs = parity(models, args.outdir)
     print(json.dumps(diffs))

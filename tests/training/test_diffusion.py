@@ -258,3 +258,18 @@ def test_autoencoder_cells_are_the_encoders_latent_cells():
     cells = np.unique(np.clip(((g.vertices + 0.5) * 8).astype(int), 0, 7), axis=0)
     assert occ[tuple(cells.T)].all() and occ.sum() <= len(cells) + 8
     assert np.abs(codes[occ]).sum(axis=1).min() > 0 and not codes[~occ].any()
+
+
+def test_one_stage_training_leaves_the_other_stage_untouched(tiny_data, tmp_path):
+    cfg = DiffusionConfig(**TINY)
+    train(tiny_data, tmp_path / "o", cfg, TrainConfig(steps=3, batch=2, stages="occupancy"))
+    torch.manual_seed(TrainConfig().seed)
+    fresh = build_models(DiffusionConfig(**torch.load(tmp_path / "o" / "checkpoint.pt",
+                                                      weights_only=False)["config"]))  # fmt: skip
+    trained, _ = load_checkpoint(tmp_path / "o" / "checkpoint.pt")
+    for name, changed in (("latent_denoiser", False), ("occupancy_denoiser", True)):
+        a = torch.cat([p.flatten() for p in fresh[name].state_dict().values()])
+        b = torch.cat([p.flatten() for p in trained[name].state_dict().values()])
+        assert bool((a != b).any()) == changed
+    with pytest.raises(ValueError, match="stages"):
+        train(tiny_data, tmp_path / "x", cfg, TrainConfig(steps=1, stages="decoder"))

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch.nn import functional as nnf
 
-from crossgen.generate import alpha_bar
+from crossgen.generate import GRAPHS, alpha_bar
 from training.diffusion.latents import dense_codes, load_dataset
 from training.diffusion.model import DiffusionConfig, build_models
 
@@ -43,6 +43,7 @@ class TrainConfig:
     save_every: int = 200
     log_every: int = 20
     seed: int = 0
+    stages: str = "both"  # "occupancy" or "latent" trains one stage (two processes in parallel)
     threads: int = 1  # torch threads; more only help on an otherwise idle machine
 
 
@@ -55,11 +56,18 @@ def _batch(data: dict, idx: np.ndarray, rng: np.random.Generator, cfg: Diffusion
     return torch.from_numpy(ink[:, None]), torch.from_numpy(occ), torch.from_numpy(codes)
 
 
-def diffusion_losses(models: dict, cfg: DiffusionConfig, ink, occ, codes, rng):
-    """Stage-1 and stage-2 losses of one batch (``occ`` in {0, 1}), as two scalars."""
+def diffusion_losses(models: dict, cfg: DiffusionConfig, ink, occ, codes, rng,
+                     stages: str = "both"):  # fmt: skip
+    """Stage-1 and stage-2 losses of one batch (``occ`` in {0, 1}), as two scalars.
+
+    ``stages`` "occupancy" or "latent" computes only that one (the other is zero).
+    """
     b = len(ink)
     t = rng.uniform(0.0, 1.0, size=(2, b))
     ab = torch.from_numpy(alpha_bar(t).astype(np.float32))  # (2, b)
+    zero = torch.zeros(())
+    if stages == "latent":
+        return zero, _latent_loss(models, codes, occ, t[1], ab[1])
     cond = models["sketch_encoder"](ink)  # (b, d)
     keep = torch.from_numpy((rng.random(b) >= cfg.cond_drop).astype(np.float32))
     cond = cond * keep[:, None]
@@ -68,12 +76,18 @@ def diffusion_losses(models: dict, cfg: DiffusionConfig, ink, occ, codes, rng):
     x_t = a.sqrt() * x0 + (1 - a).sqrt() * torch.randn_like(x0)
     pred = models["occupancy_denoiser"](x_t, torch.from_numpy(t[0].astype(np.float32)), cond)
     loss_occ = nnf.mse_loss(pred, x0)
-    a = ab[1].view(b, 1, 1, 1, 1)
+    if stages == "occupancy":
+        return loss_occ, zero
+    return loss_occ, _latent_loss(models, codes, occ, t[1], ab[1])
+
+
+def _latent_loss(models: dict, codes, occ, t: np.ndarray, ab) -> torch.Tensor:
+    """Stage-2 loss: mean squared error of the codes over the occupied cells."""
+    a = ab.view(-1, 1, 1, 1, 1)
     z_t = (a.sqrt() * codes + (1 - a).sqrt() * torch.randn_like(codes)) * occ
-    z_pred = models["latent_denoiser"](z_t, torch.from_numpy(t[1].astype(np.float32)), occ)
+    z_pred = models["latent_denoiser"](z_t, torch.from_numpy(t.astype(np.float32)), occ)
     cells = occ.sum().clamp(min=1.0) * codes.shape[1]
-    loss_lat = ((z_pred - codes) ** 2 * occ).sum() / cells
-    return loss_occ, loss_lat
+    return ((z_pred - codes) ** 2 * occ).sum() / cells
 
 
 def learning_rate(tcfg: TrainConfig, step: int) -> float:
@@ -93,6 +107,8 @@ def train(
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     cfg, tcfg = cfg or DiffusionConfig(), tcfg or TrainConfig()
+    if tcfg.stages not in ("both", "occupancy", "latent"):
+        raise ValueError(f"stages must be both, occupancy or latent, not {tcfg.stages!r}")
     torch.set_num_threads(tcfg.threads)
     data = load_dataset(data_path)
     cfg.grid = int(data["occ"].shape[1])
@@ -105,7 +121,8 @@ def train(
         log.info("resuming %s at step %d", ckpt_path, state["step"])
     torch.manual_seed(tcfg.seed)
     models = build_models(cfg)
-    params = [p for m in models.values() for p in m.parameters()]
+    trained = {"both": GRAPHS, "occupancy": GRAPHS[:2], "latent": GRAPHS[2:]}[tcfg.stages]
+    params = [p for name in trained for p in models[name].parameters()]
     opt = torch.optim.AdamW(params, lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     step, curve = 0, []
     if state is not None:
@@ -122,7 +139,7 @@ def train(
     while step < tcfg.steps:
         idx = rng.choice(train_idx, size=min(tcfg.batch, len(train_idx)), replace=False)
         ink, occ, codes = _batch(data, idx, rng, cfg)
-        loss_occ, loss_lat = diffusion_losses(models, cfg, ink, occ, codes, rng)
+        loss_occ, loss_lat = diffusion_losses(models, cfg, ink, occ, codes, rng, tcfg.stages)
         for group in opt.param_groups:
             group["lr"] = learning_rate(tcfg, step)
         opt.zero_grad(set_to_none=True)
