@@ -32,7 +32,8 @@ import numpy as np
 from crossgen import sparse
 
 MODEL_FORMAT = "crossgen-onnx/1"
-MAX_POINTS = 5_000_000  # points accepted by encode / sdf / cross_field in one call
+MAX_POINTS = 5_000_000  # points accepted by encode and cross_field in one call
+MAX_QUERIES = 1 << 24  # SDF queries accepted in one call (the marching-cubes grid included)
 CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather and ORT's arena
 # (measured on a 150k-point full pass: 131072 -> 1310 MiB peak RSS, 32768 -> 902 MiB at
 # the same CPU time; arena off: 514 MiB but 40% more CPU)
@@ -343,7 +344,7 @@ class Predictor:
         -------
         sdf : (n,) float32, NaN where no cell of the feature grid is near the point
         """
-        pts = _check_points(points, limit=1 << 26)
+        pts = _check_points(points, limit=MAX_QUERIES)
         out = np.zeros(len(pts), dtype=np.float32)
         for lo in range(0, len(pts), CHUNK):
             chunk = pts[lo : lo + CHUNK]
