@@ -301,3 +301,32 @@ def sketch_iou(sketch: np.ndarray, V: np.ndarray, F: np.ndarray, view: str) -> f
     sketch = np.asarray(sketch)
     rendered = render_sketch(V, F, view, size=sketch.shape[0])
     return silhouette_iou(sketch_silhouette(sketch), sketch_silhouette(rendered))
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m crossgen.sketch MESH -o SKETCH.png [--view V]``: a sketch for `generate`."""
+    import argparse
+    import sys
+
+    from crossgen import io, normalize
+
+    p = argparse.ArgumentParser(description="render a line sketch of a mesh")
+    p.add_argument("mesh")
+    p.add_argument("-o", "--output", required=True, help="PNG to write")
+    p.add_argument("--view", default="three_quarter", choices=list(VIEWS))
+    p.add_argument("--size", type=int, default=DEFAULT_SIZE)
+    args = p.parse_args(argv)
+    try:
+        shape = io.load(args.mesh)
+        if not shape.is_mesh:
+            raise ValueError(f"{args.mesh} is a point cloud; a sketch needs a mesh")
+        V = normalize.Normalization.fit(shape.vertices).apply(shape.vertices)
+        save_sketch(args.output, render_sketch(V, shape.faces, args.view, args.size), args.view)
+    except (ValueError, OSError) as exc:
+        sys.stderr.write(f"crossgen.sketch: error: {' '.join(str(exc).split())}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

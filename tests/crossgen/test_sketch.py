@@ -107,3 +107,19 @@ def test_bad_arguments_raise_value_errors():
         sketch.render_sketch(V, F + 10)
     with pytest.raises(ValueError, match="differ in shape"):
         sketch.silhouette_iou(np.zeros((4, 4)), np.zeros((5, 5)))
+
+
+def test_command_line_renders_a_mesh_file_and_rejects_point_clouds(tmp_path, capsys):
+    from crossgen import io
+
+    V, F = _box([-1.0, -2.0, -1.0], [1.0, 2.0, 1.0])  # any frame: normalised first
+    io.save_ply(tmp_path / "box.ply", V, F)
+    assert sketch.main([str(tmp_path / "box.ply"), "-o", str(tmp_path / "s.png"), "--view",
+                        "front"]) == 0  # fmt: skip
+    img, view = sketch.load_sketch(tmp_path / "s.png")
+    assert view == "front"
+    rows = np.nonzero(sketch.sketch_silhouette(img).any(axis=1))[0]
+    assert abs(len(rows) - 0.9 / 1.4 * 128) <= 3  # the longest side is 0.9 of the 1.4 view
+    io.save_ply(tmp_path / "cloud.ply", V)
+    assert sketch.main([str(tmp_path / "cloud.ply"), "-o", str(tmp_path / "c.png")]) == 2
+    assert "point cloud" in capsys.readouterr().err
