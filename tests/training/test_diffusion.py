@@ -273,3 +273,11 @@ def test_one_stage_training_leaves_the_other_stage_untouched(tiny_data, tmp_path
         assert bool((a != b).any()) == changed
     with pytest.raises(ValueError, match="stages"):
         train(tiny_data, tmp_path / "x", cfg, TrainConfig(steps=1, stages="decoder"))
+
+
+def test_training_stops_and_saves_when_its_time_is_up(tiny_data, tmp_path):
+    tcfg = TrainConfig(steps=1000, batch=2, save_every=500, max_minutes=1e-4)
+    result = train(tiny_data, tmp_path / "t", DiffusionConfig(**TINY), tcfg)
+    assert 1 <= result["step"] < 1000
+    state = torch.load(tmp_path / "t" / "checkpoint.pt", weights_only=False)
+    assert state["step"] == result["step"]

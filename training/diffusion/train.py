@@ -43,6 +43,7 @@ class TrainConfig:
     save_every: int = 200
     log_every: int = 20
     seed: int = 0
+    max_minutes: float = 0.0  # stop (and save) after this much wall time; 0 = no limit
     stages: str = "both"  # "occupancy" or "latent" trains one stage (two processes in parallel)
     threads: int = 1  # torch threads; more only help on an otherwise idle machine
 
@@ -151,8 +152,12 @@ def train(
         if step % tcfg.log_every == 0:
             recent = np.array(curve[-tcfg.log_every :])[:, 1:].mean(axis=0)
             log.info("step %d  occ %.4f  latent %.4f", step, *recent)
-        if step % tcfg.save_every == 0 or step == tcfg.steps:
+        out_of_time = tcfg.max_minutes > 0 and time.perf_counter() - t0 > 60 * tcfg.max_minutes
+        if step % tcfg.save_every == 0 or step == tcfg.steps or out_of_time:
             _save(ckpt_path, models, opt, step, cfg, tcfg, curve)
+        if out_of_time:
+            log.info("stopping at step %d: %.1f minutes are up", step, tcfg.max_minutes)
+            break
     _write_curve(out / "curve.csv", curve)
     last = np.array(curve[-min(len(curve), 50) :]) if curve else np.zeros((1, 3))
     return {"step": step, "loss_occ": float(last[:, 1].mean()),
