@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
@@ -187,3 +190,22 @@ def test_bench_full_pass_reports_every_stage(tiny_export) -> None:
         assert out[key][0] >= 0.0
     wall, cpu = out["total: points -> cross field at points"]
     assert wall >= out["encoder"][0] and cpu > 0.0
+
+
+def test_crossgen_run_learned_cli(tiny_export, tmp_path) -> None:
+    spot = Path(__file__).resolve().parents[2] / "samples" / "spot.obj"
+    cmd = [sys.executable, "-m", "crossgen.cli", "run", str(spot), "-o", str(tmp_path)]
+    cmd += ["--field", "learned", "--model", str(tiny_export), "--target-faces", "0"]
+    cmd += ["--no-previews", "--points", "20000"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["model"]["name"] == "tiny" and report["model"]["format"] == runtime.MODEL_FORMAT
+    npz = np.load(tmp_path / "cross_field.npz")
+    assert npz["u"].shape == npz["normals"].shape
+    np.testing.assert_allclose(np.einsum("ij,ij->i", npz["u"], npz["normals"]), 0, atol=1e-5)
+    # a bad model folder is one readable line and exit code 2
+    cmd[cmd.index(str(tiny_export))] = str(tmp_path / "nowhere")
+    bad = subprocess.run(cmd, capture_output=True, text=True)
+    assert bad.returncode == 2 and "holds no model.json" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
