@@ -7,7 +7,8 @@ Not collected by pytest (a benchmark, not a test). Run from the repository root:
 
 Prints one Markdown table row per measurement (median seconds of ``--repeats``).
 ``--sweep`` instead prints, for every watertight single-component shared mesh, the
-share of estimated normals (20k samples) that agree in sign with the outward normals.
+share of estimated normals (20k samples) that agree in sign with the outward normals,
+and the "thin share": samples with an opposite-facing sample among their 16 neighbours.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from crossgen import io, normals, sample
 from crossgen.formats.glb import write_glb
@@ -146,7 +148,7 @@ def sweep() -> None:
     rows = list(csv.DictReader(open(SHARED / "SOURCES.csv")))
     rows = [r for r in rows if r["watertight"] == "True" and r["components"] == "1"]
     shares = []
-    print("| mesh | agreement |\n|---|---|")
+    print("| mesh | agreement | thin share |\n|---|---|---|")
     for r in rows:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -157,7 +159,10 @@ def sweep() -> None:
         ref *= np.sign(volume)  # outward reference
         share = float(np.mean(np.einsum("ij,ij->i", normals.estimate_normals(pts), ref) > 0))
         shares.append(share)
-        print(f"| {r['file']} | {share:.4f} |")
+        # share of samples with an opposite-facing sample among their 16 nearest neighbours
+        _, idx = cKDTree(pts).query(pts, k=16)
+        thin = float(np.mean((np.einsum("ij,ikj->ik", ref, ref[idx]) < -0.5).any(axis=1)))
+        print(f"| {r['file']} | {share:.4f} | {thin:.3f} |")
     ok = sum(s >= 0.95 for s in shares)
     print(f"\n{ok} of {len(shares)} meshes at >= 0.95; median {statistics.median(shares):.4f}")
 
