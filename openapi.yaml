@@ -513,13 +513,31 @@ components:
           maximum: 1000000.0
           minimum: 0.0
           title: Target Faces
-          default: 10000
+          default: 4000
         seed:
           type: integer
           maximum: 2147483647.0
           minimum: 0.0
           title: Seed
           default: 0
+        steps:
+          type: integer
+          maximum: 200.0
+          minimum: 1.0
+          title: Steps
+          description: DDIM steps per stage
+          default: 20
+        guidance:
+          type: number
+          maximum: 20.0
+          minimum: 0.0
+          title: Guidance
+          default: 2.0
+        previews:
+          type: boolean
+          title: Previews
+          description: render the preview PNGs
+          default: true
       type: object
       required:
       - file

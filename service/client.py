@@ -33,6 +33,10 @@ class Client:
         """GET ``path`` (e.g. ``/readyz``) as JSON."""
         return json.loads(self._open(urllib.request.Request(self.url + path)))
 
+    def get_text(self, path: str) -> str:
+        """GET ``path`` (e.g. ``/metrics``) as text."""
+        return self._open(urllib.request.Request(self.url + path)).decode()
+
     def submit(self, body: bytes, name: str, **form: object) -> dict:
         """POST a multipart upload to /v1/jobs with form ``options``; the job."""
         boundary = uuid.uuid4().hex

@@ -60,7 +60,7 @@ def _run_child(kind: str, input_path: str, outdir: str, options: dict, conn) -> 
         if kind == "generate":
             from crossgen import generate
 
-            report = generate.run(input_path, outdir, options, progress)
+            report = generate.run(input_path, outdir, generate.GenerateOptions(**options), progress)
         else:
             from crossgen.pipeline import RunOptions, run
 

@@ -196,8 +196,11 @@ def create_generate_job(
     settings: SettingsDep,
     owner: OwnerDep,
     file: Annotated[UploadFile, File(description="sketch image (PNG or JPEG)")],
-    target_faces: Annotated[int, Form(ge=0, le=1_000_000)] = 10_000,
+    target_faces: Annotated[int, Form(ge=0, le=1_000_000)] = 4_000,
     seed: Annotated[int, Form(ge=0, le=2**31 - 1)] = 0,
+    steps: Annotated[int, Form(ge=1, le=200, description="DDIM steps per stage")] = 20,
+    guidance: Annotated[float, Form(ge=0.0, le=20.0)] = 2.0,
+    previews: Annotated[bool, Form(description="render the preview PNGs")] = True,
     idempotency_key: IdemKey = None,
 ) -> JobPublic:
     """Queue a generation job from a sketch; 503 while ``crossgen.generate`` is not installed."""
@@ -216,7 +219,17 @@ def create_generate_job(
         fmt = "jpg"
     else:
         raise HTTPException(415, "a sketch must be a PNG or JPEG image")
-    options = {"target_faces": target_faces, "seed": seed}
+    options = {
+        "target_faces": target_faces,
+        "seed": seed,
+        "steps": steps,
+        "guidance": guidance,
+        "previews": previews,
+    }
+    try:
+        generate.GenerateOptions(**options).validate()
+    except (TypeError, ValueError) as exc:
+        raise HTTPException(422, _line(exc)) from None
     job, replayed = _queue_job(
         backend,
         settings,

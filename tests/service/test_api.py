@@ -186,9 +186,17 @@ def test_cors_allows_only_configured_origins(client):
     assert "access-control-allow-origin" not in bad.headers
 
 
-def test_generate_is_refused_with_a_reason_until_it_can_run(client):
+def test_generate_queues_a_sketch_job_and_refuses_non_images(client):
     r = client.post("/v1/generate", files={"file": ("s.txt", b"not an image")}, headers=A)
-    assert r.status_code in (415, 503) and r.json()["detail"]
+    assert r.status_code == 415 and "PNG" in r.json()["detail"]
+    sketch = BAD_UPLOADS["png_as_mesh"][1]()
+    r = client.post("/v1/generate", files={"file": ("s.png", sketch)}, headers=A)
+    assert r.status_code == 202, r.text
+    assert r.json()["kind"] == "generate" and r.json()["input"]["format"] == "png"
+    r = client.post(
+        "/v1/generate", files={"file": ("s.png", sketch)}, data={"steps": "0"}, headers=A
+    )
+    assert r.status_code == 422
 
 
 def test_index_page_is_served(client):

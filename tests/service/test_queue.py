@@ -160,3 +160,15 @@ def test_outputs_are_published_all_at_once(backend, tmp_path):
         backend.artifacts.put_outputs(job.id, out)
     present = [n for n in ARTIFACT_NAMES if backend.artifacts.read(job.id, n) is not None]
     assert present == list(ARTIFACT_NAMES[3:4])
+
+
+def test_redis_backend_can_keep_artifacts_on_a_shared_path(redis_url, tmp_path):
+    from service.artifacts import PathStore
+    from tests.service.conftest import make_settings
+
+    settings = make_settings("redis", tmp_path / "shared", redis_url, artifact_store="path")
+    backend = open_backend(settings)
+    assert isinstance(backend.artifacts, PathStore)
+    job = queued(backend)
+    assert (tmp_path / "shared" / "inputs" / job.id / "input.obj").is_file()
+    backend.close()
