@@ -1,7 +1,7 @@
 """metrics.py: the one definition of every reported metric (DESIGN.md, "Metrics").
 
-Sections: cross field (angular error, anisotropy mask, singularity summary),
-surfaces (Chamfer distance), and, appended by the quad engineer, quad mesh quality.
+Sections: cross field (angular error, anisotropy mask, singularity summary,
+feature alignment) and, by the quad engineer, quad mesh quality with Chamfer distance.
 """
 
 from __future__ import annotations
