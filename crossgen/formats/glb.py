@@ -142,6 +142,8 @@ class _Reader:
     def add_mesh(self, mesh_index: int, matrix: np.ndarray) -> None:
         mesh = self.meshes[_index(mesh_index, len(self.meshes), "mesh")]
         for prim in mesh.get("primitives", []):
+            if "KHR_draco_mesh_compression" in prim.get("extensions", {}):
+                raise ValueError(f"{KIND}: Draco-compressed primitives are not supported")
             mode = prim.get("mode", 4)
             if mode not in (0, 4):
                 raise ValueError(f"{KIND}: primitive mode {mode} is not supported (only 0 and 4)")

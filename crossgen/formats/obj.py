@@ -27,6 +27,7 @@ from crossgen.formats._text import (
 KIND = "OBJ"
 _NOT_VERTEX_REF = re.compile(rb"/\S*")
 _NOT_NORMAL_REF = re.compile(rb"[^\s/]*/[^\s/]*/")
+_COMMENT = re.compile(rb"#[^\n]*")
 
 
 def read(data: bytes, max_elements: int) -> Raw:
@@ -55,6 +56,8 @@ def read(data: bytes, max_elements: int) -> Raw:
     if n_f == 0:
         return Raw(V, None, vn if vn is not None and len(vn) == n_v else None)
     text = select_lines(data, starts, ends, is_f)
+    if b"#" in text:  # trailing comments on face lines
+        text = _COMMENT.sub(b"", text)
     vtext = _NOT_VERTEX_REF.sub(b"", text) if b"/" in text else text
     idx, counts = _polygons(vtext, n_f)
     f_at = np.flatnonzero(is_f)
@@ -71,6 +74,8 @@ def read(data: bytes, max_elements: int) -> Raw:
 
 def _rows(blob: bytes, n: int, what: str) -> np.ndarray:
     """The three numbers after the keyword of each of the ``n`` lines, ``(n, 3) float64``."""
+    if b"#" in blob:  # trailing comments
+        blob = _COMMENT.sub(b"", blob)
     table = parse_table(blob, usecols=(1, 2, 3))
     if table is not None and table.shape[0] == n:
         return table

@@ -6,12 +6,15 @@ import csv
 import io as pyio
 import json
 import struct
+import tempfile
 import tracemalloc
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from crossgen import io
 from crossgen.formats.glb import write_glb
@@ -247,6 +250,27 @@ def test_writers_round_trip_and_leave_no_temporary_files(base, tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.glb", "a.npz", "a.obj", "a.ply"]
 
 
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 60), f=st.integers(1, 100))
+def test_random_meshes_round_trip_through_every_writer(seed, n, f):
+    rng = np.random.default_rng(seed)
+    V = rng.normal(size=(n, 3)) * 10.0 ** rng.integers(-3, 4)
+    F = np.array([rng.choice(n, 3, replace=False) for _ in range(f)])
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, save in [
+            ("m.ply", lambda p: io.save_ply(p, V, F)),
+            ("m.obj", lambda p: io.save_obj(p, V, F)),
+            ("m.glb", lambda p: io.save_glb(p, V, F)),
+            ("m.npz", lambda p: io.save_npz(p, vertices=V, faces=F)),
+        ]:
+            path = Path(tmp) / name
+            save(path)
+            shape = io.load(path)
+            np.testing.assert_array_equal(shape.faces, F)
+            rtol = 1e-6 if name in ("m.ply", "m.glb") else 1e-8
+            np.testing.assert_allclose(shape.vertices, V, rtol=rtol, atol=1e-6 * np.abs(V).max())
+
+
 def test_save_obj_writes_mixed_polygons_one_based(tmp_path):
     V = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [2, 0, 0]], dtype=float)
     io.save_obj(tmp_path / "q.obj", V, [[0, 1, 2, 3], [1, 4, 2]])
@@ -289,6 +313,20 @@ l 1 2
     assert shape.normals[4] @ [0, 0, -1] == pytest.approx(1.0)
     # vertex 0 is shared by faces with normals +z and -z: averaged to zero
     assert np.linalg.norm(shape.normals[0]) == 0.0
+
+
+def test_obj_trailing_comments_and_crlf_line_ends():
+    text = b"v 0 0 0 # origin\r\nv 1 0 0\r\nv 0 1 0\r\nf 1 2 3 # the face\r\n"
+    shape = io.load_bytes(text, "x.obj")
+    np.testing.assert_array_equal(shape.faces, [[0, 1, 2]])
+    np.testing.assert_array_equal(shape.vertices[1], [1, 0, 0])
+
+
+def test_ascii_ply_with_crlf_line_ends(base):
+    data = encode_ply_ascii(base.vertices, base.faces).replace(b"\n", b"\r\n")
+    shape = io.load_bytes(data)
+    np.testing.assert_array_equal(shape.faces, base.faces)
+    np.testing.assert_allclose(shape.vertices, base.vertices, atol=1e-12)
 
 
 def test_ply_mixed_polygons_and_extra_properties():
@@ -469,6 +507,8 @@ HUGE = {
     "ply-fits": (b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000\n"
                  b"property float x\nproperty float y\nproperty float z\nend_header\n" + b"\0" * 64,
                  "can hold at most 5"),
+    "ply-ascii": (b"ply\nformat ascii 1.0\nelement vertex 4000000\nproperty float x\n"
+                  b"property float y\nproperty float z\nend_header\n0 0 0\n", "can hold at most"),
     "off": (b"OFF\n100000000 200000000 0\n0 0 0\n", "more than the limit"),
     "off-fits": (b"OFF\n3000000 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "truncated"),
     "stl": (b"\0" * 80 + struct.pack("<I", 4_000_000) + b"\0" * 500, "can hold at most 10"),
