@@ -442,9 +442,10 @@ def irregular_vertices(QV: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def _triangulate(Q: np.ndarray) -> np.ndarray:
-    """Fan triangulation ``(q * (k - 2), 3)`` of polygons ``Q (q, k)``."""
-    tris = [Q[:, [0, j, j + 1]] for j in range(1, Q.shape[1] - 1)]
-    return np.concatenate(tris, axis=0)
+    """Fan triangulation ``(t <= q * (k - 2), 3)`` of polygons ``Q (q, k)``."""
+    tris = np.concatenate([Q[:, [0, j, j + 1]] for j in range(1, Q.shape[1] - 1)], axis=0)
+    keep = (tris[:, 0] != tris[:, 1]) & (tris[:, 1] != tris[:, 2]) & (tris[:, 0] != tris[:, 2])
+    return tris[keep]  # repeated corners (a triangle stored as a quad) give no triangle
 
 
 def render_quad_preview(
