@@ -1,0 +1,172 @@
+"""Tests of the classical cross field and its singularities (crossgen.field)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from crossgen import analytic, field, io, mesh, metrics
+from crossgen._pcg import pcg_hermitian
+
+# AE over anisotropic faces at 8k faces (measured: ellipsoid 0.007, torus 0.008,
+# superquadric 0.011, blobs 0.027; the 60k figures are in docs/BENCHMARKS.md)
+AE_LIMIT_8K = {"ellipsoid": 0.02, "torus": 0.02, "superquadric": 0.02, "blobs": 0.04}
+
+
+@pytest.fixture(scope="module")
+def solved():
+    out = {}
+    for name in analytic.SHAPES:
+        s = analytic.make_shape(name, faces=8000, seed=0)
+        out[name] = (s, field.classical_cross_field(s.V, s.F))
+    return out
+
+
+def grid(n: int = 21) -> tuple[np.ndarray, np.ndarray]:
+    """Flat ``n x n`` grid on [-1, 1]^2 (normal +z), centre vertex at the origin for odd n."""
+    ax = np.linspace(-1.0, 1.0, n)
+    X, Y = np.meshgrid(ax, ax, indexing="ij")
+    V = np.stack([X.ravel(), Y.ravel(), np.zeros(n * n)], axis=1)
+    i, j = np.meshgrid(np.arange(n - 1), np.arange(n - 1), indexing="ij")
+    a = (i * n + j).ravel()
+    b, c, d = a + n, a + n + 1, a + 1
+    F = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    return V, F
+
+
+@pytest.mark.parametrize("name", analytic.SHAPES)
+def test_analytic_angular_error_and_euler(solved, name):
+    s, u = solved[name]
+    k1, k2, d1, d2 = s.principal(s.V[s.F].mean(axis=1))
+    assert metrics.ae_summary(u, d1, d2, k1, k2)["ae_aniso"] <= AE_LIMIT_8K[name]
+    _, index = field.singularities(s.V, s.F, u)
+    assert index.sum() == 4 * s.euler  # Poincare-Hopf
+
+
+def test_ellipsoid_has_eight_quarter_singularities(solved):
+    s, u = solved["ellipsoid"]
+    ids, index = field.singularities(s.V, s.F, u)
+    assert len(ids) == 8 and (index == 1).all()
+
+
+def test_torus_has_at_most_a_cancelling_pair(solved):
+    s, u = solved["torus"]
+    _, index = field.singularities(s.V, s.F, u)
+    assert len(index) <= 2 and index.sum() == 0
+
+
+def test_field_is_unit_and_tangent(solved):
+    s, u = solved["blobs"]
+    n = mesh.face_normals(s.V, s.F)
+    assert np.allclose(np.linalg.norm(u, axis=1), 1.0)
+    assert np.abs((u * n).sum(1)).max() < 1e-12
+
+
+@pytest.mark.parametrize("name", ["ellipsoid", "torus"])
+def test_any_field_has_integer_indices_summing_to_euler(solved, name):
+    s, _ = solved[name]
+    rng = np.random.default_rng(1)
+    n = mesh.face_normals(s.V, s.F)
+    u = np.cross(n, rng.standard_normal(n.shape))  # random tangent field
+    raw = field.vertex_indices(s.V, s.F, u)
+    assert np.abs(raw - np.rint(raw)).max() < 1e-8
+    _, index = field.singularities(s.V, s.F, u)
+    assert index.sum() == 4 * s.euler
+
+
+@pytest.mark.parametrize("k", [1, -1, 2, -2])
+def test_index_sign_on_a_plane(k):
+    V, F = grid()
+    c = V[F].mean(axis=1)
+    phi = np.arctan2(c[:, 1], c[:, 0])
+    # the cross turns by k quarter turns once around the origin
+    alpha = k * phi / 4.0
+    u = np.stack([np.cos(alpha), np.sin(alpha), np.zeros(len(F))], axis=1)
+    ids, index = field.singularities(V, F, u)
+    centre = int(np.argmin(np.linalg.norm(V, axis=1)))
+    assert ids.tolist() == [centre] and index.tolist() == [k]
+
+
+def test_rotation_equivariance(solved):
+    s, u = solved["superquadric"]
+    R = analytic.random_rotation(7)
+    u_rot = field.classical_cross_field(s.V @ R.T, s.F)
+    n = mesh.face_normals(s.V, s.F) @ R.T
+    ref = u @ R.T
+    assert metrics.angular_error(u_rot, ref, np.cross(n, ref)).max() < 1e-4
+
+
+def test_fandisk_follows_sharp_edges(meshes_dir):
+    shape = io.load(meshes_dir / "cad" / "libigl-tutorial-data__fandisk.off")
+    V, F = shape.vertices, shape.faces
+    u = field.classical_cross_field(V, F)
+    edges, ef, _ = mesh.edge_faces(F)
+    sharp = field.feature_edges(V, F, 30.0)
+    assert len(sharp) > 100
+    t = V[edges[sharp, 1]] - V[edges[sharp, 0]]
+    faces = np.concatenate([ef[sharp, 0], ef[sharp, 1]])
+    s = metrics.feature_alignment(u[faces], np.concatenate([t, t]), mesh.face_normals(V, F)[faces])
+    assert s.mean() < 0.1  # measured 0.002
+
+
+def saddle_disk(rings: int = 20, sectors: int = 96) -> tuple[np.ndarray, np.ndarray]:
+    """Polar-grid disk of radius 1 bent into the saddle ``z = 0.3 (x^2 - y^2)``."""
+    r = np.repeat(np.arange(1, rings + 1) / rings, sectors)
+    t = np.tile(np.arange(sectors) * 2 * np.pi / sectors, rings)
+    x, y = r * np.cos(t), r * np.sin(t)
+    V = np.vstack([[0.0, 0.0, 0.0], np.stack([x, y, 0.3 * (x * x - y * y)], 1)])
+    ring = lambda i, j: 1 + i * sectors + (j % sectors)  # noqa: E731
+    F = [[0, ring(0, j), ring(0, j + 1)] for j in range(sectors)]
+    for i in range(rings - 1):
+        for j in range(sectors):
+            F.append([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1)])
+            F.append([ring(i, j), ring(i + 1, j + 1), ring(i, j + 1)])
+    return V, np.array(F)
+
+
+def test_open_boundary_alignment():
+    V, F = saddle_disk()
+    u = field.classical_cross_field(V, F)
+    edges, ef, count = mesh.edge_faces(F)
+    b = np.flatnonzero(count == 1)
+    assert len(b) == 96
+    t = V[edges[b, 1]] - V[edges[b, 0]]
+    f = ef[b, 0]
+    assert metrics.feature_alignment(u[f], t, mesh.face_normals(V, F)[f]).mean() < 0.1
+    ids, _ = field.singularities(V, F, u)
+    assert not mesh.boundary_vertices(F, len(V))[ids].any()  # boundary vertices excluded
+
+
+def test_smoothest_field_without_targets_is_constant_on_a_plane():
+    V, F = grid(11)
+    u = field.classical_cross_field(V, F, boundary_weight=0.0)
+    n = mesh.face_normals(V, F)
+    ref = np.repeat(u[:1], len(F), 0)
+    assert metrics.angular_error(u, ref, np.cross(n, ref)).max() < 1e-6
+
+
+def test_pcg_matches_direct_solve():
+    rng = np.random.default_rng(0)
+    n = 300
+    A = sp.random(n, n, density=0.02, random_state=1) * (1 + 1j)
+    M = (A @ A.conj().T + sp.identity(n)).tocsr()  # Hermitian positive definite
+    b = rng.standard_normal(n) + 1j * rng.standard_normal(n)
+    x, iters = pcg_hermitian(M, b, rtol=1e-10)
+    assert iters < 20_000
+    assert np.allclose(x, spla.spsolve(M.tocsc(), b), atol=1e-8)
+
+
+def test_bad_input():
+    V, F = grid(5)
+    with pytest.raises(ValueError, match="out of range"):
+        field.classical_cross_field(V, F + 100)
+    with pytest.raises(ValueError, match="faces must be"):
+        field.classical_cross_field(V, F[:, :2])
+    with pytest.raises(ValueError, match="curvature_weight"):
+        field.classical_cross_field(V, F, curvature_weight=-1.0)
+    with pytest.raises(ValueError, match="u must be"):
+        field.singularities(V, F, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="feature angle"):
+        field.feature_edges(V, F, 0.0)
