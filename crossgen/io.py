@@ -158,6 +158,11 @@ def load_bytes(data: bytes, name: str = "", *, max_elements: int = validate.MAX_
     kind = fmt.upper()
     try:
         raw = _READERS[fmt](bytes(data), limit)
+    except ValueError as exc:  # a reader's own message starts with the kind
+        message = " ".join(str(exc).split())
+        if message.startswith(f"{kind}: "):
+            raise
+        raise ValueError(f"{kind}: corrupt file ({message[:100]})") from None
     except (IndexError, KeyError, struct.error, OverflowError, UnicodeDecodeError) as exc:
         detail = " ".join(str(exc).split())[:100]
         raise ValueError(f"{kind}: corrupt file ({type(exc).__name__}: {detail})") from None

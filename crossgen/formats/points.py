@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import math
+import tokenize
 import zipfile
 
 import numpy as np
@@ -89,7 +90,7 @@ def _load_npy(kind: str, stream, size: int, max_elements: int, what: str) -> np.
         version = fmt.read_magic(stream)
         read_header = fmt.read_array_header_1_0 if version == (1, 0) else fmt.read_array_header_2_0
         shape, fortran, dtype = read_header(stream)
-    except (ValueError, OSError, EOFError, SyntaxError) as exc:
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError, tokenize.TokenError) as exc:
         raise ValueError(f"{kind}: {what} has no valid NPY header ({_first_line(exc)})") from None
     if dtype.hasobject or dtype.kind not in "iufb":
         raise ValueError(f"{kind}: {what} has dtype {dtype}, not a plain numeric type")

@@ -481,6 +481,36 @@ def test_nan_coordinates_are_rejected(fmt, base):
     _one_line_error(data, f"x.{EXT.get(fmt, fmt)}", kind, "2 vertices have NaN or infinite")
 
 
+@pytest.mark.parametrize("fmt", MESH_FORMATS)
+def test_mutated_files_load_or_fail_with_one_line(fmt, base):
+    # small random edits (cuts, overwritten, inserted and deleted bytes) of a valid file
+    keep = (base.faces < 80).all(axis=1)
+    data = mesh_bytes(fmt, base.vertices[:80], base.faces[keep])
+    rng = np.random.default_rng(11)
+    kinds = {"OBJ", "PLY", "OFF", "STL", "GLB", "XYZ", "NPY", "NPZ", f"x.{EXT.get(fmt, fmt)}"}
+    rejected = 0
+    for _ in range(40):
+        d = bytearray(data)
+        i = int(rng.integers(0, len(d)))
+        edit = rng.integers(0, 4)
+        if edit == 0:
+            d = d[:i]
+        elif edit == 1:
+            d[i] = int(rng.integers(0, 256))
+        elif edit == 2:
+            d[i:i] = rng.bytes(int(rng.integers(1, 20)))
+        else:
+            del d[i : i + int(rng.integers(1, 40))]
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                io.load_bytes(bytes(d), f"x.{EXT.get(fmt, fmt)}")
+        except ValueError as exc:
+            rejected += 1
+            assert "\n" not in str(exc) and str(exc).split(":")[0] in kinds, str(exc)
+    assert rejected > 0
+
+
 def _huge_glb(base, **accessor) -> bytes:
     data = write_glb(base.vertices, base.faces)
     (json_len,) = struct.unpack_from("<I", data, 12)
