@@ -11,7 +11,14 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw
-from crossgen.formats._text import fan_triangulate, require_text, split_lines, to_floats, to_ints
+from crossgen.formats._text import (
+    fan_triangulate,
+    parse_table,
+    require_text,
+    split_lines,
+    to_floats,
+    to_ints,
+)
 
 KIND = "OFF"
 KEYWORDS = (b"OFF", b"COFF", b"NOFF", b"CNOFF", b"NCOFF", b"STOFF", b"STCOFF", b"STNOFF")
@@ -56,6 +63,9 @@ def _line(lines: list[bytes], i: int) -> bytes:
 
 def _columns(lines: list[bytes], cols: int, what: str) -> np.ndarray:
     """The first ``cols`` numbers of each line, ``(len(lines), cols) float64``."""
+    table = parse_table(b"\n".join(lines))
+    if table is not None and table.shape[0] == len(lines) and table.shape[1] >= cols:
+        return table[:, :cols]
     tokens = b" ".join(lines).split()
     if len(tokens) == cols * len(lines):
         return to_floats(KIND, what, tokens).reshape(-1, cols)
@@ -68,6 +78,10 @@ def _columns(lines: list[bytes], cols: int, what: str) -> np.ndarray:
 
 def _faces(lines: list[bytes]) -> tuple[np.ndarray, np.ndarray]:
     """Flat 0-based indices and corner counts of the face lines."""
+    table = parse_table(b"\n".join(lines), np.int64)
+    if table is not None and table.shape[0] == len(lines) and table.shape[1] > 1:
+        if (table[:, 0] == table.shape[1] - 1).all():
+            return table[:, 1:].reshape(-1), table[:, 0].copy()
     tokens = b" ".join(lines).split()
     if len(tokens) == 4 * len(lines):
         table = to_ints(KIND, "face", tokens).reshape(-1, 4)

@@ -18,7 +18,7 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw
-from crossgen.formats._text import require_text, split_lines, to_floats
+from crossgen.formats._text import parse_table, require_text, split_lines, to_floats
 
 NPY_MAGIC = b"\x93NUMPY"
 
@@ -31,10 +31,13 @@ def read_xyz(data: bytes, max_elements: int) -> Raw:
     if not lines:
         raise ValueError(f"{kind}: file holds no points (empty input)")
     validate.check_count(kind, "points", len(lines), max_elements)
-    tokens = b" ".join(lines).split()
     cols = len(lines[0].split())
     if cols not in (3, 6):
         raise ValueError(f"{kind}: line 1 has {cols} numbers; each line needs 3 (x y z) or 6")
+    table = parse_table(b"\n".join(lines))
+    if table is not None and table.shape == (len(lines), cols):
+        return Raw(table[:, :3], None, table[:, 3:] if cols == 6 else None)
+    tokens = b" ".join(lines).split()
     if len(tokens) != cols * len(lines):
         bad = next(i for i, line in enumerate(lines) if len(line.split()) != cols)
         raise ValueError(

@@ -8,10 +8,11 @@ import numpy as np
 
 from crossgen import validate
 from crossgen.formats import Raw
-from crossgen.formats._text import require_text, to_floats
+from crossgen.formats._text import parse_table, require_text, to_floats
 
 KIND = "STL"
 _VERTEX = re.compile(rb"vertex\s+(\S+)\s+(\S+)\s+(\S+)")
+_VERTEX_LINE = re.compile(rb"vertex([^\n]*)")
 _TRIANGLE = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
 
 
@@ -48,7 +49,11 @@ def _read_ascii(data: bytes, max_elements: int) -> np.ndarray:
     require_text(KIND, data)
     n_corners = data.count(b"vertex")
     validate.check_count(KIND, "faces", n_corners // 3, max_elements)
-    found = _VERTEX.findall(data)
+    lines = _VERTEX_LINE.findall(data)
+    table = parse_table(b"\n".join(lines))
+    if table is not None and table.shape == (n_corners, 3) and n_corners % 3 == 0:
+        return table
+    found = _VERTEX.findall(data)  # slow path, for the error message
     if not found:
         raise ValueError(f"{KIND}: no 'vertex x y z' lines found")
     if len(found) % 3 or len(found) != n_corners:

@@ -58,6 +58,18 @@ def ply_ascii(V: np.ndarray, F: np.ndarray) -> bytes:
     return (head + verts + faces).encode()
 
 
+def off_ascii(V: np.ndarray, F: np.ndarray) -> bytes:
+    verts = ("{:.7g} {:.7g} {:.7g}\n" * len(V)).format(*V.ravel().tolist())
+    faces = ("3 {} {} {}\n" * len(F)).format(*F.ravel().tolist())
+    return (f"OFF\n{len(V)} {len(F)} 0\n" + verts + faces).encode()
+
+
+def stl_ascii(V: np.ndarray, F: np.ndarray) -> bytes:
+    facet = "facet normal 0 0 0\nouter loop\n" + "vertex {:.7g} {:.7g} {:.7g}\n" * 3
+    body = ((facet + "endloop\nendfacet\n") * len(F)).format(*V[F].ravel().tolist())
+    return ("solid t\n" + body + "endsolid t\n").encode()
+
+
 def stl_binary(V: np.ndarray, F: np.ndarray) -> bytes:
     tri = np.zeros(len(F), dtype=[("n", "<f4", 3), ("c", "<f4", (3, 3)), ("a", "<u2")])
     tri["c"] = V[F]
@@ -92,6 +104,11 @@ def main() -> None:
         io.save_ply(d / "t.ply", V, F)
         (d / "ta.ply").write_bytes(ply_ascii(V, F))
         (d / "t.stl").write_bytes(stl_binary(V, F))
+        (d / "ta.stl").write_bytes(stl_ascii(V, F))
+        (d / "t.off").write_bytes(off_ascii(V, F))
+        (d / "t.xyz").write_bytes(
+            ("{:.7g} {:.7g} {:.7g}\n" * len(V)).format(*V.ravel().tolist()).encode()
+        )
         (d / "t.glb").write_bytes(write_glb(V, F))
         io.save_npz(d / "t.npz", vertices=V, faces=F)
         for name, label in [
@@ -99,6 +116,9 @@ def main() -> None:
             ("ta.ply", "PLY ascii"),
             ("t.ply", "PLY binary"),
             ("t.stl", "STL binary"),
+            ("ta.stl", "STL ascii"),
+            ("t.off", "OFF"),
+            ("t.xyz", "XYZ (points only)"),
             ("t.glb", "GLB"),
             ("t.npz", "NPZ"),
         ]:
