@@ -120,6 +120,25 @@ def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 30.0) -> np.n
     return np.flatnonzero(np.nan_to_num(dihedral, nan=0.0) > np.deg2rad(angle_deg))
 
 
+def feature_edge_alignment(
+    V: np.ndarray, F: np.ndarray, u: np.ndarray, angle_deg: float = 30.0
+) -> np.ndarray:
+    """How well a field follows sharp edges: ``|sin|`` per (feature edge, adjacent face).
+
+    Uses :func:`crossgen.metrics.feature_alignment` on both faces of every edge from
+    :func:`feature_edges`; returns ``(2k,) float64`` (empty without sharp edges).
+    """
+    from crossgen import metrics
+
+    V, F = _check_mesh(V, F)
+    edges, ef, _ = mesh.edge_faces(F)
+    sharp = feature_edges(V, F, angle_deg)
+    t = V[edges[sharp, 1]] - V[edges[sharp, 0]]
+    faces = np.concatenate([ef[sharp, 0], ef[sharp, 1]])
+    n = mesh.face_normals(V, F)[faces]
+    return metrics.feature_alignment(np.asarray(u)[faces], np.concatenate([t, t]), n)
+
+
 def classical_cross_field(
     V: np.ndarray,
     F: np.ndarray,

@@ -102,12 +102,8 @@ def test_fandisk_follows_sharp_edges(meshes_dir):
     shape = io.load(meshes_dir / "cad" / "libigl-tutorial-data__fandisk.off")
     V, F = shape.vertices, shape.faces
     u = field.classical_cross_field(V, F)
-    edges, ef, _ = mesh.edge_faces(F)
-    sharp = field.feature_edges(V, F, 30.0)
-    assert len(sharp) > 100
-    t = V[edges[sharp, 1]] - V[edges[sharp, 0]]
-    faces = np.concatenate([ef[sharp, 0], ef[sharp, 1]])
-    s = metrics.feature_alignment(u[faces], np.concatenate([t, t]), mesh.face_normals(V, F)[faces])
+    assert len(field.feature_edges(V, F, 30.0)) > 100
+    s = field.feature_edge_alignment(V, F, u, 30.0)
     assert s.mean() < 0.1  # measured 0.002
 
 
@@ -170,3 +166,14 @@ def test_bad_input():
         field.singularities(V, F, np.zeros((3, 3)))
     with pytest.raises(ValueError, match="feature angle"):
         field.feature_edges(V, F, 0.0)
+
+
+def test_bench_timing_rows():
+    from crossgen.bench import field as bench_field
+
+    s = analytic.make_shape("torus", faces=2000, seed=0)
+    rows = bench_field.timing_rows("torus", s.V, s.F, repeats=1)
+    stages = [r["stage"] for r in rows]
+    assert stages == ["topology", "curvature", "classical_cross_field", "singularities"]
+    assert all(r["faces"] == len(s.F) and r["wall_s"] >= 0 for r in rows)
+    assert rows[2]["target_s"] == pytest.approx(2.0 * len(s.F) / 100_000, abs=0.01)
