@@ -288,7 +288,8 @@ def _compose(views: list[np.ndarray], caption: str, legend: Sequence[tuple[str, 
     tiles = [Image.fromarray(v).reduce(SUPERSAMPLE) for v in views]
     tw, th = tiles[0].size
     font = _font(15)
-    lines = caption.splitlines() or [""]
+    measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    lines = _wrap(caption, font, tw * len(tiles) - 20, measure)
     strip = 12 + 20 * (len(lines) + (1 if legend else 0))
     sheet = Image.new("RGB", (tw * len(tiles), th + strip), BACKGROUND)
     for i, tile in enumerate(tiles):
@@ -305,6 +306,22 @@ def _compose(views: list[np.ndarray], caption: str, legend: Sequence[tuple[str, 
         draw.text((x + 17, y), label, fill=(30, 30, 30), font=font)
         x += 30 + int(draw.textlength(label, font=font))
     return np.asarray(sheet)
+
+
+def _wrap(text: str, font, width: int, draw) -> list[str]:
+    """Lines of ``text`` broken at spaces to fit ``width`` pixels (a long word stays whole)."""
+    lines = []
+    for paragraph in text.splitlines() or [""]:
+        line = ""
+        for word in paragraph.split(" "):
+            candidate = f"{line} {word}" if line else word
+            if line and draw.textlength(candidate, font=font) > width:
+                lines.append(line)
+                line = word
+            else:
+                line = candidate
+        lines.append(line)
+    return lines
 
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> None:

@@ -168,6 +168,17 @@ def test_irregular_vertices_of_cube_torus_and_open_grid():
         assert len(preview.irregular_vertices(MV, MQ)[0]) == sum(quad_valence_singularities(MQ, MV))
 
 
+def test_long_captions_wrap_inside_the_image():
+    V, Q = _cube_quads()
+    short = preview.render_quad_preview(V, Q, views=[(0, 0)], size=64, caption="a")
+    long = preview.render_quad_preview(V, Q, views=[(0, 0)], size=64, caption="word " * 40)
+    assert long.shape[1] == short.shape[1] and long.shape[0] > short.shape[0] + 60
+    lines = preview._wrap(
+        "word " * 40, preview._font(15), 44, preview.ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    )
+    assert len(lines) > 10 and all(ln.strip() for ln in lines[:-1])
+
+
 def test_captions_state_the_key_figures():
     V, Q = _cube_quads()
     text = preview.quad_caption(V, Q, "cube", seconds=1.25)
