@@ -25,17 +25,7 @@ from crossgen import mesh
 
 
 def _check_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    V = np.asarray(V, dtype=np.float64)
-    F = np.asarray(F)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise ValueError(f"vertices must be (n, 3), got shape {V.shape}")
-    if F.ndim != 2 or F.shape[1] != 3 or len(F) == 0:
-        raise ValueError(f"faces must be a non-empty (f, 3) array, got shape {F.shape}")
-    if F.min() < 0 or F.max() >= len(V):
-        raise ValueError("faces index vertices out of range")
-    if not np.isfinite(V).all():
-        raise ValueError("vertices contain NaN or inf")
-    return V, F.astype(np.int64)
+    return mesh.check_mesh(V, F, "curvature")
 
 
 def face_shape_tensors(V: np.ndarray, F: np.ndarray, vn: np.ndarray | None = None) -> np.ndarray:

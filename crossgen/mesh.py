@@ -31,6 +31,21 @@ def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------
 
 
+def check_mesh(V: np.ndarray, F: np.ndarray, kind: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
+    """Validated ``(V (n, 3) float64, F (f, 3) int64)`` of a non-empty triangle mesh.
+
+    Raises ``ValueError`` (via :mod:`crossgen.validate`) naming the problem: wrong
+    shapes, NaN/inf coordinates, non-integer or out-of-range indices, no faces.
+    """
+    from crossgen.validate import validate_faces, validate_points
+
+    V = validate_points(V, kind)
+    F = validate_faces(F, len(V), kind)
+    if len(F) == 0:
+        raise ValueError(f"{kind}: faces must be a non-empty (f, 3) array")
+    return V, F
+
+
 def _check_faces(F: np.ndarray) -> np.ndarray:
     F = np.asarray(F)
     if F.ndim != 2 or F.shape[1] != 3:

@@ -62,7 +62,7 @@ def test_anisotropy():
 
 
 def test_bad_input():
-    with pytest.raises(ValueError, match="vertices must be"):
+    with pytest.raises(ValueError, match="points must be"):
         curvature.vertex_curvature(np.zeros((3, 2)), np.array([[0, 1, 2]]))
     with pytest.raises(ValueError, match="out of range"):
         curvature.face_curvature(np.zeros((3, 3)), np.array([[0, 1, 5]]))
