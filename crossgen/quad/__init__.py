@@ -55,6 +55,16 @@ def _tangent_field(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> np.ndarray:
     return t / np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-30)
 
 
+def _constraint_weight(Q, N, CQ, on_feature, min_cos: float = 0.94) -> np.ndarray:
+    """Weight 1 on feature vertices whose cross follows the curve (within ~20 degrees) and on
+    feature corners (``CQ = 0``); 0 elsewhere. A lattice line cannot follow a curve the field
+    crosses, so constraining those vertices only distorts the quads around them."""
+    T = np.cross(N, Q)
+    align = np.maximum(np.abs(np.einsum("ij,ij->i", Q, CQ)), np.abs(np.einsum("ij,ij->i", T, CQ)))
+    corner = np.linalg.norm(CQ, axis=1) < 0.5
+    return (on_feature & (corner | (align > min_cos))).astype(np.float64)
+
+
 def quad_mesh(
     V: np.ndarray,
     F: np.ndarray,
@@ -64,7 +74,7 @@ def quad_mesh(
     edge_length: float | None = None,
     seed: int = 0,
     feature_angle: float = 45.0,
-    smooth_iterations: int = 3,
+    smooth_iterations: int = 6,
     adaptive_scale: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
@@ -142,7 +152,7 @@ def quad_mesh(
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
     base = hierarchy.Level(
         V, N, prepare.vertex_areas(V, F), ptr, idx, w, phase_ptr, phase_idx,
-        np.zeros((0, 2), np.int64), Qv, CO, CQ, on_feature.astype(np.float64), S,
+        np.zeros((0, 2), np.int64), Qv, CO, CQ, _constraint_weight(Qv, N, CQ, on_feature), S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
     O = position.solve_positions(levels, maps, rng)
@@ -162,17 +172,22 @@ def quad_mesh(
     faces = cleanup.cut_large_polygons(faces, P)
     QV, Q, edge_ends, _ = cleanup.split_to_quads(faces, P)
 
+    # feature vertices: flagged by their input vertices and close to a feature curve (a set that
+    # merely touches a curve the field does not follow is left free)
     m = len(P)
+    h = 0.5 * np.median(S)  # final edge length
+    projector = smooth.SurfaceProjector(V, F, feat)
+    near_curve = np.linalg.norm(projector.to_curves(QV) - QV, axis=1) < 0.25 * h
     on_curve = np.zeros(len(QV), dtype=bool)
     on_curve[:m] = pf
     on_curve[m : m + len(edge_ends)] = pf[edge_ends[:, 0]] & pf[edge_ends[:, 1]]
+    on_curve &= near_curve
     fixed = np.zeros(len(QV), dtype=bool)
-    fixed[:m] = pc
     if pc.any():
         corners = V[corner]
-        _, near = cKDTree(corners).query(QV[fixed])
-        QV[fixed] = corners[near]
-    projector = smooth.SurfaceProjector(V, F, feat)
+        dist, near = cKDTree(corners).query(QV[:m])
+        fixed[:m] = pc & (dist < 0.5 * h)
+        QV[fixed] = corners[near[fixed[:m]]]
     QV = smooth.smooth_and_project(QV, Q, projector, on_curve, fixed, smooth_iterations)
     used = np.unique(Q)
     remap = np.full(len(QV), -1, dtype=np.int64)

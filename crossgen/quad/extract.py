@@ -52,40 +52,63 @@ def _classify(E, V, N, Q, O, S):
     return kind, err
 
 
-def _collapse(n: int, collapse: np.ndarray, err: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """Union-find root of each vertex after conflict-free collapses; ``(n,) int64``."""
-    parent = list(range(n))
+@numba.njit(cache=True)
+def _find(parent, x):
+    root = x
+    while parent[root] != root:
+        root = parent[root]
+    while parent[x] != root:
+        nxt = parent[x]
+        parent[x] = root
+        x = nxt
+    return root
 
-    def find(x: int) -> int:
-        root = x
-        while parent[root] != root:
-            root = parent[root]
-        while parent[x] != root:
-            parent[x], x = root, parent[x]
-        return root
 
-    adj: dict[int, set[int]] = {}
-    for i, j in edges.tolist():
-        adj.setdefault(i, set()).add(j)
-        adj.setdefault(j, set()).add(i)
-    empty: set[int] = set()
-    for e in np.argsort(err, kind="stable").tolist():
-        ra, rb = find(int(collapse[e, 0])), find(int(collapse[e, 1]))
-        if ra == rb or rb in adj.get(ra, empty):
+@numba.njit(cache=True)
+def _collapse_kernel(n, ca, cb, uptr, uidx):
+    """Union-find over collapse edges (in order), refusing a merge when some unit edge joins
+    the two sets (it would become a self-loop). Sets keep member lists for that check."""
+    parent = np.arange(n)
+    size = np.ones(n, dtype=np.int64)
+    head = np.arange(n)
+    tail = np.arange(n)
+    nxt = np.full(n, -1, dtype=np.int64)
+    for e in range(len(ca)):
+        ra = _find(parent, ca[e])
+        rb = _find(parent, cb[e])
+        if ra == rb:
             continue
-        sa, sb = adj.get(ra, empty), adj.get(rb, empty)
-        if len(sa) > len(sb):
-            ra, rb, sa, sb = rb, ra, sb, sa
-        parent[ra] = rb  # merge the smaller adjacency into the larger
-        for x in sa:
-            nx = adj[x]
-            nx.discard(ra)
-            nx.add(rb)
-            sb.add(x)
-        if sa:
-            adj[rb] = sb
-            del adj[ra]
-    return np.array([find(i) for i in range(n)], dtype=np.int64)
+        if size[ra] > size[rb]:
+            ra, rb = rb, ra
+        conflict = False
+        x = head[ra]
+        while x >= 0 and not conflict:
+            for k in range(uptr[x], uptr[x + 1]):
+                if _find(parent, uidx[k]) == rb:
+                    conflict = True
+                    break
+            x = nxt[x]
+        if conflict:
+            continue
+        parent[ra] = rb
+        size[rb] += size[ra]
+        nxt[tail[rb]] = head[ra]
+        tail[rb] = tail[ra]
+    for i in range(n):
+        parent[i] = _find(parent, i)
+    return parent
+
+
+def _collapse(n: int, collapse: np.ndarray, err: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Union-find root of each vertex after conflict-free collapses; ``(n,) int64``.
+
+    Collapse edges are taken lowest lattice error first; ``edges (k, 2)`` are the unit steps.
+    """
+    from crossgen.quad.hierarchy import csr_from_edges
+
+    order = np.argsort(err, kind="stable")
+    uptr, uidx, _ = csr_from_edges(edges, n)
+    return _collapse_kernel(n, collapse[order, 0].copy(), collapse[order, 1].copy(), uptr, uidx)
 
 
 def extract_graph(

@@ -196,7 +196,7 @@ def solve_positions(
     maps: list[np.ndarray],
     rng: np.random.Generator,
     iterations: int = 6,
-    final_iterations: int = 12,
+    final_iterations: int = 6,
     parallel: bool = False,
 ) -> np.ndarray:
     """Solve the position field from the coarsest level to level 0.

@@ -75,7 +75,7 @@ def gradient_matrix(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, np.nda
     return D, area
 
 
-def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 1.2) -> np.ndarray:
+def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 0.6) -> np.ndarray:
     """Log-scale ``phi (n,)`` per vertex, zero mean by area, clamped to ``[-clamp, clamp]``.
 
     Parameters
@@ -85,7 +85,7 @@ def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 
     u : (f, 3) float64
         Unit tangent cross representative per face.
     clamp : float
-        Largest |phi| kept (``exp(1.2)`` = 3.3 times the mean size).
+        Largest |phi| kept (``exp(0.6)`` = 1.8 times the mean size).
     """
     n = mesh.face_normals(V, F)
     W = _rotation_rate(V, F, u, n)
