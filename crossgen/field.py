@@ -207,7 +207,10 @@ def classical_cross_field(
         s = curvature.anisotropy(k1, k2, eps=1e-6 / max(scale, 1e-300))
         weight = curvature_weight * s * areas / max(areas.sum(), 1e-300)
         add_target(np.arange(nf), _angle(d1, e1, e2), weight)
-    sharp = feature_edges(V, F, feature_angle_deg)
+    if not 0.0 < feature_angle_deg < 180.0:
+        raise ValueError(f"feature angle must be in (0, 180) degrees, got {feature_angle_deg}")
+    cos_dihedral = np.einsum("ij,ij->i", n[f], n[g])  # same test as feature_edges
+    sharp = inner[cos_dihedral < np.cos(np.deg2rad(feature_angle_deg))]
     if feature_weight > 0 and len(sharp):
         for side in (0, 1):
             fs = ef[sharp, side]
