@@ -51,7 +51,8 @@ def assert_same_artifacts(served: dict[str, bytes], local_dir) -> None:
     """Served artifacts equal the files `crossgen run` wrote (report: all but timings)."""
     local = {p.name: p.read_bytes() for p in local_dir.iterdir()}
     assert set(served) == set(local)
-    for name, data in served.items():
+    # meshes and arrays first: a picture differs only if they do (or the renderer changed)
+    for name, data in sorted(served.items(), key=lambda kv: kv[0].endswith(".png")):
         if name.endswith(".npz"):
             a, b = np.load(io.BytesIO(data)), np.load(io.BytesIO(local[name]))
             assert sorted(a.files) == sorted(b.files)
@@ -76,8 +77,8 @@ def test_mesh_upload_matches_crossgen_run(live, meshes_dir, sphere_local):
     r = submit(live.url, path, field="classical", target_faces=100, previews=True)
     assert r.status_code == 202, r.text
     job = wait_job(live.url, r.json()["id"])
-    assert job["status"] == "succeeded", job["error"]
-    assert job["progress"] == 1.0 and job["attempts"] == 1 and job["timings"]["quad"] >= 0
+    assert job["status"] == "succeeded", job
+    assert job["progress"] == 1.0 and job["attempts"] == 1 and job["timings"]["quad"] >= 0, job
     names = {a["name"] for a in job["artifacts"]}
     assert {"cross_field.npz", "quad_mesh.obj", "report.json", "preview_field.png"} <= names
     assert_same_artifacts(download_all(live.url, job), sphere_local)

@@ -172,3 +172,24 @@ def test_redis_backend_can_keep_artifacts_on_a_shared_path(redis_url, tmp_path):
     job = queued(backend)
     assert (tmp_path / "shared" / "inputs" / job.id / "input.obj").is_file()
     backend.close()
+
+
+def test_redis_artifacts_expire_and_respect_the_size_cap(redis_url, tmp_path):
+    from service.artifacts import ArtifactTooLarge
+    from tests.service.conftest import make_settings
+
+    settings = make_settings(
+        "redis", tmp_path / "d", redis_url, artifact_ttl_s=120, artifact_max_bytes=2048
+    )
+    backend = open_backend(settings)
+    job = queued(backend)
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.json").write_bytes(b"{}" * 512)  # 1 KiB: fits
+    assert backend.artifacts.put_outputs(job.id, out) == {"report.json": 1024}
+    assert 0 < backend.client.ttl(f"crossgen:artifact:{job.id}:report.json") <= 120
+    (out / "quad_mesh.obj").write_bytes(b"v 0 0 0\n" * 200)  # 1.6 KiB more: over the cap
+    with pytest.raises(ArtifactTooLarge):
+        backend.artifacts.put_outputs(job.id, out)
+    assert backend.artifacts.read(job.id, "quad_mesh.obj") is None
+    backend.close()
