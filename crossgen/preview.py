@@ -201,13 +201,36 @@ class _View:
         return 0.0092 * min(self.camera.width, self.camera.height) / self.camera.scale
 
 
+def rasterize(
+    screen: np.ndarray, F: np.ndarray, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Z-buffer triangles given in screen space.
+
+    Parameters
+    ----------
+    screen : (n, 3) float64
+        Column, row (pixels, pixel centres at +0.5) and depth (smaller is nearer) per vertex,
+        e.g. from :meth:`Camera.project`.
+    F : (f, 3) int64
+    width, height : int
+
+    Returns
+    -------
+    depth : (height, width) float64, inf where no face covers the pixel centre
+    face_id : (height, width) int64, -1 where empty
+    bary : (height, width, 3) float64, barycentric weights of the face's corners
+    """
+    depth = np.full((height, width), np.inf)
+    face_id = np.full((height, width), -1, dtype=np.int64)
+    bary = np.zeros((height, width, 3))
+    _rasterize(np.asarray(screen, np.float64), np.asarray(F, np.int64), depth, face_id, bary)
+    return depth, face_id, bary
+
+
 def _shade(V, F, camera: Camera, color: Sequence[int]) -> _View:
     h, w = camera.height, camera.width
     screen = camera.project(V)
-    depth = np.full((h, w), np.inf)
-    face_id = np.full((h, w), -1, dtype=np.int64)
-    bary = np.zeros((h, w, 3))
-    _rasterize(screen, F, depth, face_id, bary)
+    depth, face_id, bary = rasterize(screen, F, w, h)
     image = np.zeros((h, w, 3), dtype=np.uint8)
     image[:] = BACKGROUND
     vn = vertex_normals(V, F) @ camera.rotation.T  # (n, 3) view space

@@ -78,6 +78,17 @@ def test_rasterize_square_covers_its_area_and_nearer_face_wins():
     assert view.depth[100, 150] < view.depth[100, 50]
 
 
+def test_rasterize_interpolates_depth_and_barycentrics():
+    # one triangle in screen space, depth = column: barycentrics reproduce the pixel centre
+    screen = np.array([[2.0, 2.0, 2.0], [30.0, 4.0, 30.0], [6.0, 28.0, 6.0]])
+    depth, face_id, bary = preview.rasterize(screen, np.array([[0, 1, 2]]), 32, 32)
+    rows, cols = np.nonzero(face_id == 0)
+    assert len(rows) > 200 and np.isinf(depth[face_id < 0]).all()
+    centre = bary[rows, cols] @ screen[:, :2]  # (k, 2) column, row
+    np.testing.assert_allclose(centre, np.stack([cols + 0.5, rows + 0.5], 1), atol=1e-9)
+    np.testing.assert_allclose(depth[rows, cols], cols + 0.5, atol=1e-9)
+
+
 def test_field_preview_draws_surface_crosses_and_tiles_views(tmp_path):
     V, F, _ = _torus()
     u = _circumferential(V, F)
