@@ -366,6 +366,8 @@ def run_folder(
             run(path, target, options)
         except Exception as exc:  # a bad file must not stop the batch
             summary["failed"][path.name] = " ".join((str(exc) or type(exc).__name__).split())
+            if target.is_dir() and not any(target.iterdir()):
+                target.rmdir()  # no empty folder for an input that failed before any output
         else:
             summary["succeeded"][path.name] = str(target)
     return summary

@@ -277,6 +277,7 @@ def test_batch_run_continues_past_bad_files(small_torus_obj, tmp_path, capsys):
     assert (tmp_path / "out" / "ring" / "quad_mesh.obj").is_file()
     assert (tmp_path / "out" / "ring" / "preview_quad.png").is_file()
     assert not (tmp_path / "out" / "notes").exists()
+    assert not (tmp_path / "out" / "broken").exists()  # failed before writing anything
     err = capsys.readouterr().err
     assert "broken.obj:" in err and "ring.obj:" not in err
     only_bad = tmp_path / "bad"
