@@ -346,8 +346,8 @@ paths:
         required: true
         schema:
           enum:
-          - sdf_mesh.ply
           - cross_field.npz
+          - sdf_mesh.ply
           - quad_mesh.obj
           - report.json
           - preview_field.png
@@ -480,8 +480,8 @@ components:
         name:
           type: string
           enum:
-          - sdf_mesh.ply
           - cross_field.npz
+          - sdf_mesh.ply
           - quad_mesh.obj
           - report.json
           - preview_field.png

@@ -7,16 +7,9 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
-from service.queue.base import JobRecord, JobStatus
+from service.queue.base import ARTIFACT_NAMES, JobRecord, JobStatus
 
-ArtifactName = Literal[
-    "sdf_mesh.ply",
-    "cross_field.npz",
-    "quad_mesh.obj",
-    "report.json",
-    "preview_field.png",
-    "preview_quad.png",
-]
+ArtifactName = Literal[ARTIFACT_NAMES]  # one name of the fixed set
 JOB_ID_PATTERN = r"^j[0-9a-f]{24}$"
 
 

@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from pathlib import Path
 
+from crossgen.pipeline import ARTIFACTS
+
 
 class JobStatus(StrEnum):
     """Lifecycle state of a job."""
@@ -37,14 +39,7 @@ class JobStatus(StrEnum):
 ACTIVE = (JobStatus.queued, JobStatus.running)
 FINAL = (JobStatus.succeeded, JobStatus.failed, JobStatus.cancelled)
 KINDS = ("reconstruct", "generate")
-ARTIFACT_NAMES = (
-    "sdf_mesh.ply",
-    "cross_field.npz",
-    "quad_mesh.obj",
-    "report.json",
-    "preview_field.png",
-    "preview_quad.png",
-)
+ARTIFACT_NAMES = ARTIFACTS  # the fixed set of names a job may publish (crossgen.pipeline)
 # upper bounds (seconds) of the stage-duration histogram buckets; +Inf is implied
 STAGE_BUCKETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0)
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import sqlite3
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 from service.artifacts import PathStore
 from service.queue.base import (
@@ -71,6 +73,18 @@ class EmbeddedBackend(Backend):
             self._local.conn = conn
         return conn
 
+    @contextmanager
+    def _immediate(self) -> Iterator[sqlite3.Connection]:
+        """A write transaction taken at once (``BEGIN IMMEDIATE``), rolled back on error."""
+        conn = self._conn()
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield conn
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
+
     def _write(self, job: JobRecord) -> None:
         self._conn().execute(
             "UPDATE jobs SET status = ?, data = ? WHERE id = ?", (job.status, job.to_json(), job.id)
@@ -84,27 +98,28 @@ class EmbeddedBackend(Backend):
         return JobRecord.from_json(row[0]) if row else None
 
     def update(self, job_id: str, transition: Transition) -> JobRecord | None:
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._immediate() as conn:
             row = conn.execute("SELECT data FROM jobs WHERE id = ?", (job_id,)).fetchone()
             if row is None:
-                conn.execute("COMMIT")
                 return None
             job = JobRecord.from_json(row[0])
             if transition(job):
                 self._write(job)
-            conn.execute("COMMIT")
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
         return job
 
     def insert(self, job: JobRecord, data: bytes) -> JobRecord:
         self.artifacts.put_input(job.id, data, job.input_format)
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
         try:
+            stored = self._insert_row(job)
+        except BaseException:
+            self.artifacts.delete(job.id)
+            raise
+        if stored.id != job.id:  # an earlier job with the same Idempotency-Key
+            self.artifacts.delete(job.id)
+        return stored
+
+    def _insert_row(self, job: JobRecord) -> JobRecord:
+        with self._immediate() as conn:
             if job.idempotency_key is not None:
                 row = conn.execute(
                     "SELECT data FROM jobs WHERE owner = ? AND idem = ?",
@@ -114,8 +129,6 @@ class EmbeddedBackend(Backend):
                     earlier = JobRecord.from_json(row[0])
                     if earlier.request_hash != job.request_hash:
                         raise IdempotencyConflict(job.idempotency_key)
-                    conn.execute("COMMIT")
-                    self.artifacts.delete(job.id)
                     return earlier
             marks = ",".join("?" * len(ACTIVE))
             (active,) = conn.execute(
@@ -127,31 +140,20 @@ class EmbeddedBackend(Backend):
                 "INSERT INTO jobs (id, owner, status, created_at, idem, data) VALUES (?,?,?,?,?,?)",
                 (job.id, job.owner, job.status, job.created_at, job.idempotency_key, job.to_json()),
             )
-            conn.execute("COMMIT")
-        except BaseException:
-            conn.execute("ROLLBACK")
-            self.artifacts.delete(job.id)
-            raise
         return job
 
     def claim_next(self, worker: str) -> JobRecord | None:
         """Claim the oldest queued job for ``worker``; None when the queue is empty."""
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        try:
+        with self._immediate() as conn:
             row = conn.execute(
                 "SELECT data FROM jobs WHERE status = ? ORDER BY created_at LIMIT 1",
                 (JobStatus.queued.value,),
             ).fetchone()
-            job = None
-            if row is not None:
-                job = JobRecord.from_json(row[0])
-                claim(job, worker, time.time())
-                self._write(job)
-            conn.execute("COMMIT")
-        except BaseException:
-            conn.execute("ROLLBACK")
-            raise
+            if row is None:
+                return None
+            job = JobRecord.from_json(row[0])
+            claim(job, worker, time.time())
+            self._write(job)
         return job
 
     def list(
@@ -196,21 +198,18 @@ class EmbeddedBackend(Backend):
         return [r[0] for r in rows]
 
     def add_stage_times(self, seconds: dict[str, float]) -> None:
-        conn = self._conn()
-        conn.execute("BEGIN IMMEDIATE")
-        for stage, sec in seconds.items():
-            bucket = bucket_index(float(sec))
-            conn.execute(
-                "INSERT INTO stage_hist VALUES (?, ?, 1) "
-                "ON CONFLICT(stage, bucket) DO UPDATE SET count = count + 1",
-                (stage, bucket),
-            )
-            conn.execute(
-                "INSERT INTO stage_sum VALUES (?, ?, 1) ON CONFLICT(stage) "
-                "DO UPDATE SET total = total + excluded.total, count = count + 1",
-                (stage, float(sec)),
-            )
-        conn.execute("COMMIT")
+        with self._immediate() as conn:
+            for stage, sec in seconds.items():
+                conn.execute(
+                    "INSERT INTO stage_hist VALUES (?, ?, 1) "
+                    "ON CONFLICT(stage, bucket) DO UPDATE SET count = count + 1",
+                    (stage, bucket_index(float(sec))),
+                )
+                conn.execute(
+                    "INSERT INTO stage_sum VALUES (?, ?, 1) ON CONFLICT(stage) "
+                    "DO UPDATE SET total = total + excluded.total, count = count + 1",
+                    (stage, float(sec)),
+                )
 
     def stage_histogram(self) -> dict[str, dict]:
         conn = self._conn()
