@@ -34,11 +34,12 @@ OPSET = 17
 ALLOWED_OPS = frozenset(
     {
         "Add", "Cast", "Clip", "Concat", "Constant", "ConstantOfShape", "Div", "Exp",
-        "Expand", "Gather", "Gemm", "Identity", "MatMul", "Max", "Min", "Mul", "Neg",
-        "ReduceSum", "Relu", "Reshape", "Shape", "Sigmoid", "Slice", "Split", "Squeeze",
-        "Sub", "Tanh", "Unsqueeze",
+        "Expand", "Gather", "Gemm", "Identity", "LayerNormalization", "MatMul", "Max",
+        "Min", "Mul", "Neg", "Pow", "ReduceMean", "ReduceSum", "Relu", "Reshape", "Shape",
+        "Sigmoid", "Slice", "Split", "Sqrt", "Squeeze", "Sub", "Tanh", "Unsqueeze",
     }
 )  # fmt: skip
+# LayerNormalization is a standard operator of the default domain since opset 17.
 
 #: Checkpoint entries copied into model.json when present and JSON-serialisable.
 CHECKPOINT_FACTS = (
@@ -263,7 +264,13 @@ def export_checkpoint(
     checkpoint = Path(checkpoint)
     if not checkpoint.is_file():
         raise ValueError(f"checkpoint {str(checkpoint)!r} does not exist")
-    model = load_model(checkpoint)
+    try:
+        model = load_model(checkpoint)
+    except (RuntimeError, KeyError, TypeError) as exc:  # weights of another model version
+        first = " ".join(str(exc).split())[:300] or type(exc).__name__
+        raise ValueError(
+            f"checkpoint {checkpoint.name} does not fit training.model as it is now: {first}"
+        ) from None
     ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
     facts = {k: ckpt[k] for k in CHECKPOINT_FACTS if k in ckpt}
     facts["checkpoint"] = {"file": checkpoint.name, "sha256": _sha256(checkpoint)}
