@@ -268,6 +268,17 @@ def test_page_fits_a_phone_and_follows_a_job_link(server, browser, small_torus, 
     page.wait_for_timeout(300)
     page.locator("#view-panel").scroll_into_view_if_needed()
     page.screenshot(path=str(shots / "web_phone.png"))
+    # a file dropped on the drop zone is chosen like one from the file dialog
+    page.evaluate(
+        """() => {
+        const dt = new DataTransfer();
+        dt.items.add(new File(["v 0 0 0\\n"], "dropped.obj"));
+        document.getElementById("drop").dispatchEvent(
+            new DragEvent("drop", {dataTransfer: dt, bubbles: true, cancelable: true}));
+    }"""
+    )
+    assert page.text_content("#drop-text").startswith("dropped.obj")
+    assert not page.is_disabled("#submit")
     page.close()
 
 
