@@ -18,7 +18,8 @@ minimised energy is
     E(z) = sum_edges w_e |z_g - r_fg z_f|^2  +  sum_f a_f |z_f - q_f|^2
 
 * ``w_e = |e| / |c_f - c_g|`` (primal edge length over centroid distance): the
-  face-based discrete Dirichlet energy ``int |grad z|^2``, dimensionless.
+  face-based discrete Dirichlet energy ``int |grad z|^2``, dimensionless, clipped
+  to :data:`EDGE_WEIGHT_RANGE` for sliver triangles.
 * The alignment term sums soft targets ``q = exp(4 i phi)`` (``phi`` the target
   angle in the face frame) with weights ``a``; several targets on one face add up
   (``a_f = sum_k a_k``, ``a_f q_f = sum_k a_k q_k``):
@@ -63,6 +64,11 @@ from crossgen._pcg import pcg_hermitian
 log = logging.getLogger(__name__)
 
 TWO_PI = 2.0 * np.pi
+# Smoothness weights |e| / |c_f - c_g| are clipped to this range (equilateral: sqrt 3).
+# Sliver triangles (CAD STL exports) give weights from 1e-2 to 5e4, and conjugate
+# gradients then needs 5x the iterations; clipping leaves the fields on the analytic
+# and CAD test meshes unchanged to within their reported precision.
+EDGE_WEIGHT_RANGE = (0.1, 10.0)
 
 
 def _check_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,6 +197,7 @@ def classical_cross_field(
     centroids = V[F].mean(axis=1)
     dual = np.linalg.norm(centroids[f] - centroids[g], axis=1)
     w = tlen[inner] / np.maximum(dual, 1e-12 * max(tlen.max(), 1e-300))
+    w = np.clip(w, *EDGE_WEIGHT_RANGE)  # sliver triangles: bounded conditioning
     r = np.exp(4j * rho)
 
     # --- alignment targets
