@@ -91,6 +91,7 @@
       return;
     }
     const j = state.job;
+    $("cancel").hidden = FINAL.indexOf(j.status) >= 0;
     showError(j.error ? j.error.code + ": " + j.error.message : "");
     setStatus("Job " + j.id + ": " + j.status, j.stage, j.progress);
     document.body.dataset.jobStatus = j.status;
@@ -104,6 +105,20 @@
       showTimings(j.timings || {});
       showArtifacts(j.artifacts || []);
       await loadResults(j.artifacts || []);
+    }
+  }
+
+  async function cancel() {
+    const job = state.job;
+    if (!job || !job.links) return;
+    $("cancel").disabled = true;
+    try {
+      const response = await fetch(job.links.cancel, { method: "POST", headers: headers() });
+      if (!response.ok) throw new Error(await problem(response));
+    } catch (e) {
+      showError("Cancel failed: " + e.message);
+    } finally {
+      $("cancel").disabled = false;
     }
   }
 
@@ -219,6 +234,7 @@
   function init() {
     $("file").addEventListener("change", (e) => chooseFile(e.target.files[0]));
     $("job-form").addEventListener("submit", submit);
+    $("cancel").addEventListener("click", cancel);
     for (const box of document.querySelectorAll("[data-layer]")) {
       box.addEventListener("change", () => state.viewer && state.viewer.setLayer(box.dataset.layer, box.checked));
     }

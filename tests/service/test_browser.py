@@ -303,3 +303,29 @@ def test_api_key_is_asked_for_and_used_for_downloads(browser, small_torus, tmp_p
         report = json.loads(saved.read_text())
         assert report["counts"]["input_faces"] == 480
         page.close()
+
+
+def test_cancel_a_job_from_the_page(server, browser, meshes_dir, small_torus):
+    import httpx
+
+    # a long job first keeps the single worker busy, so the page's job waits in the queue
+    with open(meshes_dir / "cad" / "common-3d-test-models__fandisk.obj", "rb") as f:
+        blocker = httpx.post(
+            server + "/v1/jobs",
+            files={"file": ("fandisk.obj", f)},
+            data={"field": "classical", "surface": "input", "target_faces": "20000"},
+        ).json()
+    try:
+        page = browser.new_page()
+        page.goto(server + "/")
+        page.set_input_files("#file", str(small_torus))
+        page.select_option("#field", "classical")
+        page.click("#submit")
+        page.wait_for_selector("#cancel:not([hidden])", timeout=30_000)
+        page.click("#cancel")
+        page.wait_for_selector("body[data-job-status=cancelled]", timeout=60_000)
+        assert page.is_hidden("#cancel")
+        assert page.text_content("#error").startswith("cancelled")
+        page.close()
+    finally:
+        httpx.post(f"{server}/v1/jobs/{blocker['id']}/cancel")
