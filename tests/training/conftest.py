@@ -1,0 +1,15 @@
+"""Training tests run torch on one thread: on the shared 2-core machine two OpenMP
+threads under load were slower than one (docs/MODEL.md)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _one_torch_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -1,0 +1,111 @@
+"""Training data: procedural shapes, split, orientation, augmentation and draw tables."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crossgen import mesh
+from tests.training.helpers import ellipsoid_sample, write_cache
+from training import data, shapes
+from training.config import preset
+
+
+@pytest.mark.parametrize("family", shapes.FAMILIES)
+def test_procedural_shape_is_a_fitted_oriented_mesh(family):
+    V, F = shapes.make_shape(family, 3, res=40)
+    ext = V.max(axis=0) - V.min(axis=0)
+    assert abs(ext.max() - 0.9) < 1e-9 and np.abs(V.max(0) + V.min(0)).max() < 1e-9
+    assert F.min() >= 0 and F.max() < len(V) and (mesh.face_areas(V, F) >= 0).all()
+    e = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, count = np.unique(e, axis=0, return_counts=True)
+    if family == "open":
+        assert (count == 1).any()  # a cut surface has a boundary
+    else:
+        assert (count == 2).all()  # closed, manifold
+        # outward: positive enclosed volume
+        vol = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6
+        assert vol > 0
+
+
+def test_shape_is_deterministic_and_seeds_differ():
+    a, b, c = (shapes.make_shape("organic", s, res=32)[0] for s in (5, 5, 6))
+    assert np.array_equal(a, b) and not (a.shape == c.shape and np.allclose(a, c))
+
+
+def test_split_keeps_variants_of_one_shape_together():
+    ids = data.shape_ids(60)
+    groups = {}
+    for sid in ids:
+        groups.setdefault(data.group_of(sid), set()).add(data.is_validation(sid))
+    assert all(len(v) == 1 for v in groups.values())
+    assert data.group_of("mesh/organic/meshes__bunny_hr.obj") == data.group_of(
+        "mesh/organic/pmp-data__bunny.off"
+    )
+    val = [s for s in ids if data.is_validation(s)]
+    assert 0.03 < len(val) / len(ids) < 0.3
+
+
+def test_orient_rotates_consistently_and_refits():
+    s = ellipsoid_sample(n=2000)
+    R = shapes.random_rotation(np.random.default_rng(0))
+    o = data.orient(s, R)
+    ext = o["points"].max(0) - o["points"].min(0)
+    assert abs(ext.max() - 0.9) < 1e-5
+    # directions stay unit, tangent and orthogonal to the normals after rotation
+    dot = np.abs((o["normals"] * o["u"]).sum(1))
+    assert dot.max() < 5e-3 and np.allclose(np.linalg.norm(o["normals"], axis=1), 1, atol=2e-3)
+    # the SDF scales with the shape: a shell query's distance to the rotated surface point
+    scale = 0.9 / np.ptp(s["points"] @ R.T, axis=0).max()
+    np.testing.assert_allclose(o["sdf"], s["sdf"] * scale, rtol=1e-5)
+
+
+def test_augmentation_keeps_a_valid_cloud():
+    s = data.orient(ellipsoid_sample(n=20000), np.eye(3))
+    aug = data.Augment(min_points=3000, max_points=9000, p_noise=1.0, p_uneven=1.0,
+                       p_patches=1.0)  # fmt: skip
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        keep, p, n = data.augment_points(s["points"], s["normals"], aug, rng)
+        assert len(keep) == len(p) == len(n) and 3000 <= len(p) <= 9000
+        assert np.unique(keep).size == keep.size and keep.max() < 20000
+        assert (np.abs(p) <= 0.5).all() and np.isfinite(p).all()
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-5)
+        assert np.abs(p - s["points"][keep]).max() < 0.15  # noise stays bounded (<= 2 % std)
+
+
+def test_draw_tables_are_consistent(tmp_path):
+    cfg = preset("small")
+    write_cache(tmp_path, ["organic/0"])
+    ds = data.CrossGenDataset(tmp_path, ["organic/0", "organic/1"], cfg, n_cf=500, n_sdf=400)
+    assert len(ds) == 1  # only cached ids
+    item = ds[0]
+    m = [len(t) for t in item["nbr"]]
+    assert len(m) == cfg.encoder_levels + 1 and item["feats0"].shape == (m[0], 6)
+    for level, down in enumerate(item["down"]):
+        assert down.shape == (m[level + 1], 8) and down.max() <= m[level]
+    p = m[-1]
+    for nbr, target, rows in zip(
+        item["child_nbr"], item["occ_target"], item["keep_rows"], strict=True
+    ):
+        assert nbr.shape == (8 * p, 27) and target.shape == (8 * p,)
+        assert np.array_equal(rows, np.flatnonzero(target))
+        p = len(rows)
+    assert item["cf_idx"].shape == (500, 8) and item["cf_idx"].max() <= p
+    assert item["sdf_idx"].shape == (400, 8) and item["sdf_idx"].max() <= p
+    assert item["cf_valid"].mean() > 0.95
+    # the ground truth of the last level covers the final kept voxels
+    assert len(item["gt_keys"]) >= p
+
+
+def test_build_sample_on_a_small_mesh():
+    V, F = shapes.make_shape("superquadric", 0, res=28)
+    s = data.build_sample(V, F, n_points=3000, n_queries=3000, seed=0)
+    assert s["points"].shape == (3000, 3) and s["u"].shape == (3000, 3)
+    n, u = s["normals"].astype(float), s["u"].astype(float)
+    assert np.abs((n * u).sum(1)).max() < 1e-2  # the teacher field is tangent
+    assert (np.abs(s["sdf"]) < data.SHELL).all() and len(s["sdf"]) > 2000
+    # winding-number signs: outside points along the normal are positive
+    assert 0.3 < (s["sdf"] < 0).mean() < 0.7
+    d = data.signed_distance(V, F, np.array([[0.0, 0.0, 0.0], [0.49, 0.49, 0.49]]))
+    assert d[0] < 0 < d[1]

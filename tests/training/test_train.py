@@ -1,0 +1,48 @@
+"""The train loop: a tiny configuration on a tiny shape learns, logs, and resumes."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from tests.training.helpers import write_cache
+from training import data
+from training.config import TrainConfig, preset
+from training.model import load_model
+from training.train import lr_at, train
+
+
+def _tcfg(steps: int) -> TrainConfig:
+    return TrainConfig(steps=steps, lr=3e-3, warmup=5, val_every=0, log_every=5, n_cf=256,
+                       n_sdf=256, threads=1, save_every_s=1e9)  # fmt: skip
+
+
+def test_tiny_training_lowers_the_loss(tmp_path):
+    cache = write_cache(tmp_path / "cache", ["organic/0"])
+    aug = data.Augment(rotate=False, min_points=2000, max_points=2000, p_noise=0.0)
+    train(cache, tmp_path / "run", preset("tiny"), _tcfg(30), workers=0, aug=aug,
+          train_ids=["organic/0"], val_ids=[])  # fmt: skip
+    log = [json.loads(x) for x in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    losses = [r["loss"] for r in log]
+    assert len(losses) == 6 and np.isfinite(losses).all()
+    assert np.mean(losses[-2:]) < 0.9 * np.mean(losses[:2]), losses
+    assert log[-1]["occ"] < log[0]["occ"]
+    assert load_model(tmp_path / "run" / "ckpt.pt").cfg == preset("tiny")
+
+
+def test_resume_continues_from_the_saved_step(tmp_path):
+    cache = write_cache(tmp_path / "cache", ["torus/0"])
+    kw = dict(workers=0, train_ids=["torus/0"], val_ids=[],
+              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    out = tmp_path / "run"
+    assert train(cache, out, preset("tiny"), _tcfg(5), **kw)["step"] == 5
+    assert train(cache, out, preset("tiny"), _tcfg(10), resume=True, **kw)["step"] == 10
+    steps = [json.loads(x)["step"] for x in (out / "log.jsonl").read_text().splitlines()]
+    assert steps == [5, 10]
+
+
+def test_learning_rate_warms_up_then_decays():
+    t = TrainConfig(steps=100, warmup=10, lr=1e-3, lr_min=1e-4)
+    assert lr_at(0, t) < lr_at(9, t) <= 1e-3
+    assert abs(lr_at(100, t) - 1e-4) < 1e-12 and lr_at(50, t) > lr_at(90, t)

@@ -1,0 +1,526 @@
+"""data.py: the training set: shape list, split, per-shape cache, and the on-the-fly Dataset.
+
+The cache holds each distinct shape once, in its canonical orientation (``<out>/<id>.npz``):
+
+- ``points (n, 3) float32``, ``normals (n, 3) float16``: area-uniform surface samples
+- ``u (n, 3) float16``: ground-truth cross-field direction (the classical field of
+  :mod:`crossgen.field` on the mesh face under each point)
+- ``k (n, 2) float16``: principal curvatures (k1, k2) and ``pd1 (n, 3) float16`` the
+  maximal principal direction (:mod:`crossgen.curvature`), for the anisotropic-point metric
+- ``query (q, 3) float32``, ``sdf (q,) float32``: thin-shell points, ``|sdf| < 0.02``,
+  unsigned distance to the mesh signed by the generalised winding number, so open or
+  non-watertight meshes get sensible signs
+
+Rotations, re-fitting into the unit box, augmentation, the occupancy targets of every
+decoder level and all sparse tables are computed per draw in :class:`CrossGenDataset`
+(occupancy depends on the rotation, so it cannot be cached per shape).
+
+CLI: ``python -m training.data build --out cache/dataset --shapes N``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import logging
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from training import shapes
+
+log = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parents[1]
+MESHES = ROOT.parent / "shared" / "meshes"
+SPLIT_FILE = Path(__file__).with_name("split.json")
+SHELL = 0.02  # thin-shell half width of the SDF queries (paper: epsilon = 0.02)
+
+# Suffixes and prefixes that make one distinct shape look like several files.
+_VARIANT_TAGS = (
+    "_control_mesh", "_low_resolution", "-low-resolution", "-lowres", "_hr", "_adaptive",
+    "_uniform", "_small", "-alt", "_low", "_quads", "_quad", "-quad-dominant", "_b",
+    "stanford-", "decimated-", "bumpy-",
+)  # fmt: skip
+
+
+# ---------------------------------------------------------------- shape list and split
+
+
+def mesh_group(rel_path: str) -> str:
+    """The distinct-shape key of a shared mesh path, e.g. ``organic/meshes__bunny_hr.obj``
+    and ``organic/pmp-data__bunny.off`` are both ``bunny``."""
+    stem = Path(rel_path).stem.split("__")[-1].lower()
+    for tag in _VARIANT_TAGS:
+        stem = stem.replace(tag, "")
+    return stem
+
+
+def shape_ids(n_procedural: int, meshes_dir: Path = MESHES) -> list[str]:
+    """All shape ids: the shared meshes (``mesh/<rel path>``) then ``n_procedural``
+    procedural shapes (``<family>/<seed>``, families round robin)."""
+    ids = []
+    src = meshes_dir / "SOURCES.csv"
+    if src.is_file():
+        rows = src.read_text().splitlines()[1:]
+        ids += [f"mesh/{r.split(',')[0]}" for r in rows if r]
+    fams = shapes.FAMILIES
+    proc = [f"{fams[i % len(fams)]}/{i // len(fams)}" for i in range(n_procedural)]
+    # interleave, so that a partly built cache already holds both kinds
+    step = max(1, len(proc) // max(len(ids), 1))
+    merged = []
+    for j, sid in enumerate(ids):
+        merged += proc[j * step : (j + 1) * step] + [sid]
+    return merged + proc[len(ids) * step :]
+
+
+def shape_seed(shape_id: str) -> int:
+    """Sampling seed of a shape id (stable whatever the list around it)."""
+    return int.from_bytes(hashlib.sha1(shape_id.encode()).digest()[:4], "little")
+
+
+def group_of(shape_id: str) -> str:
+    """Distinct-shape group of a shape id (split unit)."""
+    if shape_id.startswith("mesh/"):
+        return "mesh:" + mesh_group(shape_id[5:])
+    return shape_id
+
+
+def is_validation(shape_id: str) -> bool:
+    """Split rule: procedural seeds ending in 9 and shared-mesh groups whose SHA-1 is 0 mod 10."""
+    if shape_id.startswith("mesh/"):
+        digest = hashlib.sha1(group_of(shape_id).encode()).digest()
+        return digest[0] % 10 == 0
+    return int(shape_id.split("/")[1]) % 10 == 9
+
+
+def write_split(ids: list[str], path: Path = SPLIT_FILE) -> dict:
+    """Write ``{"train": [...], "validation": [...], "rule": ...}`` and return it."""
+    split = {
+        "rule": "by distinct shape: procedural seed % 10 == 9, shared-mesh name group "
+        "(variants such as bunny/bunny_hr/stanford-bunny together) sha1[0] % 10 == 0",
+        "train": [s for s in ids if not is_validation(s)],
+        "validation": [s for s in ids if is_validation(s)],
+    }
+    path.write_text(json.dumps(split, indent=1) + "\n")
+    return split
+
+
+# ---------------------------------------------------------------- per-shape build
+
+
+def _weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
+    """Merge coincident vertices (triangle soups) and drop degenerate faces."""
+    q = np.round(V / tol).astype(np.int64)
+    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    F = inverse.reshape(-1)[F]
+    ok = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
+    return V[first], F[ok]
+
+
+def load_shape(shape_id: str, meshes_dir: Path = MESHES) -> tuple[np.ndarray, np.ndarray]:
+    """Mesh of a shape id in the unit-cube frame (bbox centred, longest side 0.9).
+
+    Returns ``V (n, 3) float64, F (f, 3) int64``.
+    """
+    from crossgen import io, normalize
+
+    if shape_id.startswith("mesh/"):
+        shape = io.load(meshes_dir / shape_id[5:])
+        if not shape.is_mesh:
+            raise ValueError(f"{shape_id} is not a triangle mesh")
+        V, F = shape.vertices, np.asarray(shape.faces, dtype=np.int64)
+    else:
+        family, seed = shape_id.split("/")
+        V, F = shapes.make_shape(family, int(seed))
+    V = normalize.Normalization.fit(V).apply(V)
+    V, F = _weld(V, F)
+    return V, F
+
+
+def signed_distance(V: np.ndarray, F: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Distance to the mesh, negative where the winding number exceeds 1/2. ``(q,) float64``."""
+    import igl
+
+    d2, _, _ = igl.point_mesh_squared_distance(q, V, F)
+    w = igl.fast_winding_number(V, F, q)
+    return np.sqrt(d2) * np.where(w > 0.5, -1.0, 1.0)
+
+
+def _face_curvature(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-face principal curvatures ``(f, 2)`` and maximal direction ``(f, 3)``."""
+    from crossgen import curvature
+
+    k1, k2, d1, _ = curvature.face_curvature(V, F)
+    return np.stack([k1, k2], axis=1), d1
+
+
+def build_sample(
+    V: np.ndarray, F: np.ndarray, n_points: int = 50_000, n_queries: int = 32_768, seed: int = 0
+) -> dict[str, np.ndarray]:
+    """Points, normals, teacher cross field, curvature and thin-shell SDF of one mesh.
+
+    Parameters
+    ----------
+    V : (v, 3) float64, unit-cube frame
+    F : (f, 3) int64
+    n_points : surface samples
+    n_queries : shell queries (before keeping those with ``|sdf| < SHELL``)
+    seed : sampling seed
+
+    Returns
+    -------
+    dict with the arrays listed in the module docstring
+    """
+    from crossgen import field, sample
+
+    rng = np.random.default_rng(seed)
+    u_face = field.classical_cross_field(V, F)
+    k_face, pd_face = _face_curvature(V, F)
+    pts, nrm, fi = sample.sample_surface(V, F, n_points, seed=seed)
+    u = u_face[fi]
+    u = u - (u * nrm).sum(1, keepdims=True) * nrm
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    qp, qn, _ = sample.sample_surface(V, F, n_queries, seed=seed + 1)
+    t = rng.uniform(-SHELL, SHELL, n_queries)
+    t[: n_queries // 8] = 0.0  # the input points are part of the query set (paper: P in Q)
+    q = qp + t[:, None] * qn + rng.normal(scale=0.002, size=qp.shape)
+    sdf = signed_distance(V, F, q)
+    keep = np.abs(sdf) < SHELL
+    return {
+        "points": pts.astype(np.float32),
+        "normals": nrm.astype(np.float16),
+        "u": u.astype(np.float16),
+        "k": np.clip(k_face[fi], -6e4, 6e4).astype(np.float16),
+        "pd1": pd_face[fi].astype(np.float16),
+        "query": q[keep].astype(np.float32),
+        "sdf": sdf[keep].astype(np.float32),
+    }
+
+
+def cache_path(out: Path, shape_id: str) -> Path:
+    """The npz file of a shape id inside the cache folder ``out``."""
+    return Path(out) / (shape_id.replace("/", "__") + ".npz")
+
+
+def _save_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+
+
+def build(
+    out: Path, n_procedural: int, n_points: int = 50_000, n_queries: int = 32_768
+) -> dict[str, int]:
+    """Build (or resume building) the cache; shapes already on disk are skipped.
+
+    Returns counts ``{"built", "skipped", "failed"}``. Failures (a mesh the teacher
+    cannot handle) are logged to ``<out>/failed.json`` and not retried.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ids = shape_ids(n_procedural)
+    write_split(ids)
+    failed_file = out / "failed.json"
+    failed = json.loads(failed_file.read_text()) if failed_file.is_file() else {}
+    counts = {"built": 0, "skipped": 0, "failed": 0}
+    for sid in tqdm(ids, desc="shapes", file=sys.stderr):
+        path = cache_path(out, sid)
+        if path.is_file() or sid in failed:
+            counts["skipped"] += 1
+            continue
+        try:
+            V, F = load_shape(sid)
+            arrays = build_sample(V, F, n_points, n_queries, seed=shape_seed(sid))
+        except Exception as exc:  # noqa: BLE001 - one bad shape must not stop the build
+            log.warning("shape %s failed: %s", sid, exc)
+            failed[sid] = f"{type(exc).__name__}: {exc}"
+            failed_file.write_text(json.dumps(failed, indent=1))
+            counts["failed"] += 1
+            continue
+        _save_atomic(path, arrays)
+        counts["built"] += 1
+    return counts
+
+
+# ---------------------------------------------------------------- augmentation
+
+
+@dataclass
+class Augment:
+    """On-the-fly augmentation of one draw (probabilities and ranges)."""
+
+    rotate: bool = True
+    min_points: int = 8_000  # input points kept after random dropping
+    max_points: int = 30_000
+    p_noise: float = 0.5  # chance of Gaussian noise on the input points
+    max_noise: float = 0.02  # noise std up to 2% of the unit cube
+    p_uneven: float = 0.3  # chance of a density gradient along a random direction
+    p_patches: float = 0.3  # chance of 1-3 missing patches
+    max_patch_radius: float = 0.08
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """Uniform random rotation ``(3, 3)``."""
+    return shapes.random_rotation(rng)
+
+
+def orient(sample: dict, R: np.ndarray) -> dict[str, np.ndarray]:
+    """Rotate a cached sample by ``R (3, 3)`` and re-fit it into the unit box.
+
+    Positions are rotated, re-centred and scaled so the longest bounding-box side is 0.9;
+    the SDF is scaled by the same factor; directions are rotated only. Returns float32 arrays.
+    """
+    pts = sample["points"].astype(np.float64) @ R.T
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre, scale = 0.5 * (lo + hi), 0.9 / (hi - lo).max()
+    out = {
+        "points": (pts - centre) * scale,
+        "query": (sample["query"].astype(np.float64) @ R.T - centre) * scale,
+        "sdf": sample["sdf"].astype(np.float64) * scale,
+        "k": sample["k"].astype(np.float64) / scale,
+    }
+    for name in ("normals", "u", "pd1"):
+        out[name] = sample[name].astype(np.float64) @ R.T
+    return {k: v.astype(np.float32) for k, v in out.items()}
+
+
+def augment_points(
+    points: np.ndarray, normals: np.ndarray, aug: Augment, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drop, thin unevenly, cut patches and add noise to an input point cloud.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float32, clean
+    aug : augmentation settings
+    rng : random generator
+
+    Returns
+    -------
+    keep : (k,) int64, indices of the kept points into ``points``
+    noisy_points : (k, 3) float32
+    noisy_normals : (k, 3) float32, unit
+    """
+    n = len(points)
+    alive = np.ones(n, dtype=bool)
+    if rng.random() < aug.p_patches:
+        for _ in range(int(rng.integers(1, 4))):
+            c = points[rng.integers(n)]
+            r = rng.uniform(0.02, aug.max_patch_radius)
+            alive &= np.linalg.norm(points - c, axis=1) > r
+    if rng.random() < aug.p_uneven:
+        d = shapes._unit(rng)
+        s = points @ d
+        s = (s - s.min()) / max(np.ptp(s), 1e-9)
+        alive &= rng.random(n) < 0.15 + 0.85 * s
+    idx = np.flatnonzero(alive)
+    if len(idx) < 0.2 * n:  # augmentation removed too much: fall back to the full cloud
+        idx = np.arange(n)
+    count = int(rng.integers(aug.min_points, aug.max_points + 1))
+    if len(idx) > count:
+        idx = np.sort(rng.choice(idx, count, replace=False))
+    p, nr = points[idx].astype(np.float64), normals[idx].astype(np.float64)
+    if rng.random() < aug.p_noise:
+        sigma = aug.max_noise * rng.random() ** 2
+        p = p + rng.normal(scale=sigma, size=p.shape)
+        nr = nr + rng.normal(scale=min(10 * sigma, 0.3), size=nr.shape)
+    nr /= np.maximum(np.linalg.norm(nr, axis=1, keepdims=True), 1e-12)
+    return (
+        idx.astype(np.int64),
+        np.clip(p, -0.5, 0.5 - 1e-6).astype(np.float32),
+        nr.astype(np.float32),
+    )
+
+
+# ---------------------------------------------------------------- tables per draw
+
+
+def occupied(points: np.ndarray, res: int) -> np.ndarray:
+    """Sorted linearised keys of the cells of ``res^3`` that contain a point. ``(k,) int64``."""
+    from crossgen import sparse
+
+    cell = np.clip(np.floor((points + 0.5) * res), 0, res - 1).astype(np.int64)
+    return np.unique(sparse.keys(cell))
+
+
+def prepare(
+    oriented: dict, keep: np.ndarray, pts: np.ndarray, nrm: np.ndarray, cfg, rng, n_cf: int,
+    n_sdf: int,
+) -> dict[str, np.ndarray | list]:  # fmt: skip
+    """All tensors of one training draw, with ground-truth pruning in the decoder.
+
+    Parameters
+    ----------
+    oriented : output of :func:`orient` (clean, rotated)
+    keep, pts, nrm : output of :func:`augment_points` (input cloud)
+    cfg : :class:`training.config.ModelConfig`
+    n_cf, n_sdf : cross-field and SDF supervision points per draw
+
+    Returns
+    -------
+    dict: ``feats0 (m0, 6)``, ``nbr`` / ``down`` lists of encoder tables, per decoder level
+    ``child_nbr (8p, 27)``, ``occ_target (8p,)`` and ``keep_rows (k,)``, then ``cf_idx,
+    cf_w (n_cf, 8)``, ``cf_points, cf_normals, cf_u, cf_pd1 (n_cf, 3)``, ``cf_k (n_cf, 2)``,
+    ``sdf_idx, sdf_w (n_sdf, 8)``, ``sdf_points (n_sdf, 3)``, ``sdf (n_sdf,)``, ``sdf_valid`` /
+    ``cf_valid`` bool masks, ``gt_keys`` the ground-truth keys of the last level.
+    """
+    from crossgen import sparse
+
+    coords0, feats0, _ = sparse.voxelize(pts, nrm, cfg.input_res)
+    coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
+    out: dict = {"feats0": feats0, "nbr": nbr, "down": down}
+    parent = coords[-1]
+    res = cfg.latent_res
+    child_nbr, occ_target, keep_rows = [], [], []
+    # occupied = cells meeting the surface or the band |sdf| < one final voxel, so that
+    # the SDF varies across the kept voxels (surface cells alone give a flat SDF field)
+    band = oriented["query"][np.abs(oriented["sdf"]) < 1.0 / cfg.output_res]
+    occ_points = np.clip(np.concatenate([oriented["points"], band]), -0.5, 0.5 - 1e-6)
+    for _ in cfg.decoder_channels[1:]:
+        res *= 2
+        child = sparse.upsample_coords(parent)
+        gt = occupied(occ_points, res)
+        target = np.isin(sparse.keys(child), gt)
+        child_nbr.append(sparse.neighbor_table(child, res))
+        occ_target.append(target.astype(np.float32))
+        rows = np.flatnonzero(target)
+        keep_rows.append(rows)
+        parent = child[rows]
+    out.update(child_nbr=child_nbr, occ_target=occ_target, keep_rows=keep_rows, gt_keys=gt)
+    sel = rng.choice(len(keep), min(n_cf, len(keep)), replace=False)
+    cf_idx, cf_w, cf_miss = sparse.trilinear_table(pts[sel], parent, res, return_missing=True)
+    src = keep[sel]
+    out.update(
+        cf_idx=cf_idx, cf_w=cf_w, cf_valid=~cf_miss, cf_points=pts[sel],
+        cf_normals=oriented["normals"][src],
+        cf_u=oriented["u"][src], cf_pd1=oriented["pd1"][src], cf_k=oriented["k"][src],
+    )  # fmt: skip
+    q = oriented["query"]
+    qsel = rng.choice(len(q), min(n_sdf, len(q)), replace=False)
+    qp = np.clip(q[qsel], -0.5, 0.5 - 1e-6)
+    sdf_idx, sdf_w, sdf_miss = sparse.trilinear_table(qp, parent, res, return_missing=True)
+    out.update(sdf_idx=sdf_idx, sdf_w=sdf_w, sdf_valid=~sdf_miss, sdf=oriented["sdf"][qsel],
+               sdf_points=qp)  # fmt: skip
+    return out
+
+
+class CrossGenDataset:
+    """Draws from the cache: a random rotation, augmentation and all tables per item.
+
+    Parameters
+    ----------
+    root : cache folder of :func:`build`
+    ids : shape ids to use (must be in the cache)
+    cfg : model config (input resolution, levels)
+    aug : augmentation settings; ``None`` for clean, un-augmented draws
+    seed : base seed; item ``i`` of epoch ``e`` uses ``(seed, e, i)``
+    n_cf, n_sdf : supervision points per draw
+    """
+
+    def __init__(self, root, ids, cfg, aug: Augment | None = Augment(), seed: int = 0,
+                 n_cf: int = 8192, n_sdf: int = 8192):  # fmt: skip
+        self.root, self.cfg, self.aug, self.seed = Path(root), cfg, aug, seed
+        self.wanted = list(ids)
+        self.refresh()
+        if not self.ids:
+            raise ValueError(f"no cached shapes of the requested ids in {self.root}")
+        self.n_cf, self.n_sdf, self.epoch = n_cf, n_sdf, 0
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def load(self, i: int) -> dict[str, np.ndarray]:
+        """The cached arrays of item ``i``."""
+        with np.load(cache_path(self.root, self.ids[i])) as z:
+            return {k: z[k] for k in z.files}
+
+    def refresh(self) -> None:
+        """Pick up shapes the builder has added to the cache since the last call."""
+        self.ids = [s for s in self.wanted if cache_path(self.root, s).is_file()]
+
+    def __getitem__(self, i: int) -> dict:
+        """Draw ``i``: shape ``i`` in a rotation (and augmentation) seeded by ``(seed, i)``."""
+        return self.draw(i, np.random.default_rng([self.seed, self.epoch, i]))
+
+    def draw(self, i: int, rng: np.random.Generator, noise: float = 0.0) -> dict:
+        """Shape ``i`` with the randomness of ``rng``; ``noise`` adds fixed Gaussian noise
+        (std, unit cube) to the input points of an un-augmented draw (validation)."""
+        sample = self.load(i)
+        rotate = self.aug is None or self.aug.rotate
+        R = random_rotation(rng) if rotate else np.eye(3)
+        oriented = orient(sample, R)
+        if self.aug is None:
+            count = min(len(oriented["points"]), 30_000)
+            keep = np.sort(rng.choice(len(oriented["points"]), count, replace=False))
+            pts = oriented["points"][keep] + rng.normal(scale=noise, size=(count, 3))
+            pts = np.clip(pts, -0.5, 0.5 - 1e-6).astype(np.float32)
+            nrm = oriented["normals"][keep]
+        else:
+            keep, pts, nrm = augment_points(oriented["points"], oriented["normals"], self.aug, rng)
+        item = prepare(oriented, keep, pts, nrm, self.cfg, rng, self.n_cf, self.n_sdf)
+        item["id"] = self.ids[i]
+        item["input_points"], item["input_normals"] = pts, nrm
+        return item
+
+
+class StepDraws:
+    """Map-style view for the train loop: item ``step`` is a random shape in a random
+    augmentation, both seeded by ``(seed, step)``, so a resumed run draws the same items
+    (as long as the cache holds the same shapes). The cache is re-scanned every
+    ``refresh_every`` steps, so shapes built in the background join the training set."""
+
+    def __init__(self, dataset: CrossGenDataset, refresh_every: int = 200) -> None:
+        self.dataset, self.refresh_every = dataset, refresh_every
+        self._last = -1
+
+    def __len__(self) -> int:
+        return 1 << 40
+
+    def __getitem__(self, step: int) -> dict:
+        block = step // self.refresh_every
+        if block != self._last:
+            self.dataset.refresh()
+            self._last = block
+        rng = np.random.default_rng([self.dataset.seed, 1, step])
+        return self.dataset.draw(int(rng.integers(len(self.dataset))), rng)
+
+
+# ---------------------------------------------------------------- CLI
+
+
+def _single_threaded_blas(argv: list[str] | None) -> None:
+    """Re-run this command with one BLAS thread: SuperLU inside the teacher field is up
+    to 50x slower with several OpenBLAS threads on a loaded 2-core machine (measured,
+    docs/MODEL.md)."""
+    if os.environ.get("OPENBLAS_NUM_THREADS") == "1" or argv is not None:
+        return
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    os.execve(sys.executable, [sys.executable, "-m", "training.data", *sys.argv[1:]], env)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.data build --out cache/dataset --shapes N``."""
+    _single_threaded_blas(argv)
+    p = argparse.ArgumentParser(prog="python -m training.data")
+    sub = p.add_subparsers(dest="cmd", required=True)
+    b = sub.add_parser("build", help="build or resume the dataset cache")
+    b.add_argument("--out", default="cache/dataset")
+    b.add_argument("--shapes", type=int, default=1000, help="procedural shapes to add")
+    b.add_argument("--points", type=int, default=50_000, help="surface samples per shape")
+    b.add_argument("--queries", type=int, default=32_768, help="shell queries per shape")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
+    counts = build(Path(args.out), args.shapes, args.points, args.queries)
+    print(json.dumps(counts))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

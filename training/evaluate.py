@@ -1,0 +1,106 @@
+"""evaluate.py: validation figures of a model on cached shapes, with predicted pruning.
+
+Per shape (a fixed rotation, 30k clean input points, optional Gaussian noise):
+
+- ``ae_teacher_aniso`` / ``ae_teacher_all``: :func:`crossgen.metrics.angular_error` of the
+  predicted direction against the teacher cross field ``(u, n x u)``, over anisotropic
+  points (:func:`crossgen.metrics.anisotropic_mask`) and over all points
+- ``ae_pd_aniso``: the same against the principal directions ``(d1, n x d1)``
+- ``sdf_mae``: mean ``|sdf_pred - sdf|`` over shell queries with a voxel corner present
+  (``sdf_missing`` is the share without one, left out of the mean)
+- ``iou``: occupancy IoU of the predicted last-level voxels against the ground truth
+
+Figures are pooled over points (AE, SDF) and averaged over shapes (IoU).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from crossgen import metrics, sparse
+
+
+def _unit_tangent(m: np.ndarray, n: np.ndarray) -> np.ndarray:
+    a = m - (m * n).sum(1, keepdims=True) * n
+    return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+
+
+def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0) -> dict:
+    """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
+
+    Parameters
+    ----------
+    model : :class:`training.model.CrossGen`
+    dataset : :class:`training.data.CrossGenDataset` built with ``aug=None``
+    n_shapes : shapes to use
+    noise : Gaussian noise std on the input points (unit cube; 0.01 is "1 %")
+    seed : seed of the rotations and point subsets
+
+    Returns
+    -------
+    dict of floats (keys in the module docstring) plus ``shapes``
+    """
+    from training.model import reconstruct
+
+    was_training = model.training
+    model.eval()
+    device = next(model.parameters()).device
+    ae_t, ae_pd, aniso, sdf_err, sdf_miss, ious = [], [], [], [], [], []
+    for i in range(min(n_shapes, len(dataset))):
+        item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
+        out = reconstruct(
+            model, item["input_points"], item["input_normals"], item["cf_points"],
+            item["sdf_points"], device=str(device),
+        )  # fmt: skip
+        n = item["cf_normals"].astype(np.float64)
+        a = _unit_tangent(out["cf"].astype(np.float64), n)
+        u = _unit_tangent(item["cf_u"].astype(np.float64), n)
+        d1 = _unit_tangent(item["cf_pd1"].astype(np.float64), n)
+        ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
+        ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
+        k = item["cf_k"].astype(np.float64)
+        aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
+        ok = ~out["sdf_missing"]
+        sdf_err.append(np.abs(out["sdf"][ok] - item["sdf"][ok]))
+        sdf_miss.append(out["sdf_missing"])
+        pred = sparse.keys(out["coords"].astype(np.int64))
+        inter = np.isin(pred, item["gt_keys"]).sum()
+        ious.append(inter / max(len(pred) + len(item["gt_keys"]) - inter, 1))
+    if was_training:
+        model.train()
+    ae_t, ae_pd, aniso = np.concatenate(ae_t), np.concatenate(ae_pd), np.concatenate(aniso)
+    return {
+        "shapes": len(ious),
+        "noise": noise,
+        "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
+        "ae_teacher_all": float(ae_t.mean()),
+        "ae_pd_aniso": float(ae_pd[aniso].mean()) if aniso.any() else float("nan"),
+        "sdf_mae": float(np.concatenate(sdf_err).mean()),
+        "sdf_missing": float(np.concatenate(sdf_miss).mean()),
+        "iou": float(np.mean(ious)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01]``."""
+    from training import data
+    from training.model import load_model
+
+    p = argparse.ArgumentParser(prog="python -m training.evaluate")
+    p.add_argument("checkpoint")
+    p.add_argument("--data", default="cache/dataset")
+    p.add_argument("--shapes", type=int, default=24)
+    p.add_argument("--noise", type=float, default=0.0)
+    args = p.parse_args(argv)
+    model = load_model(args.checkpoint)
+    split = json.loads(data.SPLIT_FILE.read_text())
+    ds = data.CrossGenDataset(args.data, split["validation"], model.cfg, aug=None)
+    print(json.dumps(evaluate(model, ds, args.shapes, args.noise), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

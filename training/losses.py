@@ -1,0 +1,84 @@
+"""losses.py: the four loss terms of the paper (L_o, L_cf, L_sdf, L_kl) and their sum.
+
+Cross-field loss (paper eq. ``loss_cf``, after NeurCross): project the raw head output
+``m`` into the tangent plane of the ground-truth normal ``n``, normalise it to ``a``,
+and with the ground-truth cross ``(mu, nu = n x mu)``
+
+    L_cf = mean(|a . mu| + |a . nu| - 1)      ("paper")
+
+which is 0 exactly when ``a`` is one of the four cross directions (4-fold symmetric).
+The smooth alternative ``"cos4"`` writes ``a = cos t mu + sin t nu`` and uses
+``(1 - cos 4t) / 2`` with ``cos 4t = c^4 - 6 c^2 s^2 + s^4`` (``c = a.mu``, ``s = a.nu``).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.nn import functional as Fn
+
+
+def tangent_unit(m: Tensor, n: Tensor, eps: float = 1e-8) -> Tensor:
+    """Project ``m (n, 3)`` into the planes of unit normals ``n (n, 3)`` and normalise."""
+    a = m - (m * n).sum(1, keepdim=True) * n
+    return a / (a.norm(dim=1, keepdim=True) + eps)
+
+
+def cross_field_loss(
+    m: Tensor, n: Tensor, u: Tensor, kind: str = "paper", mask: Tensor | None = None
+) -> Tensor:
+    """Symmetric cross-field loss; ``m`` raw ``(n, 3)``, ``n`` normals, ``u`` teacher ``(n, 3)``."""
+    a = tangent_unit(m, n)
+    v = torch.cross(n, u, dim=1)
+    c, s = (a * u).sum(1), (a * v).sum(1)
+    if kind == "paper":
+        per = c.abs() + s.abs() - 1.0
+    elif kind == "cos4":
+        per = 0.5 * (1.0 - (c**4 - 6 * c**2 * s**2 + s**4))
+    else:
+        raise ValueError(f"cross-field loss must be 'paper' or 'cos4', not {kind!r}")
+    return _masked_mean(per, mask)
+
+
+def occupancy_loss(logits: list[Tensor], targets: list[Tensor]) -> Tensor:
+    """Mean over levels of the mean BCE of every spawned child."""
+    terms = [
+        Fn.binary_cross_entropy_with_logits(x, y) for x, y in zip(logits, targets, strict=True)
+    ]
+    return torch.stack(terms).mean()
+
+
+def sdf_loss(pred: Tensor, target: Tensor, scale: float, mask: Tensor | None = None) -> Tensor:
+    """Mean ``|pred - target| / scale`` (L1 in units of the shell width)."""
+    return _masked_mean((pred - target).abs() / scale, mask)
+
+
+def kl_loss(mu: Tensor, logvar: Tensor) -> Tensor:
+    """Mean over latent voxels of ``KL(N(mu, exp(logvar)) || N(0, 1))`` summed over channels."""
+    return (0.5 * (mu**2 + logvar.exp() - 1.0 - logvar)).sum(1).mean()
+
+
+def _masked_mean(x: Tensor, mask: Tensor | None) -> Tensor:
+    if mask is None:
+        return x.mean()
+    w = mask.to(x.dtype)
+    return (x * w).sum() / w.sum().clamp_min(1.0)
+
+
+def total_loss(out: dict, batch: dict, tcfg, sdf_scale: float) -> tuple[Tensor, dict]:
+    """``w_o L_o + w_cf L_cf + w_sdf L_sdf + w_kl L_kl`` and the terms as floats."""
+    terms = {
+        "occ": occupancy_loss(out["occ_logits"], batch["occ_target"]),
+        "cf": cross_field_loss(
+            out["cf"], batch["cf_normals"], batch["cf_u"], tcfg.cf_loss, batch["cf_valid"]
+        ),
+        "sdf": sdf_loss(out["sdf"], batch["sdf"], sdf_scale, batch["sdf_valid"]),
+        "kl": kl_loss(out["mu"], out["logvar"]),
+    }
+    loss = (
+        tcfg.w_occ * terms["occ"]
+        + tcfg.w_cf * terms["cf"]
+        + tcfg.w_sdf * terms["sdf"]
+        + tcfg.w_kl * terms["kl"]
+    )
+    return loss, {k: float(v.detach()) for k, v in terms.items()}

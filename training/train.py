@@ -1,0 +1,225 @@
+"""train.py: ``python -m training.train --data cache/dataset --out runs/NAME``.
+
+Seeded and resumable: draw ``step`` is fixed by ``(seed, step)`` (see
+:class:`training.data.StepDraws`), the checkpoint ``<out>/ckpt.pt`` holds model,
+optimiser, step and RNG state, and is written every ``save_every_s`` seconds, at the
+end, and on SIGTERM / SIGINT. ``<out>/log.jsonl`` gets one line per ``log_every``
+steps (losses, steps/s) and one per validation (``"val": {...}``). CPU by default with
+``torch.set_num_threads(threads)``; CUDA when available, unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from training import data
+from training.config import ModelConfig, TrainConfig, preset
+from training.losses import total_loss
+from training.model import build_model, to_tensors
+
+
+def save_checkpoint(path: Path, model, opt, step: int, tcfg: TrainConfig, extra=None) -> None:
+    """Atomically write ``{"config", "model", "optimizer", "step", "train_config", ...}``."""
+    ckpt = {
+        "config": model.cfg.to_dict(),
+        "model": model.state_dict(),
+        "optimizer": opt.state_dict(),
+        "step": step,
+        "train_config": asdict(tcfg),
+        "torch_rng": torch.get_rng_state(),
+        **(extra or {}),
+    }
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> dict:
+    """Write the weights of checkpoint ``src`` as float16 to ``dst`` (no optimiser state).
+
+    The result keeps ``config`` (rebuild with :func:`training.model.load_model`), ``step``
+    and ``info`` (free-form: data, validation figures). Returns the dict written.
+    """
+    ckpt = torch.load(src, map_location="cpu", weights_only=False)
+    small = {
+        "config": ckpt["config"],
+        "model": {k: v.half() for k, v in ckpt["model"].items()},
+        "step": ckpt.get("step"),
+        "info": info or {},
+    }
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
+    torch.save(small, tmp)
+    os.replace(tmp, dst)
+    return small
+
+
+def lr_at(step: int, tcfg: TrainConfig) -> float:
+    """Linear warm-up then cosine decay from ``lr`` to ``lr_min`` over ``steps``."""
+    if step < tcfg.warmup:
+        return tcfg.lr * (step + 1) / tcfg.warmup
+    t = min(1.0, (step - tcfg.warmup) / max(1, tcfg.steps - tcfg.warmup))
+    return tcfg.lr_min + 0.5 * (tcfg.lr - tcfg.lr_min) * (1 + math.cos(math.pi * t))
+
+
+class _Stop:
+    """SIGTERM / SIGINT set a flag; the loop saves and exits at the next step."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, self._set)
+
+    def _set(self, *_):
+        self.flag = True
+
+
+def _loader(draws: data.StepDraws, start: int, stop: int, workers: int):
+    if workers == 0:
+        return (draws[s] for s in range(start, stop))
+    return torch.utils.data.DataLoader(
+        draws,
+        batch_size=None,
+        sampler=range(start, stop),
+        num_workers=workers,
+        collate_fn=lambda x: x,
+        prefetch_factor=2,
+        persistent_workers=False,
+    )
+
+
+def train(
+    data_dir: str | Path,
+    out: str | Path,
+    cfg: ModelConfig,
+    tcfg: TrainConfig,
+    resume: bool = False,
+    workers: int = 1,
+    aug: data.Augment | None = None,
+    train_ids: list[str] | None = None,
+    val_ids: list[str] | None = None,
+    device: str | None = None,
+) -> dict:
+    """Train ``cfg`` on the cache ``data_dir`` into ``out``; returns the last log record."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(tcfg.threads)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    torch.manual_seed(tcfg.seed)
+    np.random.seed(tcfg.seed)
+    ckpt_path = out / "ckpt.pt"
+    step = 0
+    if resume and ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        cfg = ModelConfig.from_dict(ckpt["config"])
+        model = build_model(cfg).to(device)
+        model.load_state_dict(ckpt["model"])
+        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+        opt.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        step = int(ckpt["step"])
+    else:
+        model = build_model(cfg).to(device)
+        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    if train_ids is None or val_ids is None:
+        split = json.loads(data.SPLIT_FILE.read_text())
+        train_ids, val_ids = split["train"], split["validation"]
+    train_ds = data.CrossGenDataset(
+        data_dir, train_ids, cfg, aug or data.Augment(), tcfg.seed, tcfg.n_cf, tcfg.n_sdf
+    )
+    val_ds = None
+    if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
+        val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
+    (out / "config.json").write_text(
+        json.dumps({"model": cfg.to_dict(), "train": asdict(tcfg)}, indent=1)
+    )
+    stop = _Stop()
+    log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
+    last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
+    model.train()
+    try:
+        for item in _loader(data.StepDraws(train_ds), step, tcfg.steps, workers):
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, tcfg)
+            batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
+            out_ = model(batch)
+            loss, terms = total_loss(out_, batch, tcfg, cfg.sdf_scale)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+            opt.step()
+            step += 1
+            for k, v in {"loss": loss.item(), **terms, "n": 1}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if step % tcfg.log_every == 0:
+                dt, n = time.perf_counter() - t_log, sums.pop("n")
+                record = {k: v / n for k, v in sums.items()}
+                record.update(step=step, lr=lr_at(step, tcfg), steps_per_s=n / dt,
+                              shapes=len(train_ds), time=time.time())  # fmt: skip
+                log_file.write(json.dumps(record) + "\n")
+                log_file.flush()
+                sums, t_log = {}, time.perf_counter()
+            if val_ds is not None and step % tcfg.val_every == 0:
+                from training.evaluate import evaluate
+
+                val_ds.refresh()
+                v = evaluate(model, val_ds, tcfg.val_shapes, seed=tcfg.seed)
+                log_file.write(json.dumps({"step": step, "val": v, "time": time.time()}) + "\n")
+                log_file.flush()
+                t_log = time.perf_counter()
+            if stop.flag or time.time() - last_save > tcfg.save_every_s:
+                save_checkpoint(ckpt_path, model, opt, step, tcfg)
+                last_save = time.time()
+            if stop.flag:
+                break
+        save_checkpoint(ckpt_path, model, opt, step, tcfg)
+    finally:
+        log_file.close()
+    return {**record, "step": step}
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of ``python -m training.train``."""
+    p = argparse.ArgumentParser(prog="python -m training.train")
+    p.add_argument("--data", default="cache/dataset", help="cache folder (training.data build)")
+    p.add_argument("--out", required=True, help="run folder (runs/NAME)")
+    p.add_argument("--resume", action="store_true", help="continue from <out>/ckpt.pt")
+    p.add_argument("--steps", type=int, default=TrainConfig.steps, help="total steps")
+    p.add_argument("--config", default="small", help="model preset: small, paper, tiny")
+    p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--warmup", type=int, default=TrainConfig.warmup)
+    p.add_argument("--seed", type=int, default=TrainConfig.seed)
+    p.add_argument("--threads", type=int, default=TrainConfig.threads)
+    p.add_argument("--workers", type=int, default=1, help="data-loading processes (0: inline)")
+    p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
+    p.add_argument("--cf-loss", default=TrainConfig.cf_loss, choices=["paper", "cos4"])
+    p.add_argument("--export-fp16", nargs=2, metavar=("CKPT", "DST"),
+                   help="only write CKPT's weights as float16 to DST and exit")  # fmt: skip
+    args = p.parse_args(argv)
+    if args.export_fp16:
+        small = export_fp16(*args.export_fp16)
+        sys.stdout.write(f"wrote {args.export_fp16[1]} (step {small['step']})\n")
+        return 0
+    tcfg = TrainConfig(
+        steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed, threads=args.threads,
+        val_every=args.val_every, cf_loss=args.cf_loss,
+    )  # fmt: skip
+    record = train(args.data, args.out, preset(args.config), tcfg, args.resume, args.workers)
+    sys.stdout.write(json.dumps(record) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
