@@ -18,6 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+# imported here so that `crossgen bench` skips this suite without the service extra
+from service.client import Client
+from service.config import Settings
+from service.launch import Stack, start_redis
+
 BACKENDS = ("embedded", "redis")
 JOB_DEADLINE_S = 300.0  # a job not finished by then counts as lost
 
@@ -28,8 +33,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _client(url: str, body: bytes, count: int, out: list, lock: threading.Lock) -> None:
-    from service.client import Client
-
     client = Client(url)
     for _ in range(count):
         t0 = time.perf_counter()
@@ -47,8 +50,6 @@ def _client(url: str, body: bytes, count: int, out: list, lock: threading.Lock) 
 def load_test(backend: str, jobs: int = 40, clients: int = 8, workers: int = 2) -> dict:
     """Run ``jobs`` jobs from ``clients`` threads against a fresh stack; one result row."""
     from crossgen import analytic, io
-    from service.config import Settings
-    from service.launch import Stack, start_redis
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -77,8 +78,6 @@ def load_test(backend: str, jobs: int = 40, clients: int = 8, workers: int = 2) 
             for t in threads:
                 t.join()
             wall = time.perf_counter() - t0
-            from service.client import Client
-
             listed = Client(stack.url).get_json("/v1/jobs?limit=100")["total"]
         finally:
             stack.stop()
