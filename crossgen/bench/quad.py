@@ -65,7 +65,11 @@ MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 
 def _input_cache(V: np.ndarray, F: np.ndarray) -> Path:
+    """Cache file of the field of ``V, F``, keyed by the mesh and the field's source code."""
+    from crossgen import field
+
     h = hashlib.sha1(np.ascontiguousarray(V).tobytes() + np.ascontiguousarray(F).tobytes())
+    h.update(Path(field.__file__).read_bytes())
     folder = Path(tempfile.gettempdir()) / "crossgen-bench-fields"
     folder.mkdir(exist_ok=True)
     return folder / f"{h.hexdigest()[:20]}.npy"
