@@ -14,6 +14,7 @@ The runtime (:mod:`crossgen.runtime`) reads only ``model.json`` and the graphs.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -26,6 +27,7 @@ from torch import Tensor, nn
 
 from crossgen import sparse
 from crossgen.runtime import MODEL_FORMAT
+from training import model as tmodel
 from training.model import CrossGen, load_model
 
 OPSET = 17
@@ -59,6 +61,35 @@ class EncoderGraph(nn.Module):
         nbr = list(tables[: self.levels + 1])  # (m_l, 27) each
         down = list(tables[self.levels + 1 :])  # (m_{l+1}, 8) each
         return self.encoder(feats, nbr, down)
+
+
+@contextlib.contextmanager
+def matmul_trilinear():
+    """Trace the heads with the trilinear weighted sum as one batched MatMul.
+
+    :func:`training.model.trilinear` sums ``w[:, k] * g[:, k]`` over the ``(n, 8, c)``
+    corner features, which exports as a broadcast Mul + ReduceSum (57% of the
+    cross-field head's ORT kernel time, profiled); ``(n, 1, 8) @ (n, 8, c)`` is the
+    same sum and cuts the head graph from 0.175-0.204 to 0.141-0.152 CPU s per 150k
+    points (docs/BENCHMARKS.md). The parity tests compare the exported heads with the
+    unpatched torch heads. Without a ``training.model.trilinear`` nothing is patched.
+    """
+
+    def trilinear_bmm(feats: Tensor, idx: Tensor, w: Tensor) -> Tensor:
+        n, c = idx.shape[0], feats.shape[1]
+        padded = torch.cat([feats, feats.new_zeros(1, c)], dim=0)  # (m + 1, c)
+        g = padded.index_select(0, idx.reshape(-1)).reshape(n, 8, c)  # (n, 8, c)
+        return torch.bmm(w.unsqueeze(1), g).squeeze(1)  # (n, c)
+
+    original = getattr(tmodel, "trilinear", None)
+    if original is None:
+        yield
+        return
+    tmodel.trilinear = trilinear_bmm
+    try:
+        yield
+    finally:
+        tmodel.trilinear = original
 
 
 def example_inputs(model: CrossGen, points: int = 4000, seed: int = 0) -> dict:
@@ -200,14 +231,15 @@ def export_model(
         spec["res"] = cfg.latent_res << (i + 1)
         graphs["decoder"].append(spec)
     head_axes = {"feats": {0: "m"}, "idx": {0: "n"}, "w": {0: "n"}}
-    graphs["sdf"] = export_graph(
-        model.sdf_head, ex["heads"], tmp / "sdf_head.onnx", ["feats", "idx", "w"], ["sdf"],
-        {**head_axes, "sdf": {0: "n"}},
-    )  # fmt: skip
-    graphs["cross_field"] = export_graph(
-        model.cf_head, ex["heads"], tmp / "cross_field_head.onnx", ["feats", "idx", "w"], ["cf"],
-        {**head_axes, "cf": {0: "n"}},
-    )  # fmt: skip
+    with matmul_trilinear():
+        graphs["sdf"] = export_graph(
+            model.sdf_head, ex["heads"], tmp / "sdf_head.onnx", ["feats", "idx", "w"], ["sdf"],
+            {**head_axes, "sdf": {0: "n"}},
+        )  # fmt: skip
+        graphs["cross_field"] = export_graph(
+            model.cf_head, ex["heads"], tmp / "cross_field_head.onnx", ["feats", "idx", "w"],
+            ["cf"], {**head_axes, "cf": {0: "n"}},
+        )  # fmt: skip
     spec = {
         "format": MODEL_FORMAT,
         "name": name,

@@ -44,6 +44,8 @@ def test_graphs_use_only_standard_ops(tiny_export) -> None:
         ops = onnx_export.graph_op_types(tiny_export / f)
         assert ops <= onnx_export.ALLOWED_OPS, (f, ops - onnx_export.ALLOWED_OPS)
         assert "Gather" in ops and ops & {"MatMul", "Gemm"}, (f, ops)
+        if "head" in f:  # trilinear sum exported as a batched MatMul (export.matmul_trilinear)
+            assert "ReduceSum" not in ops and "MatMul" in ops, (f, ops)
 
 
 def test_model_json_contents(tiny_export, tiny_model) -> None:
