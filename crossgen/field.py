@@ -46,8 +46,8 @@ without any alignment target gets the smoothest field instead: the eigenvector
 of ``L`` with the smallest eigenvalue, by inverse iteration with a sparse LU.
 Finally ``alpha_f = arg(z_f) / 4`` and ``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
 
-The mesh should be consistently oriented (a manifold with outward or inward
-normals; the field does not depend on which).
+Faces are first oriented consistently per component (:func:`crossgen.mesh.orient_faces`);
+the field does not depend on the sign of the normals.
 """
 
 from __future__ import annotations
@@ -153,7 +153,7 @@ def classical_cross_field(
     V : (n, 3) float
         Vertex positions.
     F : (f, 3) int
-        Triangles, consistently oriented.
+        Triangles; inconsistently oriented faces are flipped internally.
     curvature_weight : float
         Strength of the alignment to principal directions, per unit of area
         fraction, times the anisotropy ``|k1 - k2| / (|k1| + |k2|)``; 0 disables it.
@@ -184,9 +184,11 @@ def classical_cross_field(
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")
     nf = len(F)
+    topology = mesh.edge_faces(F)
+    edges, ef, count = topology
+    F, _ = mesh.orient_faces(F, topology)  # u does not depend on the normals' sign
     e1, e2, n = face_frames(V, F)
     areas = mesh.face_areas(V, F)
-    edges, ef, count = mesh.edge_faces(F)
     tvec = V[edges[:, 1]] - V[edges[:, 0]]  # (e, 3) one direction per edge
     tlen = np.linalg.norm(tvec, axis=1)
 
@@ -275,8 +277,9 @@ def singularities(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> tuple[np.ndarr
 
     an integer because the holonomy of the ring equals the angle defect ``K_v``. Every
     interior edge adds ``+4 delta`` at one end and ``-4 delta`` at the other, so on a
-    closed mesh the indices sum to ``4 chi`` by Gauss-Bonnet. Vertices on open,
-    non-manifold or inconsistently oriented edges are excluded.
+    closed mesh the indices sum to ``4 chi`` by Gauss-Bonnet. Faces are oriented
+    consistently first (the index does not depend on the orientation); vertices on
+    open, non-manifold or non-orientable edges are excluded.
 
     Parameters
     ----------
@@ -311,15 +314,19 @@ def vertex_indices(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> np.ndarray:
     suite checks that, which validates the connection and orientation handling.
     """
     V, F = _check_mesh(V, F)
+    topology = mesh.edge_faces(F)
+    edges, ef, count = topology
+    F, _ = mesh.orient_faces(F, topology)  # indices do not depend on the orientation
     e1, e2, _ = face_frames(V, F)
     alpha = _angle(np.asarray(u, dtype=np.float64), e1, e2)
-    edges, ef, count = mesh.edge_faces(F)
     nv = len(V)
     excluded = np.zeros(nv, dtype=bool)
     excluded[edges[count != 2].reshape(-1)] = True
     inner = np.flatnonzero(count == 2)
     f, g = ef[inner, 0], ef[inner, 1]
     lo, hi = edges[inner, 0], edges[inner, 1]
+    swap = ~_has_half_edge(F[f], lo, hi)  # after flipping, f must again hold lo -> hi
+    f, g = np.where(swap, g, f), np.where(swap, f, g)
     # f must hold lo -> hi and g hi -> lo; otherwise orientation is inconsistent
     forward_f = _has_half_edge(F[f], lo, hi)
     forward_g = _has_half_edge(F[g], hi, lo)

@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 
@@ -286,3 +287,88 @@ def vertex_normals(V: np.ndarray, F: np.ndarray, weighting: str = "angle") -> np
     )
     length = np.linalg.norm(out, axis=1, keepdims=True)
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+@numba.njit(cache=True)
+def _propagate_flips(order, pred, indptr, indices, same, flip):
+    for g in order:
+        f = pred[g]
+        if f < 0:
+            continue
+        s = False
+        for k in range(indptr[g], indptr[g + 1]):
+            if indices[k] == f:
+                s = same[k]
+                break
+        flip[g] = flip[f] != s
+
+
+def orient_faces(
+    F: np.ndarray, topology: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flip faces so that every orientable manifold component is consistently oriented.
+
+    Breadth-first over faces sharing a two-face edge: a neighbour that runs the shared
+    edge in the same direction gets the opposite flip of its parent. Each component
+    keeps the orientation of its first face; non-manifold edges do not connect faces.
+
+    Parameters
+    ----------
+    F : (f, 3) int
+    topology : tuple, optional
+        ``edge_faces(F)`` if already computed (flipping keeps edges and their faces,
+        so callers may reuse it, except for the column order of ``ef``).
+
+    Returns
+    -------
+    F : (f, 3) int64
+        Faces with corners 1 and 2 swapped where flipped.
+    flipped : (f,) bool
+    """
+    import scipy.sparse as sp
+    from scipy.sparse import csgraph
+
+    F = _check_faces(F)
+    nf = len(F)
+    edges, ef, count = edge_faces(F) if topology is None else topology
+    inner = np.flatnonzero(count == 2)
+    f, g = ef[inner, 0], ef[inner, 1]
+    lo, hi = edges[inner, 0], edges[inner, 1]
+    fwd_f = np.zeros(len(inner), dtype=bool)
+    fwd_g = np.zeros(len(inner), dtype=bool)
+    for k in range(3):
+        a, b = F[:, k], F[:, (k + 1) % 3]
+        fwd_f |= (a[f] == lo) & (b[f] == hi)
+        fwd_g |= (a[g] == lo) & (b[g] == hi)
+    same = fwd_f == fwd_g  # both faces run the edge the same way: inconsistent pair
+    flip = np.zeros(nf, dtype=bool)
+    if not same.any():
+        return F, flip
+    # symmetric adjacency with the 'same' flag; a virtual root links one face per component
+    A = sp.csr_matrix(
+        (np.concatenate([same, same]).astype(np.int8) + 1, (np.r_[f, g], np.r_[g, f])),
+        shape=(nf, nf),
+    )
+    ncomp, label = csgraph.connected_components(A, directed=False)
+    first = np.full(ncomp, -1, dtype=np.int64)
+    first[label[::-1]] = np.arange(nf)[::-1]
+    root = sp.csr_matrix(
+        (np.ones(2 * ncomp), (np.r_[np.full(ncomp, nf), first], np.r_[first, np.full(ncomp, nf)])),
+        shape=(nf + 1, nf + 1),
+    )
+    G = sp.bmat([[A, None], [None, sp.csr_matrix((1, 1))]]).tocsr() + root
+    order, pred = csgraph.breadth_first_order(G, nf, directed=False, return_predecessors=True)
+    pred = pred[:nf].astype(np.int64)
+    pred[pred == nf] = -1
+    A.sort_indices()
+    _propagate_flips(
+        order[1:].astype(np.int64),
+        pred,
+        A.indptr.astype(np.int64),
+        A.indices.astype(np.int64),
+        A.data == 2,
+        flip,
+    )
+    out = F.copy()
+    out[flip] = out[flip][:, [0, 2, 1]]
+    return out, flip

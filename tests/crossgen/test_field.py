@@ -177,3 +177,16 @@ def test_bench_timing_rows():
     assert stages == ["topology", "curvature", "classical_cross_field", "singularities"]
     assert all(r["faces"] == len(s.F) and r["wall_s"] >= 0 for r in rows)
     assert rows[2]["target_s"] == pytest.approx(2.0 * len(s.F) / 100_000, abs=0.01)
+
+
+def test_inconsistent_orientation_gives_the_same_field(solved):
+    s, u = solved["torus"]
+    rng = np.random.default_rng(3)
+    flip = rng.random(len(s.F)) < 0.2
+    F = s.F.copy()
+    F[flip] = F[flip][:, [0, 2, 1]]
+    u2 = field.classical_cross_field(s.V, F)
+    n = mesh.face_normals(s.V, s.F)
+    assert metrics.angular_error(u2, u, np.cross(n, u)).max() < 1e-4
+    _, index = field.singularities(s.V, F, u2)
+    assert index.sum() == 0 and len(index) <= 2

@@ -105,3 +105,19 @@ def test_bad_faces_rejected():
         mesh.unique_edges(np.zeros((3, 4), dtype=int))
     with pytest.raises(ValueError, match="weighting"):
         mesh.vertex_normals(TETRA_V, TETRA_F, weighting="bogus")
+
+
+def test_orient_faces_restores_random_flips():
+    s = analytic.make_shape("torus", faces=3000, seed=0)
+    rng = np.random.default_rng(0)
+    flip = rng.random(len(s.F)) < 0.3
+    F = s.F.copy()
+    F[flip] = F[flip][:, [0, 2, 1]]
+    fixed, flipped = mesh.orient_faces(F)
+    # the component keeps its first face's orientation: either all restored or all reversed
+    assert np.array_equal(flipped, flip) or np.array_equal(flipped, ~flip)
+    edges, ef, count = mesh.edge_faces(fixed)
+    he = fixed[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    assert len(np.unique(he, axis=0)) == len(he)  # every directed edge once: consistent
+    same, none = mesh.orient_faces(s.F)
+    assert np.array_equal(same, s.F) and not none.any()
