@@ -98,8 +98,7 @@ def execute(backend: Backend, job: JobRecord, worker: str, stop=lambda: False) -
     ``stop()`` returning True (worker shutting down) kills the child and puts the
     job back in the queue without counting the attempt.
     """
-    settings = backend.settings
-    workdir = _workdir(backend, job)
+    workdir, code = _workdir(backend, job), "error"
     try:
         input_path = _named_input(backend.input_path(job.id, workdir), workdir, job.input_name)
         outdir = workdir / "out"
@@ -124,13 +123,12 @@ def execute(backend: Backend, job: JobRecord, worker: str, stop=lambda: False) -
             backend.complete(job.id, worker, JobStatus.failed, error=(code, detail))
         return code
     except FileNotFoundError as exc:
-        backend.complete(job.id, worker, JobStatus.failed, error=("input_missing", one_line(exc)))
-        return "input_missing"
+        code = "input_missing"
+        backend.complete(job.id, worker, JobStatus.failed, error=(code, one_line(exc)))
+        return code
     finally:
         shutil.rmtree(workdir, ignore_errors=True)
-        log.info(
-            "job %s attempt %d done (timeout %ss)", job.id, job.attempts, settings.job_timeout_s
-        )
+        log.info("job %s attempt %d: %s", job.id, job.attempts, code)
 
 
 def _supervise(backend, job, worker, input_path, outdir, stop) -> tuple[str, object]:
