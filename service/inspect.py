@@ -15,7 +15,7 @@ import threading
 
 
 class UploadRejected(Exception):
-    """An upload the API refuses: ``status`` (415 or 422) and a one-line reason."""
+    """An upload the API refuses: ``status`` (415, 422, or 429 when busy) and a reason."""
 
     def __init__(self, status: int, reason: str) -> None:
         super().__init__(reason)
@@ -83,7 +83,10 @@ class Inspector:
     def inspect(self, data: bytes, name: str, max_elements: int) -> tuple[str, bool]:
         """(format, is_mesh) of an acceptable upload; raises UploadRejected otherwise."""
         self.start()
-        proc, conn = self._idle.get()
+        try:
+            proc, conn = self._idle.get(timeout=self.timeout_s)
+        except queue.Empty:
+            raise UploadRejected(429, "every upload reader is busy; retry later") from None
         healthy = False
         try:
             conn.send((data, name, max_elements))

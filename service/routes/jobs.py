@@ -94,7 +94,9 @@ def _inspect_shape(request: Request, data: bytes, name: str, max_elements: int) 
     try:
         fmt, _ = request.app.state.inspector.inspect(data, name, max_elements)
     except UploadRejected as exc:
-        raise HTTPException(exc.status, exc.reason) from None
+        retry = {"Retry-After": str(request.app.state.settings.retry_after_s)}
+        headers = retry if exc.status == 429 else None
+        raise HTTPException(exc.status, exc.reason, headers=headers) from None
     return fmt
 
 
