@@ -84,8 +84,58 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
     }
 
 
+def evaluate_analytic(
+    model, names=None, noise: float = 0.0, n_points: int = 30_000, n_eval: int = 4096,
+    seed: int = 0, baseline: bool = True,
+) -> dict:  # fmt: skip
+    """AE against exact principal directions on :mod:`crossgen.analytic` shapes (never
+    in the training data), side by side with libigl ``principal_curvature`` on the mesh.
+
+    Parameters
+    ----------
+    model : :class:`training.model.CrossGen`
+    names : analytic shape names (default all of :data:`crossgen.analytic.SHAPES`)
+    noise : Gaussian noise std on the input points and, for libigl, on the mesh vertices
+        (unit-cube frame); with noise the model gets normals from
+        :func:`crossgen.normals.estimate_normals` of the noisy points
+    n_points, n_eval : input points, and evaluated points among them
+
+    Returns
+    -------
+    ``{name: {"model_ae_aniso", "igl_ae_aniso"}}`` plus ``"mean"`` over shapes
+    """
+    from crossgen import analytic, curvature, normalize, normals, sample
+    from training.model import reconstruct
+
+    model.eval()
+    rng = np.random.default_rng(seed)
+    res: dict = {}
+    for name in names or analytic.SHAPES:
+        shape = analytic.make_shape(name, faces=30_000, seed=seed + 100)
+        norm = normalize.Normalization.fit(shape.V)
+        pts, nrm, _ = sample.sample_surface(shape.V, shape.F, n_points, seed=seed)
+        p_in = norm.apply(pts) + rng.normal(scale=noise, size=pts.shape)
+        n_in = normals.estimate_normals(p_in) if noise > 0 else nrm
+        sel = rng.choice(n_points, n_eval, replace=False)
+        out = reconstruct(model, p_in, n_in, p_in[sel], p_in[sel[:16]])
+        k1, k2, d1, d2 = shape.principal(pts[sel])
+        mask = metrics.anisotropic_mask(k1, k2)
+        a = _unit_tangent(out["cf"].astype(np.float64), n_in[sel])
+        row = {"model_ae_aniso": float(metrics.angular_error(a, d1, d2)[mask].mean())}
+        if baseline:
+            Vn = norm.apply(shape.V) + rng.normal(scale=noise, size=shape.V.shape)
+            _, _, e1, _ = curvature.igl_vertex_curvature(Vn, shape.F)
+            k1v, k2v, t1, t2 = shape.principal(shape.V)
+            mv = metrics.anisotropic_mask(k1v, k2v)
+            row["igl_ae_aniso"] = float(metrics.angular_error(e1, t1, t2)[mv].mean())
+        res[name] = row
+    keys = next(iter(res.values())).keys()
+    res["mean"] = {k: float(np.mean([r[k] for r in res.values()])) for k in keys}
+    return res
+
+
 def main(argv: list[str] | None = None) -> int:
-    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01]``."""
+    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01] [--analytic]``."""
     from training import data
     from training.model import load_model
 
@@ -94,8 +144,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default="cache/dataset")
     p.add_argument("--shapes", type=int, default=24)
     p.add_argument("--noise", type=float, default=0.0)
+    p.add_argument("--analytic", action="store_true", help="analytic shapes, exact directions")
     args = p.parse_args(argv)
     model = load_model(args.checkpoint)
+    if args.analytic:
+        print(json.dumps(evaluate_analytic(model, noise=args.noise), indent=1))
+        return 0
     split = json.loads(data.SPLIT_FILE.read_text())
     ds = data.CrossGenDataset(args.data, split["validation"], model.cfg, aug=None)
     print(json.dumps(evaluate(model, ds, args.shapes, args.noise), indent=1))

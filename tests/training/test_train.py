@@ -9,6 +9,7 @@ import numpy as np
 from tests.training.helpers import write_cache
 from training import data
 from training.config import TrainConfig, preset
+from training.curves import loss_table, read_log
 from training.model import load_model
 from training.train import lr_at, train
 
@@ -29,6 +30,9 @@ def test_tiny_training_lowers_the_loss(tmp_path):
     assert np.mean(losses[-2:]) < 0.9 * np.mean(losses[:2]), losses
     assert log[-1]["occ"] < log[0]["occ"]
     assert load_model(tmp_path / "run" / "ckpt.pt").cfg == preset("tiny")
+    rows, val = read_log(tmp_path / "run" / "log.jsonl")
+    table = loss_table(rows, every=10)
+    assert val == [] and table.count("\n") == 4 and "| 30 |" in table
 
 
 def test_resume_continues_from_the_saved_step(tmp_path):
