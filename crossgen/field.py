@@ -43,7 +43,8 @@ definite system ``(L + A) z = A q``, solved once by Jacobi-preconditioned
 conjugate gradients started at the targets (:mod:`crossgen._pcg`; linear memory,
 unlike a sparse LU whose fill grows fast on large meshes). A connected component
 without any alignment target gets the smoothest field instead: the eigenvector
-of ``L`` with the smallest eigenvalue, by inverse iteration with a sparse LU.
+of ``L`` with the smallest eigenvalue, by inverse iteration with a sparse LU
+(of the equivalent real system).
 Finally ``alpha_f = arg(z_f) / 4`` and ``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
 
 Faces are first oriented consistently per component (:func:`crossgen.mesh.orient_faces`);
@@ -69,6 +70,7 @@ TWO_PI = 2.0 * np.pi
 # gradients then needs 5x the iterations; clipping leaves the fields on the analytic
 # and CAD test meshes unchanged to within their reported precision.
 EDGE_WEIGHT_RANGE = (0.1, 10.0)
+MAX_ITERATIONS = 20_000  # CG cap; typical solves take 50-300 iterations
 
 
 def _check_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -173,7 +175,8 @@ def classical_cross_field(
     -------
     u : (f, 3) float64
         Unit tangent representative of the cross on each face; the other three
-        directions are ``n x u``, ``-u``, ``-n x u``.
+        directions are ``n x u``, ``-u``, ``-n x u``. A degenerate (zero-area) face
+        gets an arbitrary unit vector.
     """
     V, F = _check_mesh(V, F)
     for name, value in (
@@ -183,6 +186,8 @@ def classical_cross_field(
     ):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")
+    if not 0.0 < feature_angle_deg < 180.0:
+        raise ValueError(f"feature angle must be in (0, 180) degrees, got {feature_angle_deg}")
     nf = len(F)
     topology = mesh.edge_faces(F)
     edges, ef, count = topology
@@ -216,8 +221,6 @@ def classical_cross_field(
         s = curvature.anisotropy(k1, k2, eps=1e-6 / max(scale, 1e-300))
         weight = curvature_weight * s * areas / max(areas.sum(), 1e-300)
         add_target(np.arange(nf), _angle(d1, e1, e2), weight)
-    if not 0.0 < feature_angle_deg < 180.0:
-        raise ValueError(f"feature angle must be in (0, 180) degrees, got {feature_angle_deg}")
     cos_dihedral = np.einsum("ij,ij->i", n[f], n[g])  # same test as feature_edges
     sharp = inner[cos_dihedral < np.cos(np.deg2rad(feature_angle_deg))]
     if feature_weight > 0 and len(sharp):
@@ -236,12 +239,20 @@ def classical_cross_field(
     vals = np.concatenate([w, w, -w * r, -w * np.conj(r), diag + eps]).astype(np.complex128)
     M = sp.csr_matrix((vals, (rows, cols)), shape=(nf, nf))
     x0 = rhs / (M.diagonal().real)  # start from the targets
-    z, iters = pcg_hermitian(M, rhs, x0, rtol=solver_rtol)
+    z, iters = pcg_hermitian(M, rhs, x0, rtol=solver_rtol, maxiter=MAX_ITERATIONS)
     log.debug("cross field: %d faces, %d CG iterations", nf, iters)
+    if iters >= MAX_ITERATIONS:
+        log.warning("cross field: CG stopped at %d iterations before reaching rtol", iters)
     z = _fill_unconstrained(M, z, diag, f, g, nf)
 
     alpha = np.angle(z) / 4.0
     u = np.cos(alpha)[:, None] * e1 + np.sin(alpha)[:, None] * e2
+    # degenerate faces (no frame): any unit vector, their first edge where it exists
+    bad = np.linalg.norm(u, axis=1) < 0.5
+    if bad.any():
+        fallback = V[F[bad, 2]] - V[F[bad, 0]] + e1[bad]
+        fallback[np.linalg.norm(fallback, axis=1) == 0] = [1.0, 0.0, 0.0]
+        u[bad] = fallback / np.linalg.norm(fallback, axis=1, keepdims=True)
     return u
 
 
@@ -253,14 +264,16 @@ def _fill_unconstrained(M, z, diag, f, g, nf) -> np.ndarray:
     free = np.flatnonzero(~has_target[label])
     if not len(free):
         return z
-    lu = spla.splu(sp.csc_matrix(M[free][:, free]), permc_spec="MMD_AT_PLUS_A")
-    rng = np.random.default_rng(0)
-    x = rng.standard_normal(len(free)) + 1j * rng.standard_normal(len(free))
+    sub = M[free][:, free]
+    # real form [[Re, -Im], [Im, Re]]: SuperLU is several times faster on it than on complex
+    real = sp.bmat([[sub.real, -sub.imag], [sub.imag, sub.real]]).tocsc()
+    lu = spla.splu(real, permc_spec="MMD_AT_PLUS_A")
+    x = np.random.default_rng(0).standard_normal(2 * len(free))
     for _ in range(30):
         x = lu.solve(x)
         x /= np.linalg.norm(x)
     z = z.copy()
-    z[free] = x
+    z[free] = x[: len(free)] + 1j * x[len(free) :]
     return z
 
 

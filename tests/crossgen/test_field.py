@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 from crossgen import analytic, field, io, mesh, metrics
 from crossgen._pcg import pcg_hermitian
@@ -151,7 +150,7 @@ def test_pcg_matches_direct_solve():
     b = rng.standard_normal(n) + 1j * rng.standard_normal(n)
     x, iters = pcg_hermitian(M, b, rtol=1e-10)
     assert iters < 20_000
-    assert np.allclose(x, spla.spsolve(M.tocsc(), b), atol=1e-8)
+    assert np.allclose(x, np.linalg.solve(M.toarray(), b), atol=1e-8)
 
 
 def test_bad_input():
@@ -190,3 +189,12 @@ def test_inconsistent_orientation_gives_the_same_field(solved):
     assert metrics.angular_error(u2, u, np.cross(n, u)).max() < 1e-4
     _, index = field.singularities(s.V, F, u2)
     assert index.sum() == 0 and len(index) <= 2
+
+
+def test_degenerate_faces_get_unit_vectors(solved):
+    s, _ = solved["torus"]
+    n = len(s.V)
+    V = np.vstack([s.V, s.V[:1], s.V[:1]])  # two copies of vertex 0: a zero-area face
+    F = np.vstack([s.F, [[0, n, n + 1]], [[1, 2, 1]]])
+    u = field.classical_cross_field(V, F)
+    assert np.isfinite(u).all() and np.allclose(np.linalg.norm(u, axis=1), 1.0)
