@@ -56,7 +56,9 @@ def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> d
         "config": ckpt["config"],
         "model": {k: v.half() for k, v in ckpt["model"].items()},
         "step": ckpt.get("step"),
-        "info": info or {},
+        "seed": ckpt.get("train_config", {}).get("seed"),
+        "train_config": ckpt.get("train_config"),
+        "info": info if info is not None else _run_info(Path(src).parent),
     }
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
@@ -64,6 +66,22 @@ def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> d
     torch.save(small, tmp)
     os.replace(tmp, dst)
     return small
+
+
+def _run_info(run: Path) -> dict:
+    """Facts of a run folder for the shipped checkpoint: last logged losses and validation."""
+    info: dict = {"recipe": "docs/MODEL.md", "split": "training/split.json"}
+    log = run / "log.jsonl"
+    if log.is_file():
+        rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+        train_rows = [r for r in rows if "loss" in r]
+        val_rows = [r for r in rows if "val" in r]
+        if train_rows:
+            info["last_log"] = train_rows[-1]
+            info["train_shapes_cached"] = train_rows[-1].get("shapes")
+        if val_rows:
+            info["validation"] = val_rows[-1]
+    return info
 
 
 def lr_at(step: int, tcfg: TrainConfig) -> float:
