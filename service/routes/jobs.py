@@ -89,15 +89,33 @@ def _read_upload(upload: UploadFile, settings) -> bytes:
     return data
 
 
-def _inspect_shape(request: Request, data: bytes, name: str, max_elements: int) -> str:
-    """Format of a mesh or point-cloud upload; HTTP 415/422 when it is not usable."""
+def _inspect_shape(request: Request, data: bytes, name: str, max_elements: int) -> tuple[str, bool]:
+    """(format, is_mesh) of a mesh or point-cloud upload; HTTP 415/422 when it is not usable."""
     try:
-        fmt, _ = request.app.state.inspector.inspect(data, name, max_elements)
+        fmt, is_mesh = request.app.state.inspector.inspect(data, name, max_elements)
     except UploadRejected as exc:
         retry = {"Retry-After": str(request.app.state.settings.retry_after_s)}
         headers = retry if exc.status == 429 else None
         raise HTTPException(exc.status, exc.reason, headers=headers) from None
-    return fmt
+    return fmt, is_mesh
+
+
+def _check_point_cloud(field: str, surface: str, model_dir: str | None) -> None:
+    """422 now for a point cloud the pipeline would refuse later (it needs the learned field)."""
+    if field == "classical":
+        raise HTTPException(422, "the classical field needs a mesh; this upload is a point cloud")
+    if surface == "input":
+        raise HTTPException(422, "surface 'input' needs a mesh; this upload is a point cloud")
+    from crossgen.pipeline import RunOptions, resolve_field
+
+    try:
+        method = resolve_field(RunOptions(field=field, model_dir=model_dir))
+    except ValueError as exc:
+        raise HTTPException(422, _line(exc)) from None
+    if method != "learned":
+        raise HTTPException(
+            422, "point clouds need the learned field, and this server has no model installed"
+        )
 
 
 def _line(exc: BaseException) -> str:
@@ -165,7 +183,9 @@ def create_job(
         raise HTTPException(422, f"target_faces above this server's {settings.max_target_faces}")
     data = _read_upload(file, settings)
     name = _safe_name(file.filename)
-    fmt = _inspect_shape(request, data, name, settings.max_elements)
+    fmt, is_mesh = _inspect_shape(request, data, name, settings.max_elements)
+    if not is_mesh:
+        _check_point_cloud(field, surface, settings.model_dir)
     options = {
         "field": field,
         "surface": surface,

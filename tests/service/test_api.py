@@ -140,6 +140,13 @@ def test_element_limit_and_options_give_422_with_reason(client):
     assert r.status_code == 422
 
 
+def test_point_cloud_with_the_classical_field_is_refused_at_once(client):
+    cloud = b"".join(b"%d %d %d\n" % (i % 7, i % 5, i % 3) for i in range(200))
+    r = post(client, "cloud.xyz", cloud, field="classical")
+    assert r.status_code == 422 and "point cloud" in r.json()["detail"]
+    assert client.get("/v1/jobs", headers=A).json()["total"] == 0
+
+
 def test_oversize_upload_is_413_declared_or_streamed(client):
     big = b"v 0 0 0\n" * 40_000  # 320 kB > 200 kB cap
     assert post(client, "big.obj", big).status_code == 413

@@ -108,18 +108,18 @@ def test_point_cloud_upload_matches_crossgen_run(live, meshes_dir, tmp_path):
     cloud = tmp_path / "cloud.ply"
     cio.save_ply(cloud, pts, None, nrm)
     r = submit(live.url, cloud, target_faces=100, previews=False)
+    try:  # the same job through the library: the service must agree, success or refusal
+        run(cloud, tmp_path / "local", RunOptions(target_faces=100, previews=False))
+    except ValueError:
+        # no learned model installed: refused at once with the reason, nothing queued
+        assert r.status_code == 422 and "point cloud" in r.json()["detail"], r.text
+        return
     assert r.status_code == 202, r.text
     assert r.json()["input"]["format"] == "ply"
     job = wait_job(live.url, r.json()["id"])
-    try:  # the same job through the library: the service must agree, success or failure
-        run(cloud, tmp_path / "local", RunOptions(target_faces=100, previews=False))
-    except ValueError as exc:
-        assert job["status"] == "failed" and job["error"]["code"] == "invalid_input"
-        assert job["error"]["message"] == " ".join(str(exc).split())
-    else:
-        assert job["status"] == "succeeded", job["error"]
-        assert "sdf_mesh.ply" in {a["name"] for a in job["artifacts"]}
-        assert_same_artifacts(download_all(live.url, job), tmp_path / "local", exact=False)
+    assert job["status"] == "succeeded", job["error"]
+    assert "sdf_mesh.ply" in {a["name"] for a in job["artifacts"]}
+    assert_same_artifacts(download_all(live.url, job), tmp_path / "local", exact=False)
 
 
 def test_bad_uploads_refused_while_good_job_finishes(live, meshes_dir):
