@@ -82,10 +82,19 @@ def add_noise(V: np.ndarray, noise: float, seed: int) -> np.ndarray:
     return V + np.random.default_rng(seed).normal(0.0, noise * diag, V.shape)
 
 
-def run_method(method: str, V: np.ndarray, F: np.ndarray, model_dir: str | None = None):
-    """Field ``u (f, 3)`` of ``method`` on the mesh ``V, F`` (unit-cube frame)."""
+def run_method(
+    method: str,
+    V: np.ndarray,
+    F: np.ndarray,
+    model_dir: str | None = None,
+    field_options: dict | None = None,
+):
+    """Field ``u (f, 3)`` of ``method`` on the mesh ``V, F`` (unit-cube frame).
+
+    ``field_options`` are keyword arguments of the classical field.
+    """
     if method == "classical":
-        return field.classical_cross_field(V, F)
+        return field.classical_cross_field(V, F, **(field_options or {}))
     if method == "igl":
         _, _, d1, _ = curvature.igl_vertex_curvature(V, F)
         return face_cross_from_vertices(V, F, d1)
@@ -110,6 +119,7 @@ def evaluate_mesh(
     seed: int = 0,
     euler: int | None = None,
     model_dir: str | None = None,
+    field_options: dict | None = None,
 ) -> list[dict]:
     """Rows for one shape: AE of each method against ``reference = (k1, k2, d1, d2)`` per face."""
     k1, k2, d1, d2 = reference
@@ -117,7 +127,7 @@ def evaluate_mesh(
     rows = []
     for method in methods:
         t0 = time.perf_counter()
-        u = run_method(method, Vn, F, model_dir)
+        u = run_method(method, Vn, F, model_dir, field_options)
         seconds = time.perf_counter() - t0
         _, index = field.singularities(Vn, F, u)
         sing = metrics.singularity_summary(index, euler)
@@ -148,6 +158,7 @@ def evaluate(
     noise: float = 0.0,
     seed: int = 0,
     model_dir: str | None = None,
+    field_options: dict | None = None,
 ) -> list[dict]:
     """All rows: analytic ``shapes`` meshed at ``faces``, then the mesh files ``meshes``."""
     rows: list[dict] = []
@@ -165,6 +176,7 @@ def evaluate(
             seed=seed,
             euler=s.euler,
             model_dir=model_dir,
+            field_options=field_options,
         )
     for path in meshes:
         from crossgen import io
@@ -184,6 +196,7 @@ def evaluate(
             seed=seed,
             euler=mesh.euler_characteristic(shape.faces),
             model_dir=model_dir,
+            field_options=field_options,
         )
     return rows
 
@@ -219,6 +232,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="Gaussian vertex noise, std as a fraction of the bounding-box diagonal",
     )
     p.add_argument("--seed", type=int, default=0, help="rotation and noise seed")
+    p.add_argument(
+        "--curvature-weight",
+        type=float,
+        default=None,
+        help="curvature_weight of the classical field (default: the library default)",
+    )
     p.add_argument("--model", dest="model_dir", default=None, help="model folder (learned)")
     p.add_argument("--json", default=None, help="write the rows to this JSON file")
 
@@ -236,6 +255,9 @@ def main(args: argparse.Namespace) -> int:
         analytic.implicit(s)  # validates the name
     names = DEFAULT_MESHES if args.meshes is None else args.meshes
     meshes = [_resolve_mesh(m) for m in names]
+    options = {}
+    if args.curvature_weight is not None:
+        options["curvature_weight"] = args.curvature_weight
     rows = evaluate(
         shapes,
         meshes,
@@ -244,6 +266,7 @@ def main(args: argparse.Namespace) -> int:
         noise=args.noise,
         seed=args.seed,
         model_dir=args.model_dir,
+        field_options=options,
     )
     sys.stdout.write(format_table(rows))
     if args.json:

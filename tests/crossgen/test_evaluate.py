@@ -78,3 +78,16 @@ def test_eval_rejects_bad_options(capsys):
     assert "unknown field method" in capsys.readouterr().err
     assert cli.main(["eval", "--shapes", "teapot", "--meshes"]) == 2
     assert cli.main(["eval", "--shapes", "", "--meshes", "no/such/mesh.obj"]) == 2
+
+
+def test_curvature_weight_option(tmp_path):
+    out = tmp_path / "cw.json"
+    args = ["eval", "--shapes", "ellipsoid", "--faces", "3000", "--meshes", "--field", "classical"]
+    assert cli.main([*args, "--curvature-weight", "0", "--json", str(out)]) == 0
+    unaligned = json.loads(out.read_text())["rows"][0]
+    assert cli.main([*args, "--json", str(out)]) == 0
+    default = json.loads(out.read_text())["rows"][0]
+    # without curvature alignment the smoothest field ignores the principal directions
+    assert default["ae_aniso"] < 0.03 < 0.1 < unaligned["ae_aniso"]
+    assert unaligned["index_sum"] == default["index_sum"] == 8
+    assert cli.main([*args, "--curvature-weight", "-1"]) == 2
