@@ -1,0 +1,78 @@
+"""The shipped model (models/default) is the export of its checkpoint, and `crossgen run`
+with it gives what the torch checkpoint gives on the same input.
+
+Tolerance: max abs difference <= 1e-4 on the cross-field vectors (unit, float32 on disk)
+where the raw head output's tangent part has norm >= 0.05, <= 1e-3 everywhere.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crossgen import io, mesh, normalize, pipeline, runtime, sample
+from export import onnx_export
+
+ROOT = Path(__file__).resolve().parents[2]
+MODEL = ROOT / "models" / "default"
+SPOT = ROOT / "samples" / "spot.obj"
+ATOL = 1e-4
+
+
+@pytest.fixture(scope="module")
+def spec() -> dict:
+    return json.loads((MODEL / "model.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def checkpoint(spec: dict) -> Path:
+    path = ROOT / "checkpoints" / spec["checkpoint"]["file"]
+    assert path.is_file(), f"the shipped model's checkpoint {path} is missing"
+    return path
+
+
+def test_shipped_model_is_found_small_and_standard(spec: dict, monkeypatch) -> None:
+    monkeypatch.delenv(runtime.ENV_MODEL_DIR, raising=False)
+    assert runtime.find_model_dir() == MODEL.resolve()
+    size = sum(f.stat().st_size for f in MODEL.iterdir())
+    assert size < 20 * 2**20, f"models/default is {size / 2**20:.1f} MiB"
+    assert spec["format"] == runtime.MODEL_FORMAT
+    for g in [spec["graphs"]["encoder"], *spec["graphs"]["decoder"], spec["graphs"]["sdf"]]:
+        assert onnx_export.graph_op_types(MODEL / g["file"]) <= onnx_export.ALLOWED_OPS
+
+
+def test_shipped_model_is_the_export_of_its_checkpoint(spec: dict, checkpoint: Path) -> None:
+    digest = hashlib.sha256(checkpoint.read_bytes()).hexdigest()
+    assert digest == spec["checkpoint"]["sha256"]
+
+
+def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) -> None:
+    from training.model import load_model, reconstruct
+
+    opts = pipeline.RunOptions(
+        field="learned", surface="input", target_faces=0, model_dir=str(MODEL), previews=False
+    )
+    pipeline.run(SPOT, tmp_path, opts)
+    got = np.load(tmp_path / "cross_field.npz")
+    # the same input through torch: load, normalise, sample as the pipeline does
+    shape = io.load(SPOT)
+    V = normalize.Normalization.fit(shape.vertices).apply(shape.vertices)
+    pts, nrm, _ = sample.sample_surface(V, shape.faces, opts.points, seed=opts.seed)
+    centroids, fn = V[shape.faces].mean(axis=1), mesh.face_normals(V, shape.faces)
+    want = reconstruct(load_model(checkpoint), pts, nrm, centroids, centroids[:8])
+    u_torch = runtime.tangent_unit(want["cf"], fn)
+    assert got["u"].shape == u_torch.shape
+    # faces with no kept cell around them use the nearest cell in the runtime (torch: none)
+    ok = ~want["cf_missing"]
+    assert ok.mean() > 0.95
+    # normalising amplifies float32 noise by 1 / |tangent part of the raw output|
+    raw = want["cf"] - np.einsum("ij,ij->i", want["cf"], fn)[:, None] * fn
+    sound = ok & (np.linalg.norm(raw, axis=1) >= 0.05)
+    assert sound.mean() > 0.9
+    diff = np.abs(got["u"][sound] - u_torch[sound]).max()
+    assert diff <= ATOL, f"max abs difference {diff:.2e}"
+    assert np.abs(got["u"][ok] - u_torch[ok]).max() <= 10 * ATOL
