@@ -26,6 +26,7 @@ _JSON, _BIN = 0x4E4F534A, 0x004E4942
 _COMPONENT = {5120: "i1", 5121: "u1", 5122: "i2", 5123: "u2", 5125: "u4", 5126: "f4"}
 _WIDTH = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
 _MAX_DEPTH = 64
+_MAX_NODE_VISITS = 100_000  # node instances in a scene; shared children multiply them
 
 
 def read(data: bytes, max_elements: int) -> Raw:
@@ -79,8 +80,15 @@ def _mesh_instances(doc: dict) -> list[tuple[int, np.ndarray]]:
     scene = scenes[_index(doc.get("scene", 0), len(scenes), "scene")]
     out: list[tuple[int, np.ndarray]] = []
     stack = [(_index(n, len(nodes), "node"), np.eye(4), 0) for n in scene.get("nodes", [])]
+    visits = 0
     while stack:
         i, parent, depth = stack.pop()
+        visits += 1
+        if visits > _MAX_NODE_VISITS:
+            raise ValueError(
+                f"{KIND}: scene instantiates more than {_MAX_NODE_VISITS} nodes "
+                "(shared children multiply instances)"
+            )
         if depth > _MAX_DEPTH:
             raise ValueError(f"{KIND}: node hierarchy deeper than {_MAX_DEPTH} (a cycle?)")
         node = nodes[i]

@@ -382,6 +382,17 @@ def test_glb_node_transforms_are_applied(base):
     np.testing.assert_array_equal(shape.faces, base.faces[:, [0, 2, 1]])
 
 
+def test_glb_shared_children_bomb_is_refused(base):
+    # each node lists the next one twice: 2**39 instances of the mesh at the leaf
+    data = write_glb(base.vertices, base.faces)
+    (json_len,) = struct.unpack_from("<I", data, 12)
+    doc = json.loads(data[20 : 20 + json_len])
+    depth = 40
+    doc["nodes"] = [{"children": [i + 1, i + 1]} for i in range(depth - 1)] + [{"mesh": 0}]
+    doc["scenes"] = [{"nodes": [0]}]
+    _one_line_error(_with_json(data, doc), "x.glb", "GLB", "instantiates more than")
+
+
 def _with_json(data: bytes, doc: dict) -> bytes:
     """Replace the JSON chunk of GLB ``data`` by ``doc``."""
     (json_len,) = struct.unpack_from("<I", data, 12)
