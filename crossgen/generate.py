@@ -222,47 +222,65 @@ def decode_sdf_cells(occ: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np
 
 
 # ----------------------------------------------------------------------------- two stages
-def sample_shape(
-    embed: Callable[[np.ndarray], np.ndarray],
+def sample_occupancy(
     occupancy: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
-    latent: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
-    ink: np.ndarray,
+    cond: np.ndarray,
     config: dict,
     *,
     seed: int = 0,
     steps: int = 20,
     guidance: float = 2.0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Both diffusion stages for one sketch, with any backend (ONNX here, torch in training).
+) -> np.ndarray:
+    """Stage 1: coarse occupancy for one sketch embedding.
 
     Parameters
     ----------
-    embed : ``ink (b, 1, s, s) float32 -> cond (b, d)``
-    occupancy : ``(occ_t (b, 1, g, g, g), t, cond (b, d)) -> occ_0`` (``t`` a float)
-    latent : ``(z_t (b, c, g, g, g), t, occ (b, 1, g, g, g)) -> z_0``
-    ink : (s, s) float32 in [0, 1], 1 on the sketch's lines
-    config : the diffusion config (``grid``, ``latent_channels``, ``code_clip``)
-    seed : stage 1 starts from ``default_rng(seed)``, stage 2 from ``default_rng(seed + 1)``
+    occupancy : ``(occ_t (b, 1, g, g, g), t, cond (b, d)) -> occ_0`` (``t`` a float), any
+        backend (ONNX here, torch in training)
+    cond : (1, d) float32, the sketch embedding
+    config : the diffusion config (``grid``)
+    seed : the starting noise is ``default_rng(seed)``
 
     Returns
     -------
     occ : (g, g, g) bool
-    codes : (g, g, g, c) float32, zero on empty cells
     """
     if not 0.0 <= guidance <= 20.0:
         raise ValueError(f"guidance must be between 0 and 20, not {guidance}")
-    g, c = int(config["grid"]), int(config["latent_channels"])
-    cond = np.asarray(embed(np.asarray(ink, np.float32)[None, None]), dtype=np.float32)
-    occ0 = ddim_sample(
-        guided(occupancy, cond, guidance), (1, 1, g, g, g), steps, seed=seed, clip=1.0
-    )
-    occ = occ0[0, 0] > 0.0
-    mask = occ[None, None].astype(np.float32)
+    g = int(config["grid"])
+    predict = guided(occupancy, np.asarray(cond, np.float32), guidance)
+    return ddim_sample(predict, (1, 1, g, g, g), steps, seed=seed, clip=1.0)[0, 0] > 0.0
+
+
+def sample_codes(
+    latent: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
+    occ: np.ndarray,
+    config: dict,
+    *,
+    seed: int = 0,
+    steps: int = 20,
+) -> np.ndarray:
+    """Stage 2: codes of the occupied cells.
+
+    Parameters
+    ----------
+    latent : ``(z_t (b, c, g, g, g), t, occ (b, 1, g, g, g)) -> z_0``
+    occ : (g, g, g) bool
+    config : the diffusion config (``latent_channels``, ``code_clip``)
+    seed : the starting noise is ``default_rng(seed + 1)`` (stage 1 uses ``seed``)
+
+    Returns
+    -------
+    codes : (g, g, g, c) float32, zero on empty cells
+    """
+    g, c = occ.shape[0], int(config["latent_channels"])
+    mask = np.asarray(occ, np.float32)[None, None]
+    clip = float(config.get("code_clip", 1.0))
     z0 = ddim_sample(
-        lambda z, t: latent(z, t, mask), (1, c, g, g, g), steps, seed=seed + 1,
-        clip=float(config.get("code_clip", 1.0)), mask=mask,
+        lambda z, t: latent(z, t, mask), (1, c, g, g, g), steps, seed=seed + 1, clip=clip,
+        mask=mask,
     )  # fmt: skip
-    return occ, np.ascontiguousarray(z0[0].transpose(1, 2, 3, 0))
+    return np.ascontiguousarray(z0[0].transpose(1, 2, 3, 0))
 
 
 def sketch_ink(image: np.ndarray) -> np.ndarray:
@@ -344,10 +362,6 @@ class DiffusionModel:
         tt = np.full(len(z), t, np.float32)
         feeds = {"z": z.astype(np.float32), "t": tt, "occ": occ.astype(np.float32)}
         return self._sessions["latent_denoiser"].run(None, feeds)[0]
-
-    def sample(self, ink: np.ndarray, **kwargs) -> tuple[np.ndarray, np.ndarray]:
-        """:func:`sample_shape` with these graphs."""
-        return sample_shape(self.embed, self.occupancy, self.latent, ink, self.config, **kwargs)
 
 
 # ----------------------------------------------------------------------------- the job
@@ -461,23 +475,17 @@ def run(
         with clock("sketch", 0.05):
             cond = model.embed(sketch_ink(image)[None, None])
         with clock("occupancy", 0.1):
-            g = int(model.config["grid"])
-            occ0 = ddim_sample(
-                guided(model.occupancy, cond, options.guidance), (1, 1, g, g, g),
-                options.steps, seed=options.seed, clip=1.0,
+            occ = sample_occupancy(
+                model.occupancy, cond, model.config, seed=options.seed, steps=options.steps,
+                guidance=options.guidance,
             )  # fmt: skip
-            occ = occ0[0, 0] > 0.0
             gen["occupied_cells"] = int(occ.sum())
             if not occ.any():
                 raise ValueError("the sketch gave an empty occupancy grid; try another seed")
         with clock("latents", 0.3):
-            mask = occ[None, None].astype(np.float32)
-            c = int(model.config["latent_channels"])
-            z0 = ddim_sample(
-                lambda z, t: model.latent(z, t, mask), (1, c, g, g, g), options.steps,
-                seed=options.seed + 1, clip=float(model.config.get("code_clip", 1.0)), mask=mask,
-            )  # fmt: skip
-            codes = np.ascontiguousarray(z0[0].transpose(1, 2, 3, 0))
+            codes = sample_codes(
+                model.latent, occ, model.config, seed=options.seed, steps=options.steps
+            )
         with clock("surface", 0.5):
             surf_v, surf_f, learned_field, decoder = decode_surface(
                 model, occ, codes, options.autoencoder_dir
