@@ -6,7 +6,6 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 
@@ -289,20 +288,6 @@ def vertex_normals(V: np.ndarray, F: np.ndarray, weighting: str = "angle") -> np
     return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
 
 
-@numba.njit(cache=True)
-def _propagate_flips(order, pred, indptr, indices, same, flip):
-    for g in order:
-        f = pred[g]
-        if f < 0:
-            continue
-        s = False
-        for k in range(indptr[g], indptr[g + 1]):
-            if indices[k] == f:
-                s = same[k]
-                break
-        flip[g] = flip[f] != s
-
-
 def orient_faces(
     F: np.ndarray, topology: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -361,7 +346,9 @@ def orient_faces(
     pred = pred[:nf].astype(np.int64)
     pred[pred == nf] = -1
     A.sort_indices()
-    _propagate_flips(
+    from crossgen._mesh_kernels import propagate_flips
+
+    propagate_flips(
         order[1:].astype(np.int64),
         pred,
         A.indptr.astype(np.int64),
