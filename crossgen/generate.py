@@ -175,6 +175,21 @@ def encode_sdf_cells(
     return occ, codes
 
 
+def clean_occupancy(occ: np.ndarray, min_fraction: float = 0.05) -> np.ndarray:
+    """Drop the specks of a sampled occupancy grid.
+
+    Keeps the connected components (26-neighbours) of occupied cells with at least
+    ``min_fraction`` of the largest one's cells; ``occ (g, g, g) bool`` -> same.
+    """
+    occ = np.asarray(occ, dtype=bool)
+    labels, count = ndimage.label(occ, structure=np.ones((3, 3, 3), bool))
+    if count <= 1:
+        return occ
+    sizes = np.bincount(labels.ravel())[1:]
+    keep = np.flatnonzero(sizes >= min_fraction * sizes.max()) + 1
+    return np.isin(labels, keep)
+
+
 def inside_cells(occ: np.ndarray) -> np.ndarray:
     """Empty cells not connected (6-neighbours, through empty cells) to the grid's border."""
     empty = np.pad(~np.asarray(occ, dtype=bool), 1, constant_values=True)
@@ -480,6 +495,8 @@ def run(
                 guidance=options.guidance,
             )  # fmt: skip
             gen["occupied_cells"] = int(occ.sum())
+            occ = clean_occupancy(occ)
+            gen["kept_cells"] = int(occ.sum())
             if not occ.any():
                 raise ValueError("the sketch gave an empty occupancy grid; try another seed")
         with clock("latents", 0.3):

@@ -82,6 +82,16 @@ def test_inside_cells_of_a_hollow_box():
     assert not generate.inside_cells(occ).any()
 
 
+def test_clean_occupancy_drops_specks_and_keeps_big_parts():
+    occ = np.zeros((10, 10, 10), bool)
+    occ[1:5, 1:5, 1:5] = True  # 64 cells
+    occ[6:9, 6:9, 6:9] = True  # 27 cells, kept
+    occ[0, 9, 0] = True  # a speck
+    out = generate.clean_occupancy(occ, min_fraction=0.1)
+    assert out.sum() == 64 + 27 and not out[0, 9, 0]
+    assert generate.clean_occupancy(occ, min_fraction=0.5).sum() == 64
+
+
 def test_decode_rejects_empty_and_mismatched_grids():
     with pytest.raises(ValueError, match="empty"):
         generate.decode_sdf_cells(np.zeros((4, 4, 4), bool), np.zeros((4, 4, 4, 8)))
