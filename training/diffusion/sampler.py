@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from crossgen.generate import sample_codes, sample_occupancy, sketch_ink
+from crossgen.generate import clean_occupancy, sample_codes, sample_occupancy, sketch_ink
 from training.diffusion.model import DiffusionConfig
 
 
@@ -63,6 +63,7 @@ def sample(
     config = cfg.to_dict()
     cond = embed(sketch_ink(image)[None, None])
     occ = sample_occupancy(occupancy, cond, config, seed=seed, steps=steps, guidance=guidance)
+    occ = clean_occupancy(occ)  # as crossgen.generate.run does
     if not occ.any():
         return occ, np.zeros(occ.shape + (cfg.latent_channels,), np.float32)
     return occ, sample_codes(latent, occ, config, seed=seed, steps=steps)
