@@ -203,6 +203,9 @@ class EncodedState:
     res : resolution of ``coords``
     counts : cells per stage (input voxels, latent cells, kept cells per level)
     seconds : wall time per stage of the encode
+    shell : the grid :meth:`Predictor.extract_surface` samples: the kept cells plus the
+        spawned (decoded, then pruned) cells next to them, so that a cell the occupancy
+        head missed does not punch a hole in the SDF mesh; None means ``coords`` itself
     """
 
     coords: np.ndarray
@@ -210,6 +213,7 @@ class EncodedState:
     res: int
     counts: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
+    shell: EncodedState | None = None
 
 
 class Predictor:
@@ -322,12 +326,20 @@ class Predictor:
             coords, feats_l = child[keep], child_feats[keep]
             seconds[f"decoder_{i}"] = time.perf_counter() - t
             counts[f"cells_level_{i}"] = int(keep.sum())
+        # last level: the spawned cells next to a kept one (measured on a step-160 model's
+        # sphere: 24,540 -> 11,909 open edges in the SDF mesh)
+        near = keep | np.concatenate([keep, [False]])[table].any(axis=1)
+        counts["shell_cells"] = int(near.sum())
+        shell = EncodedState(
+            coords=child[near], feats=np.ascontiguousarray(child_feats[near]), res=res
+        )
         return EncodedState(
             coords=coords,
             feats=np.ascontiguousarray(feats_l, dtype=np.float32),
             res=res,
             counts=counts,
             seconds=seconds,
+            shell=shell,
         )
 
     # ------------------------------------------------------------------ heads
@@ -395,6 +407,10 @@ class Predictor:
     ) -> tuple[np.ndarray, np.ndarray]:
         """SDF zero level set inside the occupied shell (marching cubes).
 
+        The SDF is sampled on ``state.shell`` (kept cells and their decoded neighbours),
+        on a grid ``factor`` times finer than the last level, inside those cells dilated
+        by one; marching cubes runs only there.
+
         Parameters
         ----------
         state : from :meth:`encode`
@@ -407,8 +423,9 @@ class Predictor:
         """
         from crossgen import surface
 
+        grid = state.shell or state
         V, F = surface.extract_shell_surface(
-            lambda p: self.sdf(state, p), state.coords, state.res, factor=factor, dilation=1
+            lambda p: self.sdf(grid, p), grid.coords, grid.res, factor=factor, dilation=1
         )
         if len(F) == 0:
             raise ValueError(

@@ -67,15 +67,17 @@ def full_pass(pred, pts: np.ndarray, nrm: np.ndarray) -> dict[str, tuple[float, 
     out["cross field head at points"] = (c.wall, c.cpu)
     sdf_time = [0.0, 0.0]
 
+    grid = state.shell or state  # what Predictor.extract_surface samples
+
     def timed_sdf(p: np.ndarray) -> np.ndarray:
         with _Clock() as q:
-            value = pred.sdf(state, p)
+            value = pred.sdf(grid, p)
         sdf_time[0] += q.wall
         sdf_time[1] += q.cpu
         return value
 
     with _Clock() as c:
-        V, F = surface.extract_shell_surface(timed_sdf, state.coords, state.res, factor=2)
+        V, F = surface.extract_shell_surface(timed_sdf, grid.coords, grid.res, factor=2)
     out["surface (all)"] = (c.wall, c.cpu)
     out["surface: SDF head queries"] = (sdf_time[0], sdf_time[1])
     out["surface: grid + marching cubes"] = (c.wall - sdf_time[0], c.cpu - sdf_time[1])

@@ -134,8 +134,15 @@ def test_extract_surface_runs_in_the_shell(tiny_export) -> None:
     state = pred.encode(pts, nrm)
     V, F = pred.extract_surface(state)
     assert V.ndim == 2 and V.shape[1] == 3 and F.dtype == np.int64 and len(F) > 0
-    # the zero set stays near the kept cells (within the one-voxel dilation)
-    centers = sparse.voxel_centers(state.coords, state.res)
+    # the sampled shell: the kept cells plus decoded neighbours, each within one cell
+    shell = state.shell
+    kept, near = set(map(tuple, state.coords.tolist())), set(map(tuple, shell.coords.tolist()))
+    assert kept <= near and len(near) == state.counts["shell_cells"]
+    gap = sparse.neighbor_table(shell.coords, shell.res)
+    is_kept = np.array([tuple(c) in kept for c in shell.coords.tolist()] + [False])
+    assert is_kept[gap].any(axis=1).all()  # every shell cell touches a kept one
+    # the zero set stays near the shell (within the one-voxel dilation)
+    centers = sparse.voxel_centers(shell.coords, shell.res)
     dist, _ = cKDTree(centers).query(V)
     assert dist.max() <= 2.0 * np.sqrt(3) / state.res
     # and the SDF is ~0 at its vertices (marching cubes interpolates linearly between
