@@ -47,7 +47,7 @@ ProgressFn = Callable[[str, float], None]
 class RunOptions:
     """Options of one run; the service's job options map onto these one to one."""
 
-    field: str = "auto"  # "learned", "classical", or "auto" (learned when a model is shipped)
+    field: str = "auto"  # "learned", "classical", or "auto" (see resolve_field)
     surface: str = "auto"  # "sdf", "input", or "auto" (input for meshes, sdf for point clouds)
     target_faces: int = 10_000  # quad count of quad_mesh.obj; 0 skips quad extraction
     points: int = 150_000  # surface samples for the learned model
@@ -86,10 +86,18 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     os.replace(tmp, path)
 
 
-def resolve_field(options: RunOptions) -> str:
-    """The field method actually used for ``options`` ("learned" or "classical")."""
+def resolve_field(options: RunOptions, is_mesh: bool = False) -> str:
+    """The field method actually used for ``options`` ("learned" or "classical").
+
+    ``auto`` takes the classical field for a mesh input and the learned field for a
+    point cloud (which has no mesh for the classical solve). The shipped model is
+    still far less accurate than the classical field on clean meshes (docs/MODEL.md),
+    so it is used for meshes only when asked for with ``field="learned"``.
+    """
     if options.field != "auto":
         return options.field
+    if is_mesh:
+        return "classical"
     from crossgen import runtime
 
     return "learned" if runtime.find_model_dir(options.model_dir) is not None else "classical"
@@ -120,7 +128,7 @@ def run(
         warnings.simplefilter("always")
         with clock("load", 0.0):
             shape = io.load(input_path, max_elements=options.max_elements)
-        method = resolve_field(options)
+        method = resolve_field(options, shape.is_mesh)
         surface = options.surface
         if surface == "auto":
             surface = "input" if shape.is_mesh else "sdf"
