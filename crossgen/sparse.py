@@ -139,7 +139,6 @@ def _hash_neighbors(
     m = c.shape[0]
     q = offs.shape[0]
     out = np.full((m, q), missing, dtype=np.int64)
-    mask = slots.shape[0] - 1
     for i in range(m):
         for j in range(q):
             x = c[i, 0] + offs[j, 0]
@@ -147,14 +146,20 @@ def _hash_neighbors(
             z = c[i, 2] + offs[j, 2]
             if x < 0 or y < 0 or z < 0 or x >= hi or y >= hi or z >= hi:
                 continue
-            key = (x << 42) | (y << 21) | z
-            h = (key * _GOLDEN) >> 20 & mask
-            while slots[h] != -1:
-                if slots[h] == key:
-                    out[i, j] = rows[h]
-                    break
-                h = (h + 1) & mask
+            out[i, j] = _probe(slots, rows, (x << 42) | (y << 21) | z, missing)
     return out
+
+
+@numba.njit(cache=True, inline="always")
+def _probe(slots: np.ndarray, rows: np.ndarray, key: int, missing: int) -> int:
+    """Row stored for ``key`` in the table of :func:`_hash_build`, or ``missing``."""
+    mask = slots.shape[0] - 1
+    h = (key * _GOLDEN) >> 20 & mask
+    while slots[h] != -1:
+        if slots[h] == key:
+            return rows[h]
+        h = (h + 1) & mask
+    return missing
 
 
 def _hash_table(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -388,7 +393,6 @@ def _trilinear_kernel(
     idx = np.full((n, 8), m, dtype=np.int64)
     w = np.zeros((n, 8), dtype=np.float32)
     missing = np.zeros(n, dtype=np.bool_)
-    mask = slots.shape[0] - 1
     top = max(res - 2, 0)
     base = np.zeros(3, dtype=np.int64)
     frac = np.zeros(3, dtype=np.float64)
@@ -406,18 +410,14 @@ def _trilinear_kernel(
             wk[k] = 0.0
             if x >= res or y >= res or z >= res:
                 continue
-            key = (x << 42) | (y << 21) | z
-            h = (key * _GOLDEN) >> 20 & mask
-            while slots[h] != -1:
-                if slots[h] == key:
-                    idx[i, k] = rows[h]
-                    wx = frac[0] if ox else 1.0 - frac[0]
-                    wy = frac[1] if oy else 1.0 - frac[1]
-                    wz = frac[2] if oz else 1.0 - frac[2]
-                    wk[k] = wx * wy * wz
-                    total += wk[k]
-                    break
-                h = (h + 1) & mask
+            row = _probe(slots, rows, (x << 42) | (y << 21) | z, m)
+            if row != m:
+                idx[i, k] = row
+                wx = frac[0] if ox else 1.0 - frac[0]
+                wy = frac[1] if oy else 1.0 - frac[1]
+                wz = frac[2] if oz else 1.0 - frac[2]
+                wk[k] = wx * wy * wz
+                total += wk[k]
         if total > 0.0:
             for k in range(8):
                 w[i, k] = wk[k] / total
