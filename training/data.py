@@ -213,14 +213,27 @@ def _save_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     os.replace(tmp, path)
 
 
+def _build_one(out: Path, sid: str, n_points: int, n_queries: int) -> None:
+    V, F = load_shape(sid)
+    _save_atomic(cache_path(out, sid), build_sample(V, F, n_points, n_queries, shape_seed(sid)))
+
+
 def build(
-    out: Path, n_procedural: int, n_points: int = 50_000, n_queries: int = 32_768
+    out: Path,
+    n_procedural: int,
+    n_points: int = 50_000,
+    n_queries: int = 32_768,
+    timeout_s: float = 300.0,
 ) -> dict[str, int]:
     """Build (or resume building) the cache; shapes already on disk are skipped.
 
-    Returns counts ``{"built", "skipped", "failed"}``. Failures (a mesh the teacher
-    cannot handle) are logged to ``<out>/failed.json`` and not retried.
+    Each shape is built in a worker process with a time limit of ``timeout_s`` (one
+    stuck shape once blocked the build for 20+ minutes). Returns counts ``{"built",
+    "skipped", "failed"}``. Failures (an error or the time limit) are logged to
+    ``<out>/failed.json`` and not retried.
     """
+    import multiprocessing
+
     from tqdm import tqdm
 
     out = Path(out)
@@ -230,22 +243,30 @@ def build(
     failed_file = out / "failed.json"
     failed = json.loads(failed_file.read_text()) if failed_file.is_file() else {}
     counts = {"built": 0, "skipped": 0, "failed": 0}
-    for sid in tqdm(ids, desc="shapes", file=sys.stderr):
-        path = cache_path(out, sid)
-        if path.is_file() or sid in failed:
-            counts["skipped"] += 1
-            continue
-        try:
-            V, F = load_shape(sid)
-            arrays = build_sample(V, F, n_points, n_queries, seed=shape_seed(sid))
-        except Exception as exc:  # noqa: BLE001 - one bad shape must not stop the build
-            log.warning("shape %s failed: %s", sid, exc)
-            failed[sid] = f"{type(exc).__name__}: {exc}"
+    ctx = multiprocessing.get_context("fork")
+    pool = ctx.Pool(1, maxtasksperchild=100)
+    try:
+        for sid in tqdm(ids, desc="shapes", file=sys.stderr):
+            if cache_path(out, sid).is_file() or sid in failed:
+                counts["skipped"] += 1
+                continue
+            job = pool.apply_async(_build_one, (out, sid, n_points, n_queries))
+            try:
+                job.get(timeout=timeout_s)
+                counts["built"] += 1
+                continue
+            except multiprocessing.TimeoutError:
+                pool.terminate()
+                pool = ctx.Pool(1, maxtasksperchild=100)
+                reason = f"timeout after {timeout_s:.0f} s"
+            except Exception as exc:  # noqa: BLE001 - one bad shape must not stop the build
+                reason = f"{type(exc).__name__}: {exc}"
+            log.warning("shape %s failed: %s", sid, reason)
+            failed[sid] = reason
             failed_file.write_text(json.dumps(failed, indent=1))
             counts["failed"] += 1
-            continue
-        _save_atomic(path, arrays)
-        counts["built"] += 1
+    finally:
+        pool.terminate()
     return counts
 
 
@@ -515,9 +536,10 @@ def main(argv: list[str] | None = None) -> int:
     b.add_argument("--shapes", type=int, default=1000, help="procedural shapes to add")
     b.add_argument("--points", type=int, default=50_000, help="surface samples per shape")
     b.add_argument("--queries", type=int, default=32_768, help="shell queries per shape")
+    b.add_argument("--timeout", type=float, default=300.0, help="seconds per shape at most")
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
-    counts = build(Path(args.out), args.shapes, args.points, args.queries)
+    counts = build(Path(args.out), args.shapes, args.points, args.queries, args.timeout)
     print(json.dumps(counts))
     return 0
 
