@@ -100,27 +100,23 @@ def _quiet_stdout():
 
 
 def triangles_to_quads(F: np.ndarray) -> np.ndarray:
-    """Quads from consecutive triangle pairs ``(a, b, c), (d, a, c)`` as written by Instant Meshes.
+    """Quads from consecutive triangle pairs, as Instant Meshes writes ``(a, b, c), (d, a, c)``.
 
-    Raises ``ValueError`` when a pair does not share an edge.
+    Each pair shares one edge (the quad's diagonal); the quad follows the first triangle's
+    orientation. Raises ``ValueError`` when a pair does not share an edge.
     """
     if len(F) % 2:
         raise ValueError("odd number of triangles: not a triangulated quad mesh")
     t1, t2 = F[0::2], F[1::2]
     Q = np.zeros((len(t1), 4), dtype=np.int64)
     for k in range(len(t1)):
-        a = list(t1[k])
-        b = list(t2[k])
+        a, b = list(t1[k]), list(t2[k])
         extra = [x for x in b if x not in a]
         if len(extra) != 1:
             raise ValueError("triangle pair does not share an edge")
-        d = extra[0]
-        i = b.index(d)
-        p, q = b[(i + 1) % 3], b[(i + 2) % 3]  # t2 = (d, p, q); t1 runs q -> p
-        j = a.index(q)
-        if a[(j + 1) % 3] != p:
-            raise ValueError("triangle pair is not consistently oriented")
-        Q[k] = [p, a[(j + 2) % 3], q, d]  # around t1 from p to q, then through d
+        x = next(i for i in range(3) if a[i] not in b)  # t1 = (.., s0, s1, x) cyclically
+        s0, s1 = a[(x + 1) % 3], a[(x + 2) % 3]
+        Q[k] = [a[x], s0, extra[0], s1]
     return Q
 
 
