@@ -76,6 +76,7 @@ def quad_mesh(
     feature_angle: float = 45.0,
     smooth_iterations: int = 6,
     adaptive_scale: bool = True,
+    parallel: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -101,6 +102,9 @@ def quad_mesh(
     adaptive_scale : bool
         Scale the lattice by the conformal factor that makes the field integrable
         (:mod:`crossgen.quad.scale`); fewer irregular vertices, less uniform quad sizes.
+    parallel : bool
+        Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
+        same result as the serial sweep, faster only when cores are free.
 
     Returns
     -------
@@ -155,7 +159,7 @@ def quad_mesh(
         np.zeros((0, 2), np.int64), Qv, CO, CQ, _constraint_weight(Qv, N, CQ, on_feature), S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
-    O = position.solve_positions(levels, maps, rng)
+    O = position.solve_positions(levels, maps, rng, parallel=parallel)
 
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)

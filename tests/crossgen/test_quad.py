@@ -183,6 +183,13 @@ def test_deterministic_given_seed():
     assert np.array_equal(a[1], b[1]) and np.array_equal(a[0], b[0])
 
 
+def test_parallel_sweeps_match_serial():
+    V, F, u = torus(nu=300, nv=80)  # 24k vertices: level 0 takes the parallel kernel
+    a = quad_mesh(V, F, u, target_faces=400, seed=1)
+    b = quad_mesh(V, F, u, target_faces=400, seed=1, parallel=True)
+    assert np.array_equal(a[1], b[1]) and np.allclose(a[0], b[0])
+
+
 def test_edge_length_sets_density():
     V, F, u = torus(nu=90, nv=36)
     QV, Q = quad_mesh(V, F, u, edge_length=0.1, seed=0)
