@@ -223,6 +223,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=1, help="data-loading processes (0: inline)")
     p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
     p.add_argument("--cf-loss", default=TrainConfig.cf_loss, choices=["paper", "cos4"])
+    p.add_argument("--w-cf", type=float, default=TrainConfig.w_cf, help="weight of L_cf")
     p.add_argument("--export-fp16", nargs=2, metavar=("CKPT", "DST"),
                    help="only write CKPT's weights as float16 to DST and exit")  # fmt: skip
     args = p.parse_args(argv)
@@ -232,7 +233,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     tcfg = TrainConfig(
         steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed, threads=args.threads,
-        val_every=args.val_every, cf_loss=args.cf_loss,
+        val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
     )  # fmt: skip
     record = train(args.data, args.out, preset(args.config), tcfg, args.resume, args.workers)
     sys.stdout.write(json.dumps(record) + "\n")
