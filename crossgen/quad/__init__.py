@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
-from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth
+from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth, topology
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["quad_mesh"]
@@ -77,6 +77,7 @@ def quad_mesh(
     smooth_iterations: int = 6,
     adaptive_scale: bool = True,
     parallel: bool = False,
+    reduce_defects: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -105,6 +106,9 @@ def quad_mesh(
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
+    reduce_defects : bool
+        Cancel adjacent irregular vertices and faces of the extracted mesh by local collapses,
+        edge removals and splits (:mod:`crossgen.quad.topology`).
 
     Returns
     -------
@@ -173,6 +177,8 @@ def quad_mesh(
         face_ptr, face_idx = extract.manifold_faces(P, PN, G)
     faces = [face_idx[a:b] for a, b in zip(face_ptr[:-1], face_ptr[1:], strict=True)]
     faces = cleanup.drop_hole_faces(faces, P, PN, pb)
+    if reduce_defects:
+        faces, P = topology.reduce_irregular(faces, P, pb | pf | pc)
     faces = cleanup.cut_large_polygons(faces, P)
     QV, Q, edge_ends, _ = cleanup.split_to_quads(faces, P)
 

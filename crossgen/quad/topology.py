@@ -1,0 +1,286 @@
+"""topology.py: greedy removal of irregular elements from the extracted polygon mesh.
+
+After the pure-quad split every vertex of valence != 4 and every face of size != 4 of the
+extracted (coarse) polygon mesh becomes a singular vertex. Position-field dislocations show up
+as adjacent pairs of opposite defects (a triangle next to a valence-5 vertex, a valence-3 vertex
+next to a pentagon, a valence-2 vertex). Three local operations cancel such pairs:
+
+- edge collapse (the two ends merge at the midpoint; triangles on the edge vanish),
+- edge removal (the two faces of an edge merge),
+- face split (a diagonal cuts a polygon of six or more sides into a quad and the rest).
+
+The defect ``D = sum_v |valence_v - 4| + sum_f |size_f - 4|`` is the objective; rounds apply
+the best non-overlapping operations with ``D`` decreasing, each only when the result stays a
+closed, edge-manifold, consistently oriented polygon mesh with no folded or needle corner.
+Vertices on boundaries, feature curves and corners are never touched.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+_MIN_ANGLE = np.radians(25.0)
+_MAX_ANGLE = np.radians(160.0)
+
+
+class _Mesh:
+    """Polygon mesh with face and directed-edge tables (closed, manifold around free vertices)."""
+
+    def __init__(self, faces: list[np.ndarray], P: np.ndarray):
+        self.P = P
+        self.faces: dict[int, tuple[int, ...]] = {}
+        self.vf: dict[int, set[int]] = {}
+        self.he: dict[tuple[int, int], int] = {}
+        self.next_id = 0
+        for f in faces:
+            self.add(tuple(int(x) for x in f))
+
+    def add(self, f: tuple[int, ...]) -> int:
+        fid = self.next_id
+        self.next_id += 1
+        self.faces[fid] = f
+        for k, a in enumerate(f):
+            self.vf.setdefault(a, set()).add(fid)
+            self.he[(a, f[(k + 1) % len(f)])] = fid
+        return fid
+
+    def remove(self, fid: int) -> None:
+        f = self.faces.pop(fid)
+        for k, a in enumerate(f):
+            self.vf[a].discard(fid)
+            self.he.pop((a, f[(k + 1) % len(f)]), None)
+
+    def neighbours(self, v: int, faces: list[tuple[int, ...]]) -> set[int]:
+        out = set()
+        for f in faces:
+            k = f.index(v)
+            out.add(f[k - 1])
+            out.add(f[(k + 1) % len(f)])
+        return out
+
+
+def _valence_term(n: int) -> int:
+    return abs(n - 4)
+
+
+@numba.njit(cache=True)
+def _corner_ok(pts: np.ndarray) -> bool:
+    """Every corner of the polygon ``(k, 3)`` turns the same way as the polygon and has an angle
+    between 25 and 160 degrees."""
+    k = len(pts)
+    normal = np.zeros(3)
+    for i in range(k):
+        normal += np.cross(pts[i], pts[(i + 1) % k])
+    length = np.sqrt(normal @ normal)
+    if length < 1e-30:
+        return False
+    normal /= length
+    lo, hi = np.cos(_MIN_ANGLE), np.cos(_MAX_ANGLE)
+    for i in range(k):
+        a = pts[i - 1] - pts[i]
+        b = pts[(i + 1) % k] - pts[i]
+        la, lb = np.sqrt(a @ a), np.sqrt(b @ b)
+        if la < 1e-30 or lb < 1e-30:
+            return False
+        if np.cross(b, a) @ normal <= 0.0:
+            return False
+        c = (a @ b) / (la * lb)
+        if not hi < c < lo:
+            return False
+    return True
+
+
+def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gone: set[int],
+              pos: dict[int, np.ndarray]) -> float | None:  # fmt: skip
+    """Change of the defect when faces ``removed`` are replaced by ``added`` (vertices ``gone``
+    disappear, ``pos`` moves vertices); ``None`` when the result is not a valid closed manifold."""
+    for f in added:
+        if len(f) < 3 or len(set(f)) != len(f):
+            return None
+    touched = set()
+    for fid in removed:
+        touched.update(mesh.faces[fid])
+    removed_set = set(removed)
+    # directed edges: new ones must not exist elsewhere, and every edge must keep its reverse
+    new_he = {}
+    for f in added:
+        for k, a in enumerate(f):
+            e = (a, f[(k + 1) % len(f)])
+            if e in new_he:
+                return None
+            owner = mesh.he.get(e)
+            if owner is not None and owner not in removed_set:
+                return None
+            new_he[e] = True
+    for a, b in new_he:
+        owner = mesh.he.get((b, a))
+        if (b, a) not in new_he and (owner is None or owner in removed_set):
+            return None
+    delta = 0.0
+    for fid in removed:
+        delta -= _valence_term(len(mesh.faces[fid]))
+    for f in added:
+        delta += _valence_term(len(f))
+    for v in touched:
+        before = [mesh.faces[g] for g in mesh.vf[v]]
+        delta -= _valence_term(len(mesh.neighbours(v, before)))
+        if v in gone:
+            continue
+        after = [mesh.faces[g] for g in mesh.vf[v] if g not in removed_set]
+        after += [f for f in added if v in f]
+        if len(after) < 3 or len(mesh.neighbours(v, after)) != len(after):
+            return None  # a closed manifold fan has as many faces as edges
+        delta += _valence_term(len(after))
+    for f in added:
+        pts = np.array([pos[x] if x in pos else mesh.P[x] for x in f])
+        if not _corner_ok(pts):
+            return None
+    return delta
+
+
+def _collapse(mesh: _Mesh, a: int, b: int):
+    """Faces replaced when ``b`` merges into ``a`` at the midpoint."""
+    removed = sorted(mesh.vf[a] | mesh.vf[b])
+    added = []
+    for fid in removed:
+        f = list(mesh.faces[fid])
+        if a in f and b in f:
+            ka, kb = f.index(a), f.index(b)
+            if (ka - kb) % len(f) not in (1, len(f) - 1):
+                return None  # the face would be pinched
+            f.pop(kb)
+            if len(f) < 3:
+                continue  # a triangle on the edge vanishes
+        else:
+            f = [a if x == b else x for x in f]
+        added.append(tuple(f))
+    return removed, added, {b}, {a: 0.5 * (mesh.P[a] + mesh.P[b])}
+
+
+def _remove_edge(mesh: _Mesh, a: int, b: int):
+    """The two faces of edge ``a b`` merged into one."""
+    f0, f1 = mesh.he.get((a, b)), mesh.he.get((b, a))
+    if f0 is None or f1 is None or f0 == f1:
+        return None
+    p, q = list(mesh.faces[f0]), list(mesh.faces[f1])
+    if len(set(p) & set(q)) != 2:
+        return None
+    k = p.index(b)  # p = (.., a, b, ..): walk p from b to a, then q from a to b
+    p = p[k:] + p[:k]
+    m = q.index(a)
+    q = q[m:] + q[:m]  # q = (a, .., b)
+    merged = tuple(p[:-1] + q[:-1]) if p[-1] == a and q[-1] == b else None
+    if merged is None:
+        return None
+    return [f0, f1], [merged], set(), {}
+
+
+def _split_face(mesh: _Mesh, fid: int, k: int):
+    """Polygon ``fid`` cut by the diagonal from its corner ``k`` to corner ``k + 3``."""
+    f = mesh.faces[fid]
+    n = len(f)
+    r = [f[(k + i) % n] for i in range(n)]
+    return [fid], [tuple(r[:4]), tuple([r[3], *r[4:], r[0]])], set(), {}
+
+
+def _candidates(mesh: _Mesh, protected: np.ndarray):
+    """Operations around irregular vertices and faces."""
+    out = []
+    edges = set()
+    for fid, f in mesh.faces.items():
+        n = len(f)
+        if n != 4:
+            for k in range(n):
+                edges.add((min(f[k], f[(k + 1) % n]), max(f[k], f[(k + 1) % n])))
+            if n >= 6:
+                out.extend(("split", fid, k) for k in range(n))
+    for v, fs in mesh.vf.items():
+        if len(fs) and len(fs) != 4:
+            for w in mesh.neighbours(v, [mesh.faces[g] for g in fs]):
+                edges.add((min(v, w), max(v, w)))
+    for a, b in edges:
+        if protected[a] or protected[b]:
+            continue
+        out.append(("collapse", a, b))
+        out.append(("remove", a, b))
+    return out
+
+
+def _build(mesh: _Mesh, op):
+    kind = op[0]
+    if kind == "split":
+        if op[1] not in mesh.faces or op[2] >= len(mesh.faces[op[1]]):
+            return None
+        return _split_face(mesh, op[1], op[2])
+    a, b = op[1], op[2]
+    if (a, b) not in mesh.he and (b, a) not in mesh.he:
+        return None
+    return _collapse(mesh, a, b) if kind == "collapse" else _remove_edge(mesh, a, b)
+
+
+def reduce_irregular(
+    faces: list[np.ndarray], P: np.ndarray, protected: np.ndarray, max_rounds: int = 12
+) -> tuple[list[np.ndarray], np.ndarray]:
+    """Cancel adjacent defects of a closed polygon mesh by local operations.
+
+    Parameters
+    ----------
+    faces : list of (k,) int64
+        Polygons over ``P``, consistently oriented.
+    P : (m, 3) float64
+        Vertex positions (a collapsed pair moves to its midpoint; the other vertex is unused).
+    protected : (m,) bool
+        Vertices no operation may touch (boundary, feature, corner vertices and their faces).
+    max_rounds : int
+        Rounds of non-overlapping operations.
+
+    Returns
+    -------
+    faces : list of (k,) int64
+    P : (m, 3) float64
+    """
+    P = np.array(P, dtype=np.float64)
+    protected = np.asarray(protected, dtype=bool)
+    if protected.shape != (len(P),):
+        raise ValueError("protected must be one flag per vertex")
+    mesh = _Mesh(faces, P)
+    for _ in range(max_rounds):
+        scored = []
+        for op in _candidates(mesh, protected):
+            built = _build(mesh, op)
+            if built is None:
+                continue
+            removed, added, gone, pos = built
+            if any(protected[v] for fid in removed for v in mesh.faces[fid]):
+                continue
+            delta = _evaluate(mesh, removed, added, gone, pos)
+            if delta is not None and delta < 0:
+                scored.append((delta, len(scored), op))
+        if not scored:
+            break
+        scored.sort()
+        busy: set[int] = set()
+        applied = 0
+        for _, _, op in scored:
+            built = _build(mesh, op)
+            if built is None:
+                continue
+            removed, added, gone, pos = built
+            region = {v for fid in removed for v in mesh.faces[fid]}
+            if region & busy:
+                continue
+            delta = _evaluate(mesh, removed, added, gone, pos)
+            if delta is None or delta >= 0:
+                continue
+            busy |= region
+            for fid in removed:
+                mesh.remove(fid)
+            for f in added:
+                mesh.add(f)
+            for v, p in pos.items():
+                P[v] = p
+            applied += 1
+        if not applied:
+            break
+    return [np.array(f, dtype=np.int64) for f in mesh.faces.values()], P

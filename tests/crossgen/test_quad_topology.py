@@ -1,0 +1,94 @@
+"""Tests of crossgen.quad.topology: cancelling adjacent defects of a closed polygon mesh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crossgen.quad.topology import reduce_irregular
+
+
+def torus_grid(nu: int = 24, nv: int = 12, R: float = 1.0, r: float = 0.4):
+    """Regular quad torus (every vertex valence 4), faces counter-clockwise from outside."""
+    a = np.linspace(0, 2 * np.pi, nu, endpoint=False)
+    b = np.linspace(0, 2 * np.pi, nv, endpoint=False)
+    A, B = np.meshgrid(a, b, indexing="ij")
+    ring = R + r * np.cos(B)
+    P = np.stack([ring * np.cos(A), ring * np.sin(A), r * np.sin(B)], -1).reshape(-1, 3)
+    faces = []
+    for i in range(nu):
+        for j in range(nv):
+            v00, v01 = i * nv + j, i * nv + (j + 1) % nv
+            v10, v11 = ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv
+            faces.append(np.array([v00, v10, v11, v01]))
+    return faces, P
+
+
+def defects(faces):
+    """(irregular vertices, non-quad faces, directed-edge problems) of a closed polygon mesh."""
+    he = {}
+    faces_at = {}
+    for f in faces:
+        for k, a in enumerate(f):
+            e = (int(a), int(f[(k + 1) % len(f)]))
+            he[e] = he.get(e, 0) + 1
+            faces_at[int(a)] = faces_at.get(int(a), 0) + 1
+    bad_edges = sum(1 for e, c in he.items() if c != 1 or (e[1], e[0]) not in he)
+    irregular = sum(1 for c in faces_at.values() if c != 4)
+    return irregular, sum(1 for f in faces if len(f) != 4), bad_edges
+
+
+def test_regular_mesh_is_left_alone():
+    faces, P = torus_grid()
+    out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert sorted(map(tuple, out)) == sorted(map(tuple, faces))
+    assert np.array_equal(P2, P)
+
+
+def test_diagonal_between_two_triangles_is_removed():
+    faces, P = torus_grid()
+    a, b, c, d = faces[30]
+    faces = faces[:30] + [np.array([a, b, c]), np.array([a, c, d])] + faces[31:]
+    assert defects(faces)[:2] == (2, 2)
+    out, _ = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert defects(out) == (0, 0, 0)
+    assert len(out) == len(torus_grid()[0])
+
+
+def test_valence_two_vertex_is_collapsed():
+    faces, P = torus_grid()
+    f0 = faces[40]
+    a, b = int(f0[0]), int(f0[1])
+    g = next(i for i, f in enumerate(faces) if b in f and a in f and i != 40)
+    m = len(P)
+    P = np.vstack([P, 0.5 * (P[a] + P[b])])
+
+    def insert(f, x, y):
+        f = list(f)
+        k = f.index(x)
+        assert f[(k + 1) % len(f)] == y
+        return np.array(f[: k + 1] + [m] + f[k + 1 :])
+
+    faces = list(faces)
+    faces[40] = insert(faces[40], a, b)
+    faces[g] = insert(faces[g], b, a)
+    assert defects(faces)[:2] == (1, 2)
+    out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert defects(out) == (0, 0, 0)
+    used = np.unique(np.concatenate(out))
+    assert len(used) == m  # one vertex fewer than the input
+    assert np.isfinite(P2[used]).all()
+
+
+def test_protected_vertices_block_every_operation():
+    faces, P = torus_grid()
+    a, b, c, d = faces[30]
+    faces = faces[:30] + [np.array([a, b, c]), np.array([a, c, d])] + faces[31:]
+    out, _ = reduce_irregular(faces, P, np.ones(len(P), bool))
+    assert defects(out)[:2] == (2, 2)
+
+
+def test_protected_flags_must_match_vertices():
+    faces, P = torus_grid()
+    with pytest.raises(ValueError, match="one flag per vertex"):
+        reduce_irregular(faces, P, np.zeros(3, bool))
