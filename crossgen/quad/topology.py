@@ -117,21 +117,35 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
         owner = mesh.he.get((b, a))
         if (b, a) not in new_he and (owner is None or owner in removed_set):
             return None
+    # an old edge whose partner face is replaced must come back in the new faces
+    for fid in removed:
+        f = mesh.faces[fid]
+        for k, a in enumerate(f):
+            b = f[(k + 1) % len(f)]
+            owner = mesh.he.get((b, a))
+            if owner is not None and owner not in removed_set and (a, b) not in new_he:
+                return None
     delta = 0.0
     for fid in removed:
         delta -= _valence_term(len(mesh.faces[fid]))
     for f in added:
         delta += _valence_term(len(f))
+    count = {}
+    for fid in removed:
+        for v in mesh.faces[fid]:
+            count[v] = count.get(v, 0) - 1
+    for f in added:
+        for v in f:
+            count[v] = count.get(v, 0) + 1
     for v in touched:
-        before = [mesh.faces[g] for g in mesh.vf[v]]
-        delta -= _valence_term(len(mesh.neighbours(v, before)))
+        before = len(mesh.vf[v])  # closed and edge-manifold: as many faces as edges
+        delta -= _valence_term(before)
         if v in gone:
             continue
-        after = [mesh.faces[g] for g in mesh.vf[v] if g not in removed_set]
-        after += [f for f in added if v in f]
-        if len(after) < 3 or len(mesh.neighbours(v, after)) != len(after):
-            return None  # a closed manifold fan has as many faces as edges
-        delta += _valence_term(len(after))
+        after = before + count.get(v, 0)
+        if after < 3:
+            return None
+        delta += _valence_term(after)
     for f in added:
         pts = np.array([pos[x] if x in pos else mesh.P[x] for x in f])
         if not _corner_ok(pts):
@@ -139,12 +153,15 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
     return delta
 
 
-def _collapse(mesh: _Mesh, a: int, b: int):
-    """Faces replaced when ``b`` merges into ``a`` at the midpoint."""
+def _collapse(mesh: _Mesh, a: int, b: int, diagonal_of: int = -1):
+    """Faces replaced when ``b`` merges into ``a`` at the midpoint (``a, b`` an edge, or the
+    opposite corners of quad ``diagonal_of``, which then vanishes)."""
     removed = sorted(mesh.vf[a] | mesh.vf[b])
     added = []
     for fid in removed:
         f = list(mesh.faces[fid])
+        if fid == diagonal_of:
+            continue
         if a in f and b in f:
             ka, kb = f.index(a), f.index(b)
             if (ka - kb) % len(f) not in (1, len(f) - 1):
@@ -184,27 +201,106 @@ def _split_face(mesh: _Mesh, fid: int, k: int):
     return [fid], [tuple(r[:4]), tuple([r[3], *r[4:], r[0]])], set(), {}
 
 
-def _candidates(mesh: _Mesh, protected: np.ndarray):
-    """Operations around irregular vertices and faces."""
+def _candidates(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None = None):
+    """Operations around irregular vertices and faces (all, or those near ``verts``)."""
+    if verts is None:
+        fids = list(mesh.faces)
+        vids = list(mesh.vf)
+    else:
+        fids = sorted({g for v in verts for g in mesh.vf.get(v, ())})
+        vids = sorted({x for g in fids for x in mesh.faces[g]})
     out = []
     edges = set()
-    for fid, f in mesh.faces.items():
+    for fid in fids:
+        f = mesh.faces[fid]
         n = len(f)
         if n != 4:
             for k in range(n):
                 edges.add((min(f[k], f[(k + 1) % n]), max(f[k], f[(k + 1) % n])))
             if n >= 6:
                 out.extend(("split", fid, k) for k in range(n))
-    for v, fs in mesh.vf.items():
+        elif any(len(mesh.vf[x]) != 4 for x in f):
+            out.append(("diagonal", fid, 0))
+            out.append(("diagonal", fid, 1))
+    for v in vids:
+        fs = mesh.vf[v]
         if len(fs) and len(fs) != 4:
             for w in mesh.neighbours(v, [mesh.faces[g] for g in fs]):
                 edges.add((min(v, w), max(v, w)))
-    for a, b in edges:
+    for a, b in sorted(edges):
         if protected[a] or protected[b]:
             continue
         out.append(("collapse", a, b))
         out.append(("remove", a, b))
     return out
+
+
+def _try(mesh: _Mesh, op, protected: np.ndarray):
+    """``(defect change, built operation)`` of a valid operation, else ``None``."""
+    built = _build(mesh, op)
+    if built is None:
+        return None
+    removed = built[0]
+    if any(protected[v] for fid in removed for v in mesh.faces[fid]):
+        return None
+    delta = _evaluate(mesh, *built)
+    return None if delta is None else (delta, built)
+
+
+def _apply(mesh: _Mesh, built):
+    """Apply a built operation; returns what :func:`_undo` needs."""
+    removed, added, _, pos = built
+    old_faces = [mesh.faces[fid] for fid in removed]
+    old_pos = {v: mesh.P[v].copy() for v in pos}
+    for fid in removed:
+        mesh.remove(fid)
+    new_ids = [mesh.add(f) for f in added]
+    for v, p in pos.items():
+        mesh.P[v] = p
+    return new_ids, old_faces, old_pos
+
+
+def _undo(mesh: _Mesh, record) -> None:
+    new_ids, old_faces, old_pos = record
+    for fid in new_ids:
+        mesh.remove(fid)
+    for f in old_faces:
+        mesh.add(f)
+    for v, p in old_pos.items():
+        mesh.P[v] = p
+
+
+def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> set[int]:
+    """Defect-neutral operations near ``verts`` kept only when they enable a defect-reducing one
+    next to them (two defects one step apart are brought together and cancelled); returns the
+    vertices of the new faces."""
+    neutral = []
+    for op in _candidates(mesh, protected, verts):
+        t = _try(mesh, op, protected)
+        if t is not None and t[0] == 0:
+            neutral.append(op)
+    changed: set[int] = set()
+    for op in neutral:
+        t = _try(mesh, op, protected)
+        if t is None or t[0] != 0:
+            continue
+        record = _apply(mesh, t[1])
+        region = {x for fid in record[0] for x in mesh.faces[fid]}
+        around = {g for v in region for g in mesh.vf[v]}
+        irregular = sum(len(mesh.vf[v]) != 4 for v in region)
+        irregular += sum(len(mesh.faces[g]) != 4 for g in around)
+        best = None
+        for op2 in _candidates(mesh, protected, region) if irregular > 1 else ():
+            t2 = _try(mesh, op2, protected)
+            if t2 is not None and t2[0] < 0 and (best is None or t2[0] < best[0]):
+                best = t2
+        if best is None:
+            _undo(mesh, record)
+        else:
+            second = _apply(mesh, best[1])
+            changed.update(x for fid in record[0] + second[0] if fid in mesh.faces
+                           for x in mesh.faces[fid])  # fmt: skip
+    return changed
 
 
 def _build(mesh: _Mesh, op):
@@ -213,14 +309,54 @@ def _build(mesh: _Mesh, op):
         if op[1] not in mesh.faces or op[2] >= len(mesh.faces[op[1]]):
             return None
         return _split_face(mesh, op[1], op[2])
+    if kind == "diagonal":
+        f = mesh.faces.get(op[1])
+        if f is None or len(f) != 4:
+            return None
+        return _collapse(mesh, f[op[2]], f[op[2] + 2], diagonal_of=op[1])
     a, b = op[1], op[2]
     if (a, b) not in mesh.he and (b, a) not in mesh.he:
         return None
     return _collapse(mesh, a, b) if kind == "collapse" else _remove_edge(mesh, a, b)
 
 
+def _grow(mesh: _Mesh, verts: set[int] | None) -> set[int] | None:
+    """``verts`` and the vertices of their faces (``None`` stays everything)."""
+    if verts is None:
+        return None
+    return {x for v in verts for g in mesh.vf.get(v, ()) for x in mesh.faces[g]}
+
+
+def _greedy_round(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> set[int]:
+    """Apply the defect-reducing operations near ``verts`` (all when ``None``), best first and
+    non-overlapping; returns the vertices of the new faces."""
+    scored = []
+    for op in _candidates(mesh, protected, verts):
+        t = _try(mesh, op, protected)
+        if t is not None and t[0] < 0:
+            scored.append((t[0], len(scored), op))
+    scored.sort()
+    busy: set[int] = set()
+    changed: set[int] = set()
+    for _, _, op in scored:
+        t = _try(mesh, op, protected)
+        if t is None or t[0] >= 0:
+            continue
+        region = {v for fid in t[1][0] for v in mesh.faces[fid]}
+        if region & busy:
+            continue
+        busy |= region
+        record = _apply(mesh, t[1])
+        changed.update(x for fid in record[0] for x in mesh.faces[fid])
+    return changed
+
+
 def reduce_irregular(
-    faces: list[np.ndarray], P: np.ndarray, protected: np.ndarray, max_rounds: int = 12
+    faces: list[np.ndarray],
+    P: np.ndarray,
+    protected: np.ndarray,
+    max_rounds: int = 12,
+    pairs: bool = True,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """Cancel adjacent defects of a closed polygon mesh by local operations.
 
@@ -234,6 +370,9 @@ def reduce_irregular(
         Vertices no operation may touch (boundary, feature, corner vertices and their faces).
     max_rounds : int
         Rounds of non-overlapping operations.
+    pairs : bool
+        When no single operation helps, also try defect-neutral operations followed by a
+        defect-reducing one next to them.
 
     Returns
     -------
@@ -245,42 +384,21 @@ def reduce_irregular(
     if protected.shape != (len(P),):
         raise ValueError("protected must be one flag per vertex")
     mesh = _Mesh(faces, P)
+    pair_rounds = 2 if pairs else 0
+    dirty: set[int] | None = None  # where operations may have become possible; None: anywhere
+    since_pairs: set[int] | None = None
     for _ in range(max_rounds):
-        scored = []
-        for op in _candidates(mesh, protected):
-            built = _build(mesh, op)
-            if built is None:
-                continue
-            removed, added, gone, pos = built
-            if any(protected[v] for fid in removed for v in mesh.faces[fid]):
-                continue
-            delta = _evaluate(mesh, removed, added, gone, pos)
-            if delta is not None and delta < 0:
-                scored.append((delta, len(scored), op))
-        if not scored:
+        changed = _greedy_round(mesh, protected, _grow(mesh, dirty))
+        if changed:
+            dirty = changed
+            if since_pairs is not None:
+                since_pairs |= changed
+            continue
+        if pair_rounds == 0:
             break
-        scored.sort()
-        busy: set[int] = set()
-        applied = 0
-        for _, _, op in scored:
-            built = _build(mesh, op)
-            if built is None:
-                continue
-            removed, added, gone, pos = built
-            region = {v for fid in removed for v in mesh.faces[fid]}
-            if region & busy:
-                continue
-            delta = _evaluate(mesh, removed, added, gone, pos)
-            if delta is None or delta >= 0:
-                continue
-            busy |= region
-            for fid in removed:
-                mesh.remove(fid)
-            for f in added:
-                mesh.add(f)
-            for v, p in pos.items():
-                P[v] = p
-            applied += 1
-        if not applied:
+        changed = _pair_moves(mesh, protected, _grow(mesh, since_pairs))
+        if not changed:
             break
+        dirty, since_pairs = changed, set(changed)
+        pair_rounds -= 1
     return [np.array(f, dtype=np.int64) for f in mesh.faces.values()], P
