@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from crossgen import analytic, field, metrics
+from crossgen.quad import quad_mesh
 from crossgen.quad.topology import reduce_irregular
 
 
@@ -92,3 +94,15 @@ def test_protected_flags_must_match_vertices():
     faces, P = torus_grid()
     with pytest.raises(ValueError, match="one flag per vertex"):
         reduce_irregular(faces, P, np.zeros(3, bool))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_quad_mesh_has_fewer_singular_vertices_with_the_cleanup(seed):
+    s = analytic.make_shape("ellipsoid", faces=8000, seed=0)
+    u = field.classical_cross_field(s.V, s.F)
+    off = metrics.quad_quality(*quad_mesh(s.V, s.F, u, target_faces=1500, seed=seed,
+                                          reduce_defects=False))  # fmt: skip
+    on = metrics.quad_quality(*quad_mesh(s.V, s.F, u, target_faces=1500, seed=seed))
+    assert on["singular_vertices"] < 0.85 * off["singular_vertices"]
+    assert on["quad_share"] == 1.0 and on["orientation_consistency"] == 1.0
+    assert on["non_manifold_edges"] == 0 and on["open_edges"] == 0
