@@ -92,15 +92,34 @@ def _corner_ok(pts: np.ndarray) -> bool:
 
 
 def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gone: set[int],
-              pos: dict[int, np.ndarray]) -> float | None:  # fmt: skip
+              pos: dict[int, np.ndarray], limit: float = np.inf) -> float | None:  # fmt: skip
     """Change of the defect when faces ``removed`` are replaced by ``added`` (vertices ``gone``
-    disappear, ``pos`` moves vertices); ``None`` when the result is not a valid closed manifold."""
+    disappear, ``pos`` moves vertices); ``None`` when the result is not a valid closed manifold
+    or the change exceeds ``limit`` (checked first, as it is the cheap part)."""
+    delta = 0.0
+    count: dict[int, int] = {}
+    for fid in removed:
+        f = mesh.faces[fid]
+        delta -= _valence_term(len(f))
+        for v in f:
+            count[v] = count.get(v, 0) - 1
     for f in added:
         if len(f) < 3 or len(set(f)) != len(f):
             return None
-    touched = set()
-    for fid in removed:
-        touched.update(mesh.faces[fid])
+        delta += _valence_term(len(f))
+        for v in f:
+            count[v] = count.get(v, 0) + 1
+    for v, c in count.items():
+        before = len(mesh.vf[v])  # closed and edge-manifold: as many faces as edges
+        delta -= _valence_term(before)
+        if v in gone:
+            continue
+        after = before + c
+        if after < 3:
+            return None
+        delta += _valence_term(after)
+    if delta > limit:
+        return None
     removed_set = set(removed)
     # directed edges: new ones must not exist elsewhere, and every edge must keep its reverse
     new_he = {}
@@ -125,27 +144,6 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
             owner = mesh.he.get((b, a))
             if owner is not None and owner not in removed_set and (a, b) not in new_he:
                 return None
-    delta = 0.0
-    for fid in removed:
-        delta -= _valence_term(len(mesh.faces[fid]))
-    for f in added:
-        delta += _valence_term(len(f))
-    count = {}
-    for fid in removed:
-        for v in mesh.faces[fid]:
-            count[v] = count.get(v, 0) - 1
-    for f in added:
-        for v in f:
-            count[v] = count.get(v, 0) + 1
-    for v in touched:
-        before = len(mesh.vf[v])  # closed and edge-manifold: as many faces as edges
-        delta -= _valence_term(before)
-        if v in gone:
-            continue
-        after = before + count.get(v, 0)
-        if after < 3:
-            return None
-        delta += _valence_term(after)
     for f in added:
         pts = np.array([pos[x] if x in pos else mesh.P[x] for x in f])
         if not _corner_ok(pts):
@@ -235,15 +233,16 @@ def _candidates(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None = Non
     return out
 
 
-def _try(mesh: _Mesh, op, protected: np.ndarray):
-    """``(defect change, built operation)`` of a valid operation, else ``None``."""
+def _try(mesh: _Mesh, op, protected: np.ndarray, limit: float = np.inf):
+    """``(defect change, built operation)`` of a valid operation changing the defect by at most
+    ``limit``, else ``None``."""
     built = _build(mesh, op)
     if built is None:
         return None
     removed = built[0]
     if any(protected[v] for fid in removed for v in mesh.faces[fid]):
         return None
-    delta = _evaluate(mesh, *built)
+    delta = _evaluate(mesh, *built, limit=limit)
     return None if delta is None else (delta, built)
 
 
@@ -276,12 +275,12 @@ def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> s
     vertices of the new faces."""
     neutral = []
     for op in _candidates(mesh, protected, verts):
-        t = _try(mesh, op, protected)
+        t = _try(mesh, op, protected, limit=0)
         if t is not None and t[0] == 0:
             neutral.append(op)
     changed: set[int] = set()
     for op in neutral:
-        t = _try(mesh, op, protected)
+        t = _try(mesh, op, protected, limit=0)
         if t is None or t[0] != 0:
             continue
         record = _apply(mesh, t[1])
@@ -291,7 +290,7 @@ def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> s
         irregular += sum(len(mesh.faces[g]) != 4 for g in around)
         best = None
         for op2 in _candidates(mesh, protected, region) if irregular > 1 else ():
-            t2 = _try(mesh, op2, protected)
+            t2 = _try(mesh, op2, protected, limit=-1)
             if t2 is not None and t2[0] < 0 and (best is None or t2[0] < best[0]):
                 best = t2
         if best is None:
@@ -332,14 +331,14 @@ def _greedy_round(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) ->
     non-overlapping; returns the vertices of the new faces."""
     scored = []
     for op in _candidates(mesh, protected, verts):
-        t = _try(mesh, op, protected)
+        t = _try(mesh, op, protected, limit=-1)
         if t is not None and t[0] < 0:
             scored.append((t[0], len(scored), op))
     scored.sort()
     busy: set[int] = set()
     changed: set[int] = set()
     for _, _, op in scored:
-        t = _try(mesh, op, protected)
+        t = _try(mesh, op, protected, limit=-1)
         if t is None or t[0] >= 0:
             continue
         region = {v for fid in t[1][0] for v in mesh.faces[fid]}
