@@ -269,6 +269,13 @@ def _undo(mesh: _Mesh, record) -> None:
         mesh.P[v] = p
 
 
+def _irregular_count(mesh: _Mesh, verts: set[int]) -> int:
+    """Irregular vertices in ``verts`` plus non-quad faces around them."""
+    around = {g for v in verts for g in mesh.vf.get(v, ())}
+    count = sum(len(mesh.vf.get(v, ())) not in (0, 4) for v in verts)
+    return count + sum(len(mesh.faces[g]) != 4 for g in around)
+
+
 def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> set[int]:
     """Defect-neutral operations near ``verts`` kept only when they enable a defect-reducing one
     next to them (two defects one step apart are brought together and cancelled); returns the
@@ -283,13 +290,15 @@ def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> s
         t = _try(mesh, op, protected, limit=0)
         if t is None or t[0] != 0:
             continue
+        # a moved defect (one or two irregular elements) needs another one around to cancel with
+        near = _grow(mesh, {v for fid in t[1][0] for v in mesh.faces[fid]})
+        if _irregular_count(mesh, near) < 3:
+            continue
         record = _apply(mesh, t[1])
         region = {x for fid in record[0] for x in mesh.faces[fid]}
-        around = {g for v in region for g in mesh.vf[v]}
-        irregular = sum(len(mesh.vf[v]) != 4 for v in region)
-        irregular += sum(len(mesh.faces[g]) != 4 for g in around)
         best = None
-        for op2 in _candidates(mesh, protected, region) if irregular > 1 else ():
+        options = _candidates(mesh, protected, region) if _irregular_count(mesh, region) > 1 else []
+        for op2 in options:
             t2 = _try(mesh, op2, protected, limit=-1)
             if t2 is not None and t2[0] < 0 and (best is None or t2[0] < best[0]):
                 best = t2
