@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 
 from service.queue import open_backend
-from tests.service.conftest import BUNNY, SPHERE, submit, wait_job, wait_until
+from tests.service.conftest import SPHERE, submit, wait_job, wait_until
 
 
 def running_job(server, job_id: str) -> dict:
@@ -81,7 +81,9 @@ def test_crashing_job_and_overlong_job_fail_cleanly(live_factory, meshes_dir):
     failed = wait_job(server.url, crash["id"])
     assert failed["status"] == "failed" and failed["error"]["code"] == "internal_error"
     assert "died" in failed["error"]["message"]
-    slow = submit(server.url, meshes_dir / BUNNY, field="classical", target_faces=2000).json()
+    # a 100k-face mesh at 50k quads takes well over the 3 s limit even on an idle machine
+    big = meshes_dir / "organic/meshes__skull.obj"
+    slow = submit(server.url, big, field="classical", target_faces=50_000).json()
     late = wait_job(server.url, slow["id"], timeout=60)
     assert late["status"] == "failed" and late["error"]["code"] == "timeout"
     assert httpx.get(f"{server.url}/healthz").status_code == 200
