@@ -13,7 +13,7 @@ from pathlib import Path
 import httpx
 
 from service.queue import open_backend
-from tests.service.conftest import SPHERE, submit, wait_job, wait_until
+from tests.service.conftest import BUNNY, submit, wait_job, wait_until
 
 
 def running_job(server, job_id: str) -> dict:
@@ -39,7 +39,7 @@ def children(pid: int) -> list[int]:
 
 def test_sigkilled_worker_job_is_requeued_and_finishes(live_factory, meshes_dir):
     server = live_factory(lease_s=2.0, max_attempts=2).start()
-    job = submit(server.url, meshes_dir / SPHERE, field="classical", target_faces=100).json()
+    job = submit(server.url, meshes_dir / BUNNY, field="classical", target_faces=1500).json()
     running_job(server, job["id"])
     os.kill(worker_pid(server, job["id"]), signal.SIGKILL)
     if server.settings.queue == "redis":
@@ -55,7 +55,7 @@ def test_restarted_server_finishes_queued_and_interrupted_jobs(live_factory, mes
     first = live_factory(lease_s=2.0).start()
     ids = [
         submit(
-            first.url, meshes_dir / SPHERE, field="classical", target_faces=100, previews=p
+            first.url, meshes_dir / BUNNY, field="classical", target_faces=1500, previews=p
         ).json()["id"]
         for p in (True, False)
     ]
@@ -72,7 +72,7 @@ def test_restarted_server_finishes_queued_and_interrupted_jobs(live_factory, mes
 
 def test_crashing_job_and_overlong_job_fail_cleanly(live_factory, meshes_dir):
     server = live_factory(job_timeout_s=3.0).start()
-    crash = submit(server.url, meshes_dir / SPHERE, field="classical", target_faces=100)
+    crash = submit(server.url, meshes_dir / BUNNY, field="classical", target_faces=1500)
     crash = crash.json()
     running_job(server, crash["id"])
     pid = worker_pid(server, crash["id"])
