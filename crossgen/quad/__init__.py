@@ -7,6 +7,8 @@ Pipeline (one module per step):
 - ``hierarchy``: multi-resolution vertex graph with colour phases;
 - ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel;
 - ``extract``: lattice graph and its faces (closed, edge-manifold, oriented by construction);
+- ``topology``: adjacent irregular vertices and faces cancelled by local collapses, edge removals
+  and splits (the mesh stays closed, edge-manifold and oriented);
 - ``cleanup``: holes at input boundaries dropped, large polygons cut, one split to pure quads;
 - ``smooth``: tangential smoothing with reprojection onto the surface and feature curves.
 
