@@ -11,7 +11,7 @@ next to a pentagon, a valence-2 vertex). Three local operations cancel such pair
 
 The defect ``D = sum_v |valence_v - 4| + sum_f |size_f - 4|`` is the objective; rounds apply
 the best non-overlapping operations with ``D`` decreasing, each only when the result stays a
-closed, edge-manifold, consistently oriented polygon mesh with no folded or needle corner.
+closed, edge-manifold, consistently oriented polygon mesh with no folded or degenerate corner.
 Vertices on boundaries, feature curves and corners are never touched.
 """
 
@@ -20,8 +20,8 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-_MIN_ANGLE = np.radians(25.0)
-_MAX_ANGLE = np.radians(160.0)
+_MIN_ANGLE = np.radians(5.0)
+_MAX_ANGLE = np.radians(177.0)
 
 
 class _Mesh:
@@ -67,7 +67,7 @@ def _valence_term(n: int) -> int:
 @numba.njit(cache=True)
 def _corner_ok(pts: np.ndarray) -> bool:
     """Every corner of the polygon ``(k, 3)`` turns the same way as the polygon and has an angle
-    between 25 and 160 degrees."""
+    between 5 and 177 degrees."""
     k = len(pts)
     normal = np.zeros(3)
     for i in range(k):
