@@ -16,7 +16,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numba
 import numpy as np
 from scipy import ndimage
 
@@ -51,41 +50,20 @@ def view_rotation(view: str) -> np.ndarray:
     return np.stack([right, up, towards])
 
 
-@numba.njit(cache=True)
-def _rasterize(px: np.ndarray, F: np.ndarray, size: int):
+def _rasterize(px: np.ndarray, F: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Z-buffer rasterisation of triangles given in pixel coordinates.
 
-    ``px (n, 3)``: column, row (both in pixels) and depth per vertex. Returns the
-    closest depth per pixel (``-inf`` where empty) and the face id there (-1 empty).
+    ``px (n, 3)``: column, row (both in pixels) and depth per vertex, larger depth
+    nearer. Returns the closest depth per pixel (``-inf`` where empty) and the face
+    id there (-1 empty). The rasteriser is :func:`crossgen.preview.rasterize`
+    (smaller depth nearer), so depth is negated on the way in and out.
     """
-    depth = np.full((size, size), -np.inf)
-    face = np.full((size, size), -1, dtype=np.int64)
-    for f in range(F.shape[0]):
-        a, b, c = F[f, 0], F[f, 1], F[f, 2]
-        x0, y0, z0 = px[a, 0], px[a, 1], px[a, 2]
-        x1, y1, z1 = px[b, 0], px[b, 1], px[b, 2]
-        x2, y2, z2 = px[c, 0], px[c, 1], px[c, 2]
-        det = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if abs(det) < 1e-12:
-            continue
-        cmin = max(int(np.floor(min(x0, x1, x2))), 0)
-        cmax = min(int(np.ceil(max(x0, x1, x2))), size - 1)
-        rmin = max(int(np.floor(min(y0, y1, y2))), 0)
-        rmax = min(int(np.ceil(max(y0, y1, y2))), size - 1)
-        for r in range(rmin, rmax + 1):
-            yc = r + 0.5
-            for col in range(cmin, cmax + 1):
-                xc = col + 0.5
-                w1 = ((xc - x0) * (y2 - y0) - (x2 - x0) * (yc - y0)) / det
-                w2 = ((x1 - x0) * (yc - y0) - (xc - x0) * (y1 - y0)) / det
-                w0 = 1.0 - w1 - w2
-                if w0 < -1e-9 or w1 < -1e-9 or w2 < -1e-9:
-                    continue
-                z = w0 * z0 + w1 * z1 + w2 * z2
-                if z > depth[r, col]:
-                    depth[r, col] = z
-                    face[r, col] = f
-    return depth, face
+    from crossgen.preview import rasterize
+
+    screen = np.array(px, dtype=np.float64)
+    screen[:, 2] = -screen[:, 2]
+    depth, face, _ = rasterize(screen, F, size, size)
+    return -depth, face
 
 
 def _validate_mesh(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
