@@ -392,7 +392,7 @@ def reduce_irregular(
     if protected.shape != (len(P),):
         raise ValueError("protected must be one flag per vertex")
     mesh = _Mesh(faces, P)
-    pair_rounds = 2 if pairs else 0
+    pair_rounds = 1 if pairs else 0
     dirty: set[int] | None = None  # where operations may have become possible; None: anywhere
     since_pairs: set[int] | None = None
     for _ in range(max_rounds):
