@@ -135,7 +135,9 @@ def test_bad_uploads_refused_while_good_job_finishes(live, meshes_dir):
 
 def test_cancel_a_running_job_then_keep_serving(live, meshes_dir):
     path = meshes_dir / SPHERE
-    job = submit(live.url, path, field="classical", target_faces=100, previews=True).json()
+    # long enough (100k faces, 50k quads) to be still running when the cancel arrives
+    big = meshes_dir / "organic/meshes__skull.obj"
+    job = submit(live.url, big, field="classical", target_faces=50_000, previews=True).json()
 
     def running():
         body = httpx.get(f"{live.url}/v1/jobs/{job['id']}").json()
