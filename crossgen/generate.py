@@ -519,14 +519,7 @@ def run(
                 u = learned_field(surf_v[surf_f].mean(axis=1), face_normals)
                 field_name = "learned"
         with clock("quad", 0.7):
-            quad_v = quads = None
-            if options.target_faces > 0:
-                from crossgen import quad
-
-                quad_v, quads = quad.quad_mesh(
-                    surf_v, surf_f, u, target_faces=options.target_faces, seed=options.seed
-                )
-                report.counts["quads"] = int(len(quads))
+            quad_v, quads = pipeline.extract_quads(surf_v, surf_f, u, options, report)
         with clock("write", 0.9):
             sing_v, sing_idx = pipeline.write_artifacts(
                 outdir, surf_v, surf_f, u, face_normals, quad_v, quads

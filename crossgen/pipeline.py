@@ -153,14 +153,7 @@ def run(
             report.model = model_info
 
         with clock("quad", 0.7):
-            quad_v = quads = None
-            if options.target_faces > 0:
-                from crossgen import quad
-
-                quad_v, quads = quad.quad_mesh(
-                    surf_v, surf_f, u, target_faces=options.target_faces, seed=options.seed
-                )
-                report.counts["quads"] = int(len(quads))
+            quad_v, quads = extract_quads(surf_v, surf_f, u, options, report)
 
         with clock("write", 0.9):
             sing_v, sing_idx = write_artifacts(
@@ -185,6 +178,24 @@ def run(
     write_report(outdir, asdict(report))
     notify("done", 1.0)
     return asdict(report)
+
+
+def extract_quads(
+    V: np.ndarray, F: np.ndarray, u: np.ndarray, options, report: Report
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The ``quad`` stage: ``quad_mesh`` at ``options.target_faces`` (``(None, None)`` at 0).
+
+    ``options`` is any object with ``target_faces`` and ``seed`` (RunOptions, or the
+    generate job's options); the quad count goes into ``report.counts["quads"]``.
+    Returns ``QV (m, 3) float64`` and ``Q (q, 4) int64``.
+    """
+    if options.target_faces <= 0:
+        return None, None
+    from crossgen import quad
+
+    QV, Q = quad.quad_mesh(V, F, u, target_faces=options.target_faces, seed=options.seed)
+    report.counts["quads"] = int(len(Q))
+    return QV, Q
 
 
 def write_artifacts(
