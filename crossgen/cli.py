@@ -23,10 +23,6 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-class UserError(Exception):
-    """An error caused by the user's input; printed as one line, exit code 2."""
-
-
 def build_parser() -> argparse.ArgumentParser:
     """Build the top-level parser with every importable subcommand."""
     parser = argparse.ArgumentParser(prog="crossgen", description=__doc__.splitlines()[0])
@@ -58,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return int(args._main(args) or 0)
-    except (UserError, ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+    except (ValueError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         sys.stderr.write(f"crossgen {args.command}: error: {_one_line(exc)}\n")
         return 2
     except KeyboardInterrupt:

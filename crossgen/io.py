@@ -171,8 +171,12 @@ def load_bytes(data: bytes, name: str = "", *, max_elements: int = validate.MAX_
     return Shape(V, F, N, fmt)
 
 
-def _atomic_write(path: str | os.PathLike, write: Callable) -> None:
-    """Call ``write(fileobj)`` on a temporary file beside ``path``, then rename it over ``path``."""
+def atomic_write(path: str | os.PathLike, write: Callable) -> None:
+    """Call ``write(fileobj)`` on a temporary file beside ``path``, then rename it over ``path``.
+
+    The one atomic writer of the project's artifacts: readers never see a partial file,
+    and a failed ``write`` leaves no temporary file behind.
+    """
     target = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
@@ -233,7 +237,7 @@ def save_ply(
         if face_rows is not None:
             f.write(face_rows.tobytes())
 
-    _atomic_write(path, write)
+    atomic_write(path, write)
 
 
 def save_obj(
@@ -265,12 +269,12 @@ def save_obj(
         "f " + " ".join(map(str, one_based[e - c : e])) for c, e in zip(counts, ends, strict=True)
     ]
     body = (text + "\n".join(lines) + ("\n" if lines else "")).encode("ascii")
-    _atomic_write(path, lambda f: f.write(body))
+    atomic_write(path, lambda f: f.write(body))
 
 
 def save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> None:
     """Write ``arrays`` into a compressed NPZ archive under their keyword names."""
-    _atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
 
 
 def save_glb(
@@ -286,4 +290,4 @@ def save_glb(
     V = validate.validate_points(vertices, "GLB")
     F = None if faces is None else validate.validate_faces(faces, len(V), "GLB")
     data = glb.write_glb(V, F, normals)
-    _atomic_write(path, lambda f: f.write(data))
+    atomic_write(path, lambda f: f.write(data))

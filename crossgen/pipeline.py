@@ -80,12 +80,6 @@ class Report:
     warnings: list = field(default_factory=list)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def resolve_field(options: RunOptions, is_mesh: bool = False) -> str:
     """The field method actually used for ``options`` ("learned" or "classical").
 
@@ -243,7 +237,10 @@ def write_artifacts(
 
 def write_report(outdir: Path, report: dict) -> None:
     """Write ``report.json`` atomically."""
-    _atomic_write_bytes(outdir / "report.json", json.dumps(report, indent=2).encode())
+    from crossgen import io
+
+    text = json.dumps(report, indent=2).encode()
+    io.atomic_write(Path(outdir) / "report.json", lambda f: f.write(text))
 
 
 def _classical(verts: np.ndarray, faces: np.ndarray, clock: _StageClock):

@@ -348,11 +348,11 @@ def _wrap(text: str, font, width: int, draw) -> list[str]:
 
 
 def save_png(path: str | os.PathLike, image: np.ndarray) -> None:
-    """Write ``image (h, w, 3) uint8`` as a PNG atomically (temp file + os.replace)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(tmp, format="PNG", optimize=True)
-    os.replace(tmp, path)
+    """Write ``image (h, w, 3) uint8`` as a PNG atomically (:func:`crossgen.io.atomic_write`)."""
+    from crossgen.io import atomic_write
+
+    picture = Image.fromarray(np.asarray(image, dtype=np.uint8))
+    atomic_write(path, lambda f: picture.save(f, format="PNG", optimize=True))
 
 
 def _check_views(views, size: int):

@@ -14,7 +14,6 @@ y up, the front of an object facing +z. Image rows go top to bottom.
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import numpy as np
 from scipy import ndimage
@@ -193,13 +192,13 @@ def save_sketch(path: str | os.PathLike, image: np.ndarray, view: str | None = N
     image = np.asarray(image)
     if image.ndim != 2 or image.dtype != np.uint8:
         raise ValueError(f"a sketch must be a (h, w) uint8 image, got {image.shape} {image.dtype}")
-    path = Path(path)
+    from crossgen.io import atomic_write
+
     info = PngImagePlugin.PngInfo()
     if view is not None:
         info.add_text("crossgen-view", view)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    Image.fromarray(image, mode="L").save(tmp, format="PNG", pnginfo=info)
-    os.replace(tmp, path)
+    picture = Image.fromarray(image, mode="L")
+    atomic_write(path, lambda f: picture.save(f, format="PNG", pnginfo=info))
 
 
 def load_sketch(path: str | os.PathLike, size: int = DEFAULT_SIZE) -> tuple[np.ndarray, str | None]:
