@@ -171,17 +171,35 @@ def load_bytes(data: bytes, name: str = "", *, max_elements: int = validate.MAX_
     return Shape(V, F, N, fmt)
 
 
-def atomic_write(path: str | os.PathLike, write: Callable) -> None:
-    """Call ``write(fileobj)`` on a temporary file beside ``path``, then rename it over ``path``.
+def atomic_write(path: str | os.PathLike, write: Callable, *, to_path: bool = False) -> None:
+    """Write ``path`` atomically through a temporary file beside it, then rename it over.
 
-    The one atomic writer of the project's artifacts: readers never see a partial file,
+    The one atomic writer of the project's files: readers never see a partial file,
     and a failed ``write`` leaves no temporary file behind.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to (re)place; its folder must exist.
+    write : callable
+        ``write(fileobj)`` gets the temporary file opened for binary writing; with
+        ``to_path``, ``write(tmp_path)`` gets the temporary file's path instead (for
+        writers that only take a path). That path ends with ``path``'s suffix, so
+        writers that add a missing extension (``np.savez``) keep it.
+    to_path : bool
+        Pass a path rather than a file object to ``write``.
     """
     target = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    fd, tmp = tempfile.mkstemp(
+        prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=target.parent
+    )
     try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
+        if to_path:
+            os.close(fd)
+            write(tmp)
+        else:
+            with os.fdopen(fd, "wb") as f:
+                write(f)
         os.replace(tmp, target)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

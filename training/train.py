@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import signal
 import sys
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from crossgen.io import atomic_write
 from training import data
 from training.config import ModelConfig, TrainConfig, preset
 from training.losses import total_loss
@@ -40,9 +40,7 @@ def save_checkpoint(path: Path, model, opt, step: int, tcfg: TrainConfig, extra=
         "torch_rng": torch.get_rng_state(),
         **(extra or {}),
     }
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(ckpt, tmp)
-    os.replace(tmp, path)
+    atomic_write(path, lambda f: torch.save(ckpt, f))
 
 
 def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> dict:
@@ -62,9 +60,7 @@ def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> d
     }
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(f".{dst.name}.tmp{os.getpid()}")
-    torch.save(small, tmp)
-    os.replace(tmp, dst)
+    atomic_write(dst, lambda f: torch.save(small, f))
     return small
 
 

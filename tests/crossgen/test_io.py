@@ -624,3 +624,37 @@ def test_missing_files_directories_and_unknown_extensions(tmp_path):
     (tmp_path / "notes.txt").write_text("just some words\n")
     with pytest.raises(ValueError, match="unknown format"):
         io.load(tmp_path / "notes.txt")
+
+
+def test_atomic_write_replaces_whole_files_and_cleans_up_on_failure(tmp_path):
+    target = tmp_path / "a.bin"
+    io.atomic_write(target, lambda f: f.write(b"first"))
+    assert target.read_bytes() == b"first"
+
+    def broken(f):
+        f.write(b"half")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        io.atomic_write(target, broken)
+    assert target.read_bytes() == b"first"  # the old file survives a failed write
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin"]
+
+
+def test_atomic_write_to_path_keeps_the_suffix_for_path_writers(tmp_path):
+    # np.savez appends ".npz" to a path without it: the temporary path must end with it
+    target = tmp_path / "arrays.npz"
+    seen = []
+
+    def write(tmp):
+        seen.append(str(tmp))
+        np.savez(tmp, x=np.arange(3))
+
+    io.atomic_write(target, write, to_path=True)
+    assert seen[0].endswith(".npz") and Path(seen[0]).parent == tmp_path
+    assert np.load(target)["x"].tolist() == [0, 1, 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arrays.npz"]
+    with pytest.raises(ValueError, match="bad"):
+        io.atomic_write(target, lambda tmp: (open(tmp, "wb").write(b"x"), int("bad")), to_path=True)
+    assert np.load(target)["x"].tolist() == [0, 1, 2]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arrays.npz"]
