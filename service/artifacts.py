@@ -14,6 +14,7 @@ import shutil
 from abc import ABC, abstractmethod
 from pathlib import Path
 
+from crossgen.io import atomic_write
 from service.queue.base import ARTIFACT_NAMES
 
 
@@ -65,10 +66,7 @@ class PathStore(ArtifactStore):
     def put_input(self, job_id: str, data: bytes, fmt: str) -> None:
         folder = self.root / "inputs" / job_id
         folder.mkdir(parents=True, exist_ok=True)
-        target = folder / input_filename(fmt)
-        tmp = folder / f".{target.name}.tmp"
-        tmp.write_bytes(data)
-        os.replace(tmp, target)
+        atomic_write(folder / input_filename(fmt), lambda f: f.write(data))
 
     def fetch_input(self, job_id: str, workdir: Path) -> Path:
         files = [p for p in (self.root / "inputs" / job_id).glob("input.*")]

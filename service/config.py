@@ -29,6 +29,9 @@ class Settings(BaseSettings):
     artifact_store: Literal["redis", "path"] = "redis"
     artifact_ttl_s: int = Field(default=24 * 3600, ge=60)  # redis artifact lifetime
     artifact_max_bytes: int = Field(default=64 * 2**20, ge=1024)  # redis: cap per job
+    # finished jobs (record, upload, artifacts) are purged this long after they finished;
+    # None: artifact_ttl_s, so a job record never outlives its artifacts (both backends)
+    job_ttl_s: int | None = Field(default=None, ge=1)
     # limits
     max_upload_bytes: int = Field(default=64 * 2**20, ge=1024)  # 413 above
     max_elements: int = Field(default=5_000_000, ge=10)  # vertices + faces, 422 above
@@ -56,6 +59,11 @@ class Settings(BaseSettings):
         if isinstance(value, str):
             return [part.strip() for part in value.split(",") if part.strip()]
         return value
+
+    @property
+    def job_retention_s(self) -> int:
+        """Seconds a finished job is kept: ``job_ttl_s``, else ``artifact_ttl_s``."""
+        return int(self.job_ttl_s if self.job_ttl_s is not None else self.artifact_ttl_s)
 
     @property
     def sqlite_path(self) -> Path:

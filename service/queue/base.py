@@ -261,6 +261,10 @@ class Backend(ABC):
         """Ids of the running jobs (for :meth:`reap`)."""
 
     @abstractmethod
+    def purge(self, cutoff: float) -> list[str]:
+        """Delete every finished job with ``finished_at < cutoff``, with its files; their ids."""
+
+    @abstractmethod
     def add_stage_times(self, seconds: dict[str, float]) -> None:
         """Add one job's stage durations to the stage histogram."""
 
@@ -327,8 +331,30 @@ class Backend(ABC):
             self.requeued(job)
         return job
 
+    def purge_expired(self, now: float | None = None) -> list[str]:
+        """Purge the jobs that finished more than ``settings.job_retention_s`` before ``now``.
+
+        Record, upload and artifacts go together (the redis backend also gives each
+        finished record a Redis TTL of the same length); the purged ids.
+        """
+        now = time.time() if now is None else float(now)
+        return self.purge(now - self.settings.job_retention_s)
+
+    def _purge_now_and_then(self) -> None:
+        """:meth:`purge_expired`, at most every tenth of the retention (and once a minute)."""
+        every = min(60.0, self.settings.job_retention_s / 10)
+        last = getattr(self, "_last_purge", None)
+        if last is None or time.monotonic() - last >= every:
+            self._last_purge = time.monotonic()
+            self.purge_expired()
+
     def reap(self) -> list[str]:
-        """Re-queue or fail every running job whose lease expired; the affected ids."""
+        """Re-queue or fail every running job whose lease expired; the affected ids.
+
+        Also purges expired finished jobs now and then (see :meth:`purge_expired`), so the
+        API's reaper thread and the workers keep both job tables bounded.
+        """
+        self._purge_now_and_then()
         now, lease, attempts = time.time(), self.settings.lease_s, self.settings.max_attempts
         done = []
         for job_id in self.running_ids():

@@ -3,7 +3,8 @@
 The API process and the worker processes started by ``crossgen serve`` open
 the same file. Each transition runs inside ``BEGIN IMMEDIATE``, so two workers
 never claim the same job; WAL lets the API read while a worker writes. Uploads
-and artifacts live in folders next to the table (:class:`PathStore`).
+and artifacts live in folders next to the table (:class:`PathStore`). Finished jobs
+are purged with their files ``settings.job_retention_s`` after they finished.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from contextlib import contextmanager
 from service.artifacts import PathStore
 from service.queue.base import (
     ACTIVE,
+    FINAL,
     STAGE_BUCKETS,
     Backend,
     IdempotencyConflict,
@@ -182,6 +184,22 @@ class EmbeddedBackend(Backend):
         if cur.rowcount:
             self.artifacts.delete(job_id)
         return bool(cur.rowcount)
+
+    def purge(self, cutoff: float) -> list[str]:
+        marks = ",".join("?" * len(FINAL))
+        with self._immediate() as conn:
+            ids = [
+                r[0]
+                for r in conn.execute(
+                    f"SELECT id FROM jobs WHERE status IN ({marks}) "
+                    "AND json_extract(data, '$.finished_at') < ?",
+                    (*FINAL, float(cutoff)),
+                )
+            ]
+            conn.executemany("DELETE FROM jobs WHERE id = ?", [(i,) for i in ids])
+        for job_id in ids:  # rows first: a reader never sees a job without its files
+            self.artifacts.delete(job_id)
+        return ids
 
     def counts(self) -> dict[str, int]:
         out = {s.value: 0 for s in JobStatus}

@@ -7,9 +7,15 @@ run in ``WATCH``/``MULTI`` transactions. The queue itself is an rq queue named
 :func:`service.jobs.run_rq_job` inside ``crossgen worker``. A lost job
 re-queued by :meth:`Backend.reap` gets a fresh rq job; a stale rq job finds
 its crossgen job no longer ``queued`` and does nothing.
+
+A finished record expires (Redis TTL) ``settings.job_retention_s`` after it finished,
+like the artifacts; :meth:`RedisBackend.purge` also drops it from the indexes (a sorted
+set of finished ids by finish time, with their owners in a hash) and deletes its files.
 """
 
 from __future__ import annotations
+
+import time
 
 import redis
 from rq import Queue
@@ -17,6 +23,7 @@ from rq import Queue
 from service.artifacts import PathStore, RedisStore
 from service.queue.base import (
     ACTIVE,
+    FINAL,
     STAGE_BUCKETS,
     Backend,
     IdempotencyConflict,
@@ -30,6 +37,8 @@ from service.queue.base import (
 
 PREFIX = "crossgen:"
 RQ_QUEUE = "crossgen"
+FINISHED = f"{PREFIX}finished"  # sorted set: finished job id -> finished_at
+FINISHED_OWNER = f"{PREFIX}finished:owner"  # hash: finished job id -> owner
 
 
 class RedisBackend(Backend):
@@ -78,13 +87,25 @@ class RedisBackend(Backend):
             before = job.status
             if transition(job):
                 pipe.multi()
-                pipe.set(key, job.to_json())
+                if job.status in FINAL and before not in FINAL:
+                    self._mark_finished(pipe, job)
+                else:
+                    pipe.set(key, job.to_json(), keepttl=True)
                 if job.status != before:
                     pipe.srem(self._status_key(before), job_id)
                     pipe.sadd(self._status_key(job.status), job_id)
             return job
 
         return self.client.transaction(apply, key, value_from_callable=True)
+
+    def _mark_finished(self, pipe, job: JobRecord) -> None:
+        """Store a just-finished record with its TTL and index it for :meth:`purge`."""
+        ttl = self.settings.job_retention_s
+        pipe.set(self._job_key(job.id), job.to_json(), ex=ttl)
+        pipe.zadd(FINISHED, {job.id: job.finished_at or time.time()})
+        pipe.hset(FINISHED_OWNER, job.id, job.owner)
+        if job.idempotency_key:
+            pipe.expire(self._idem_key(job.owner, job.idempotency_key), ttl)
 
     def insert(self, job: JobRecord, data: bytes) -> JobRecord:
         self.artifacts.put_input(job.id, data, job.input_format)
@@ -167,12 +188,39 @@ class RedisBackend(Backend):
             pipe.zrem(f"{PREFIX}owner:{job.owner}", job_id)
             if job.idempotency_key:
                 pipe.delete(self._idem_key(job.owner, job.idempotency_key))
+            pipe.zrem(FINISHED, job_id)
+            pipe.hdel(FINISHED_OWNER, job_id)
             return True
 
         removed = self.client.transaction(apply, key, value_from_callable=True)
         if removed:
             self.artifacts.delete(job_id)
         return bool(removed)
+
+    def purge(self, cutoff: float) -> list[str]:
+        ids = [i.decode() for i in self.client.zrangebyscore(FINISHED, "-inf", f"({cutoff}")]
+        if not ids:
+            return []
+        owners = self.client.hmget(FINISHED_OWNER, ids)
+        records = self.client.mget([self._job_key(i) for i in ids])
+        pipe = self.client.pipeline(transaction=True)
+        for job_id, owner, record in zip(ids, owners, records, strict=True):
+            pipe.delete(self._job_key(job_id))
+            for status in FINAL:
+                pipe.srem(self._status_key(status), job_id)
+            pipe.zrem(f"{PREFIX}jobs", job_id)
+            if owner is not None:
+                pipe.zrem(f"{PREFIX}owner:{owner.decode()}", job_id)
+            if record is not None:  # not expired yet (the TTL drops the idem key too)
+                job = JobRecord.from_json(record)
+                if job.idempotency_key:
+                    pipe.delete(self._idem_key(job.owner, job.idempotency_key))
+            pipe.zrem(FINISHED, job_id)
+            pipe.hdel(FINISHED_OWNER, job_id)
+        pipe.execute()
+        for job_id in ids:
+            self.artifacts.delete(job_id)
+        return ids
 
     def counts(self) -> dict[str, int]:
         pipe = self.client.pipeline(transaction=False)

@@ -269,7 +269,12 @@ def create_generate_job(
 def _own_job(backend, owner: str, job_id: str) -> JobRecord:
     job = backend.get(job_id)
     if job is None or job.owner != owner:
-        raise HTTPException(404, f"no job {job_id}")
+        kept = backend.settings.job_retention_s
+        raise HTTPException(
+            404,
+            f"no job {job_id} (never created, not yours, deleted,"
+            f" or purged {kept} s after it finished)",
+        )
     return job
 
 

@@ -209,3 +209,19 @@ def test_generate_queues_a_sketch_job_and_refuses_non_images(client):
 def test_index_page_is_served(client):
     r = client.get("/")
     assert r.status_code == 200
+
+
+def test_a_purged_job_is_404_with_the_reason(client, sphere):
+    backend = client.app.state.backend
+    job = post(client, "s.obj", sphere).json()
+    assert client.post(f"/v1/jobs/{job['id']}/cancel", headers=A).status_code == 200
+    finished = backend.get(job["id"]).finished_at
+    keep = backend.settings.job_retention_s
+    assert backend.purge_expired(now=finished + keep + 1) == [job["id"]]
+    for url in (f"/v1/jobs/{job['id']}", f"/v1/jobs/{job['id']}/artifacts/report.json"):
+        r = client.get(url, headers=A)
+        assert r.status_code == 404, r.text
+        assert f"purged {keep} s after it finished" in r.text
+    assert client.post(f"/v1/jobs/{job['id']}/cancel", headers=A).status_code == 404
+    assert client.delete(f"/v1/jobs/{job['id']}", headers=A).status_code == 404
+    assert job["id"] not in {j["id"] for j in client.get("/v1/jobs", headers=A).json()["items"]}

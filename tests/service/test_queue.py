@@ -193,3 +193,71 @@ def test_redis_artifacts_expire_and_respect_the_size_cap(redis_url, tmp_path):
         backend.artifacts.put_outputs(job.id, out)
     assert backend.artifacts.read(job.id, "quad_mesh.obj") is None
     backend.close()
+
+
+def _finish_with_report(backend, tmp_path, status=JobStatus.succeeded) -> JobRecord:
+    job = queued(backend, key=new_job_id())
+    backend.claim_id(job.id, "w")
+    out = tmp_path / job.id
+    out.mkdir()
+    (out / "report.json").write_text("{}")
+    sizes = backend.artifacts.put_outputs(job.id, out)
+    return backend.complete(job.id, "w", status, timings={}, artifacts=sizes)
+
+
+def test_finished_jobs_are_purged_after_the_retention_with_their_files(backend, tmp_path):
+    keep = backend.settings.job_retention_s
+    assert keep == backend.settings.artifact_ttl_s  # job_ttl_s unset: the artifacts' retention
+    done = _finish_with_report(backend, tmp_path)
+    failed = _finish_with_report(backend, tmp_path, JobStatus.failed)
+    waiting = queued(backend)
+    running = queued(backend)
+    backend.claim_id(running.id, "w")
+    t = done.finished_at
+    assert backend.purge_expired(now=t + keep - 5) == []  # still inside the retention
+    assert backend.get(done.id).status == JobStatus.succeeded
+    purged = backend.purge_expired(now=max(t, failed.finished_at) + keep + 1)
+    assert sorted(purged) == sorted([done.id, failed.id])
+    for job in (done, failed):
+        assert backend.get(job.id) is None
+        assert backend.artifacts.read(job.id, "report.json") is None
+    # queued and running jobs are never purged; indexes and counts forget the purged ones
+    assert backend.get(waiting.id).status == JobStatus.queued
+    assert backend.get(running.id).status == JobStatus.running
+    page, total = backend.list(None, 10, 0)
+    assert total == 2 and {j.id for j in page} == {waiting.id, running.id}
+    assert backend.list(None, 10, 0, status="succeeded")[1] == 0
+    assert backend.counts() == {
+        "queued": 1,
+        "running": 1,
+        "succeeded": 0,
+        "failed": 0,
+        "cancelled": 0,
+    }
+    # the Idempotency-Key of a purged job is free again: a retry makes a new job
+    again = queued(backend, key=done.idempotency_key)
+    assert again.id != done.id and again.status == JobStatus.queued
+    assert backend.purge_expired(now=t + 10 * keep) == []  # nothing finished is left
+
+
+def test_a_job_finished_longer_ago_than_job_ttl_s_is_gone(backend_name, tmp_path, request):
+    # a real wait: job_ttl_s=1 s, the reaper pass (workers and API call reap) purges it
+    from tests.service.conftest import make_settings
+
+    url = request.getfixturevalue("redis_url") if backend_name == "redis" else None
+    settings = make_settings(backend_name, tmp_path / "data", url, job_ttl_s=1)
+    backend = open_backend(settings)
+    try:
+        job = _finish_with_report(backend, tmp_path)
+        if backend_name == "redis":  # the record itself carries the TTL in Redis
+            assert 0 < backend.client.pttl(f"crossgen:job:{job.id}") <= 1000
+            assert 0 < backend.client.pttl(f"crossgen:idem::{job.idempotency_key}") <= 1000
+        backend.reap()
+        assert backend.get(job.id) is not None
+        time.sleep(1.3)
+        backend.reap()
+        assert backend.get(job.id) is None
+        assert backend.artifacts.read(job.id, "report.json") is None
+        assert backend.counts()["succeeded"] == 0
+    finally:
+        backend.close()
