@@ -210,6 +210,12 @@ def write_artifacts(
     unit-cube frame; ``invert`` maps points back to the input's frame (identity if None).
     ``sdf_mesh.ply`` is written when ``sdf_mesh``, ``quad_mesh.obj`` when ``quads`` is given.
     Returns the field's singularities ``(vertex_ids (s,), index (s,))``.
+
+    ``cross_field.npz`` holds the contract's keys (``points`` = face centroids,
+    ``normals``, ``u``, ``v``, ``faces``, ``singularities``, ``index``) plus
+    ``vertices (n, 3)`` float32: the surface's vertices, which ``faces`` index, so a
+    reader can draw the surface the crosses live on (``points`` are the centroids of
+    ``vertices[faces]``).
     """
     from crossgen import field as cfield
     from crossgen import io
@@ -225,6 +231,7 @@ def write_artifacts(
         u=u.astype(np.float32),
         v=v.astype(np.float32),
         faces=surf_f.astype(np.int32),
+        vertices=invert(surf_v).astype(np.float32),
         singularities=invert(surf_v[sing_v]).astype(np.float32).reshape(-1, 3),
         index=sing_idx.astype(np.int32),
     )

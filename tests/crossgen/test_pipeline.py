@@ -37,3 +37,27 @@ def test_classical_field_on_a_point_cloud_is_refused(tmp_path):
 def test_impossible_options_are_refused(options, match):
     with pytest.raises(ValueError, match=match):
         options.validate()
+
+
+def test_cross_field_npz_carries_the_surface_its_crosses_live_on(tmp_path, meshes_dir):
+    from crossgen import field
+
+    shape = io.load(meshes_dir / "primitive" / "meshes__sphere.obj")
+    V, F = shape.vertices, shape.faces
+    u = field.classical_cross_field(V, F)
+    e1, e2 = V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]
+    n = np.cross(e1, e2)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    shift = np.array([3.0, -1.0, 0.5])
+    pipeline.write_artifacts(tmp_path, V, F, u, n, invert=lambda p: 2.5 * p + shift, sdf_mesh=False)
+    with np.load(tmp_path / "cross_field.npz") as npz:
+        # the contract's keys are all still there, with their shapes; `vertices` is added
+        contract = {"points", "normals", "u", "v", "faces", "singularities", "index"}
+        assert contract | {"vertices"} == set(npz.files)
+        assert npz["faces"].dtype == np.int32 and npz["vertices"].dtype == np.float32
+        np.testing.assert_array_equal(npz["faces"], F)
+        np.testing.assert_allclose(npz["vertices"], 2.5 * V + shift, rtol=1e-6, atol=1e-6)
+        # points are the centroids of vertices[faces], in the input's frame
+        centroids = npz["vertices"][npz["faces"]].mean(axis=1)
+        np.testing.assert_allclose(npz["points"], centroids, atol=1e-5)
+        assert npz["points"].shape == (len(F), 3)
