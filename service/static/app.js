@@ -191,6 +191,7 @@
     $("previews").hidden = !byName["preview_field.png"] && !byName["preview_quad.png"];
     try {
       if (!state.viewer) state.viewer = new window.CrossgenViewer.Viewer($("viewer"));
+      state.viewer.shade = $("shade").value;
       if (byName["quad_mesh.obj"]) {
         const mesh = window.CrossgenViewer.parseOBJ(await fetchArtifact(byName["quad_mesh.obj"], "text"));
         state.viewer.setQuadMesh(mesh);
@@ -238,6 +239,7 @@
     for (const box of document.querySelectorAll("[data-layer]")) {
       box.addEventListener("change", () => state.viewer && state.viewer.setLayer(box.dataset.layer, box.checked));
     }
+    $("shade").addEventListener("change", () => state.viewer && state.viewer.setShade($("shade").value));
     const saved = window.localStorage && localStorage.getItem("crossgen_api_key");
     if (saved) $("api_key").value = saved;
     $("api_key").addEventListener("change", () => localStorage.setItem("crossgen_api_key", $("api_key").value));

@@ -3,7 +3,11 @@
 // No libraries. Exposes window.CrossgenViewer with:
 //   parseOBJ(text) -> {positions: Float32Array (n*3), polygons: Array<Array<int>>}
 //   parseNPZ(arrayBuffer) -> Promise<{name: {data: TypedArray, shape: int[]}}>
-//   new Viewer(canvas) with setQuadMesh(mesh), setCrossField(npz), setLayer(name, on), reset()
+//   new Viewer(canvas) with setQuadMesh(mesh), setCrossField(npz), setLayer(name, on),
+//   setShade("field" | "quads" | "none"), reset()
+// The crosses are drawn on the surface they belong to: cross_field.npz carries that surface
+// (vertices, faces; points are the face centroids), shaded by default; the quad mesh is drawn
+// as edges over it, or shaded instead with setShade("quads").
 // Orbit: drag (mouse or one finger) rotates, wheel or pinch zooms, double click resets.
 (function () {
   "use strict";
@@ -280,6 +284,30 @@
     return { triangles: new Float32Array(tri), normals: new Float32Array(nrm), edges: lines, area: area };
   }
 
+  /** Flat-shaded triangles of the field's own surface (npz vertices + faces), or null. */
+  function fieldSurfaceBuffers(npz) {
+    if (!npz.vertices || !npz.faces) return null;
+    const P = npz.vertices.data, F = npz.faces.data, N = npz.normals ? npz.normals.data : null;
+    const f = npz.faces.shape[0];
+    const tri = new Float32Array(f * 9);
+    const nrm = new Float32Array(f * 9);
+    let area = 0;
+    for (let t = 0; t < f; t++) {
+      const a = F[t * 3] * 3, b = F[t * 3 + 1] * 3, c = F[t * 3 + 2] * 3;
+      const e1 = [P[b] - P[a], P[b + 1] - P[a + 1], P[b + 2] - P[a + 2]];
+      const e2 = [P[c] - P[a], P[c + 1] - P[a + 1], P[c + 2] - P[a + 2]];
+      const cr = cross(e1, e2);
+      area += 0.5 * Math.hypot(cr[0], cr[1], cr[2]);
+      const n = N ? [N[t * 3], N[t * 3 + 1], N[t * 3 + 2]] : normalize(cr);
+      for (let k = 0; k < 3; k++) {
+        const v = F[t * 3 + k] * 3;
+        tri.set([P[v], P[v + 1], P[v + 2]], t * 9 + k * 3);
+        nrm.set(n, t * 9 + k * 3);
+      }
+    }
+    return { triangles: tri, normals: nrm, area: area };
+  }
+
   /** Line segments of crosses (at most maxCrosses) and coloured singularity points. */
   function fieldBuffers(npz, spacing, maxCrosses) {
     const P = npz.points.data, U = npz.u.data, V = npz.v.data;
@@ -290,9 +318,11 @@
     const half = 0.38 * spacing * Math.sqrt(stride); // arm length: under half the spacing
     const seg = new Float32Array(count * 12);
     const segNormals = new Float32Array(count * 12);
+    const anchors = new Float32Array(count * 3); // where each cross sits on the surface
+    const lift = N ? 0.15 * half : 0; // drawn just above the surface, along its normal
     let w = 0;
     for (let i = 0; i < n; i += stride) {
-      const lift = N ? 0.15 * half : 0;
+      anchors.set(P.subarray(i * 3, i * 3 + 3), (i / stride) * 3);
       const c = [0, 1, 2].map((d) => P[i * 3 + d] + (N ? N[i * 3 + d] * lift : 0));
       for (let k = 0; N && k < 4; k++) segNormals.set(N.subarray(i * 3, i * 3 + 3), w + 3 * k);
       for (const D of [U, V]) {
@@ -310,6 +340,7 @@
     return {
       crosses: seg.subarray(0, w), crossNormals: N ? segNormals.subarray(0, w) : null,
       singularities: new Float32Array(sing), singColors: colors,
+      glyphs: { anchors: anchors, stride: stride, lift: lift, half: half },
     };
   }
 
@@ -338,6 +369,7 @@
       this.lineProgram = compile(gl, LINE_VS, LINE_FS);
       this.buffers = {};
       this.layers = { surface: true, edges: true, crosses: true, singularities: true };
+      this.shade = "field"; // which surface is shaded: the field's ("field"), the quad mesh's
       this.frame = { centre: [0, 0, 0], radius: 1 };
       this.reset();
       this._bindInput();
@@ -351,6 +383,22 @@
     }
 
     setLayer(name, on) { this.layers[name] = on; this.draw(); }
+
+    /** Shade the field's surface ("field"), the quad mesh ("quads") or nothing ("none"). */
+    setShade(name) {
+      if (["field", "quads", "none"].indexOf(name) < 0) throw new Error("unknown surface " + name);
+      this.shade = name;
+      this.draw();
+    }
+
+    /** The surface shaded now: "field", "quads" or null (falls back to what is loaded). */
+    shadedSurface() {
+      const B = this.buffers;
+      if (!this.layers.surface || this.shade === "none") return null;
+      if (this.shade === "field" && B.fieldTriangles) return "field";
+      if (B.triangles) return "quads";
+      return B.fieldTriangles ? "field" : null;
+    }
 
     _upload(name, data, extra) {
       const gl = this.gl;
@@ -375,15 +423,25 @@
       this.draw();
     }
 
-    /** Show a cross field npz (points, normals, u, v, singularities, index). */
+    /** Show a cross field npz (points, normals, u, v, singularities, index; vertices, faces). */
     setCrossField(npz, maxCrosses) {
+      const surface = fieldSurfaceBuffers(npz);
+      let area = this.area;
+      if (surface) {
+        this._upload("fieldTriangles", surface.triangles);
+        this._upload("fieldNormals", surface.normals);
+        this.fieldStats = { vertices: npz.vertices.shape[0], faces: npz.faces.shape[0] };
+        area = surface.area;
+      }
       if (!this.buffers.triangles) {
-        this.frame = bounds(npz.points.data);
-        this.area = 4 * Math.PI * this.frame.radius * this.frame.radius;
+        this.frame = bounds(surface ? npz.vertices.data : npz.points.data);
+        if (!surface) area = 4 * Math.PI * this.frame.radius * this.frame.radius;
       }
       const n = Math.max(npz.points.shape[0], 1);
-      const spacing = Math.sqrt(this.area / n); // mean distance between field samples
+      const spacing = Math.sqrt(area / n); // mean distance between field samples
       const f = fieldBuffers(npz, spacing, maxCrosses || 6000);
+      this.glyphs = f.glyphs;
+      this.crossSegments = f.crosses;
       this._upload("crosses", f.crosses);
       this._upload("crossColors", constantColors(f.crosses.length / 3, [0.09, 0.13, 0.27]));
       this.fadeCrosses = f.crossNormals !== null;
@@ -451,7 +509,9 @@
       const proj = perspective(fovy, w / h, Math.max(dist - 2 * r, dist * 0.01), dist + 2 * r);
       const mvp = multiply(proj, view);
       const B = this.buffers;
-      if (this.layers.surface && B.triangles) {
+      const shaded = this.shadedSurface();
+      if (shaded) {
+        const [tri, nrm] = shaded === "field" ? [B.fieldTriangles, B.fieldNormals] : [B.triangles, B.normals];
         const p = this.surfaceProgram;
         gl.useProgram(p);
         gl.enable(gl.POLYGON_OFFSET_FILL);
@@ -459,13 +519,15 @@
         gl.uniformMatrix4fv(gl.getUniformLocation(p, "mvp"), false, mvp);
         gl.uniformMatrix4fv(gl.getUniformLocation(p, "view"), false, view);
         gl.uniform3fv(gl.getUniformLocation(p, "color"), [0.87, 0.82, 0.72]);
-        this._attrib(p, "position", B.triangles);
-        this._attrib(p, "normal", B.normals);
-        gl.drawArrays(gl.TRIANGLES, 0, B.triangles.count);
+        this._attrib(p, "position", tri);
+        this._attrib(p, "normal", nrm);
+        gl.drawArrays(gl.TRIANGLES, 0, tri.count);
         this._disableAttribs();
         gl.disable(gl.POLYGON_OFFSET_FILL);
       }
-      const lines = [["edges", "edgeColors", gl.LINES, 0.0], ["crosses", "crossColors", gl.LINES, 0.0],
+      // quad edges are chords of the curved field surface: lift them in depth to stay visible
+      const edgeLift = shaded === "field" ? 0.001 : 0.0;
+      const lines = [["edges", "edgeColors", gl.LINES, edgeLift], ["crosses", "crossColors", gl.LINES, 0.0],
         ["singularities", "singColors", gl.POINTS, 0.002]];
       for (const [name, colors, mode, lift] of lines) {
         if (!this.layers[name] || !B[name] || !B[name].count) continue;
@@ -485,6 +547,7 @@
         this._disableAttribs();
       }
       this.frames = (this.frames || 0) + 1;
+      this.lastShaded = shaded;
     }
 
     _attrib(program, name, entry) {

@@ -235,11 +235,54 @@ def test_upload_run_view_and_download(server, browser, meshes_dir, shots, tmp_pa
     for key in ref.files:
         assert tuple(parsed[key]["shape"]) == ref[key].shape, key
         np.testing.assert_array_equal(np.array(parsed[key]["data"]), ref[key].ravel(), key)
+    _check_crosses_sit_on_the_field_surface(page, ref)
 
     page.screenshot(path=str(shots / "web_laptop.png"), full_page=True)
     assert not errors, errors
     assert not external, external  # offline: no request leaves the server
     page.close()
+
+
+def _check_crosses_sit_on_the_field_surface(page, ref) -> None:
+    """The viewer shades the npz's own surface and puts each cross on its face, tangent."""
+    V, F, N = ref["vertices"], ref["faces"], ref["normals"]
+    got = page.evaluate(
+        """() => { const v = window.crossgenApp.viewer; return {
+            shaded: v.lastShaded, stats: v.fieldStats, triangles: v.buffers.fieldTriangles.count,
+            stride: v.glyphs.stride, lift: v.glyphs.lift, anchors: Array.from(v.glyphs.anchors),
+            segments: Array.from(v.crossSegments)}; }"""
+    )
+    assert got["shaded"] == "field"  # not the quad mesh
+    assert got["stats"] == {"vertices": len(V), "faces": len(F)}
+    assert got["triangles"] == 3 * len(F)
+    idx = np.arange(0, len(F), got["stride"])
+    anchors = np.array(got["anchors"]).reshape(-1, 3)
+    radius = np.linalg.norm(V.max(axis=0) - V.min(axis=0))
+    # each cross is anchored at the centroid of its own triangle of the field surface ...
+    np.testing.assert_allclose(anchors, V[F[idx]].mean(axis=1), atol=1e-5 * radius)
+    # ... drawn a small lift above it along the face normal, with both arms in its plane
+    seg = np.array(got["segments"]).reshape(-1, 4, 3)  # u arm ends, v arm ends
+    assert 0 < got["lift"] < 0.01 * radius
+    np.testing.assert_allclose(seg.mean(axis=1), anchors + got["lift"] * N[idx], atol=1e-5 * radius)
+    for a, b in ((0, 1), (2, 3)):
+        arm = seg[:, b] - seg[:, a]
+        cos = np.abs(np.sum(arm * N[idx], axis=1)) / np.linalg.norm(arm, axis=1)
+        assert cos.max() < 1e-3
+    # the crosses are visible on that surface: hiding them changes the picture
+    canvas = page.locator("#viewer")
+    with_crosses = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
+    page.uncheck("[data-layer=crosses]")
+    page.wait_for_timeout(200)
+    without = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
+    page.check("[data-layer=crosses]")
+    changed = (np.abs(with_crosses - without).max(axis=-1) > 24).mean()
+    assert changed > 0.01, changed
+    # the quad faces can be shaded instead
+    page.select_option("#shade", "quads")
+    page.wait_for_timeout(200)
+    assert page.evaluate("window.crossgenApp.viewer.lastShaded") == "quads"
+    page.select_option("#shade", "field")
+    page.wait_for_timeout(200)
 
 
 def test_page_fits_a_phone_and_follows_a_job_link(server, browser, small_torus, shots):
