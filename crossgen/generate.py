@@ -43,6 +43,7 @@ _DEFAULT_DIRS = (
     Path(__file__).resolve().parents[1] / "models" / "diffusion",  # source checkout
     Path(__file__).resolve().parent / "models" / "diffusion",  # inside the package
 )
+DEFAULT_VIEW = "three_quarter"  # the sketch's view when neither the PNG nor the options say
 STAGES = ("load", "sketch", "occupancy", "latents", "surface", "field", "quad", "write")
 
 ProgressFn = Callable[[str, float], None]
@@ -118,18 +119,22 @@ def ddim_sample(
     return x0
 
 
-def guided(predict: Callable[[np.ndarray, float, np.ndarray], np.ndarray], cond: np.ndarray,
+def guided(predict: Callable[..., np.ndarray], cond: np.ndarray | tuple[np.ndarray, ...],
            guidance: float) -> PredictX0:  # fmt: skip
-    """Classifier-free guidance: ``x0_u + w (x0_c - x0_u)``, ``cond (1, d)``, null = zeros.
+    """Classifier-free guidance: ``x0_u + w (x0_c - x0_u)``, ``cond (1, ...)``, null = zeros.
 
-    ``predict(x (2, ...), t, cond (2, d))`` runs the conditional and the unconditional
-    prediction as one batch of two. With ``w = 1`` this is the conditional model alone.
+    ``cond`` is one condition array or a tuple of them (the sketch vector and its lifted
+    feature grid); ``predict(x (2, ...), t, *cond (2, ...))`` runs the conditional and
+    the unconditional prediction as one batch of two. With ``w = 1`` this is the
+    conditional model alone.
     """
+    conds = cond if isinstance(cond, tuple) else (cond,)
+    pairs = tuple(np.concatenate([c, np.zeros_like(c)]) for c in conds)
 
     def predict_x0(x: np.ndarray, t: float) -> np.ndarray:
         if guidance == 1.0:
-            return predict(x, t, cond)
-        both = predict(np.concatenate([x, x]), t, np.concatenate([cond, np.zeros_like(cond)]))
+            return predict(x, t, *conds)
+        both = predict(np.concatenate([x, x]), t, *pairs)
         return both[1:] + guidance * (both[:1] - both[1:])
 
     return predict_x0
@@ -236,6 +241,55 @@ def decode_sdf_cells(occ: np.ndarray, codes: np.ndarray) -> tuple[np.ndarray, np
     return V.astype(np.float64), np.ascontiguousarray(F, dtype=np.int64)
 
 
+def closed_learned_surface(predictor, state, factor: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Closed zero level set of the autoencoder's SDF on a decoded feature grid.
+
+    :meth:`crossgen.runtime.Predictor.extract_surface` meshes only inside the decoded
+    shell, so its surface is open wherever the shell ends at a negative SDF. Here the SDF
+    is sampled at the same fine vertices (the shell dilated by one cell, ``factor`` samples
+    per cell edge) and every other vertex of the whole cube gets +1 (outside) or -1
+    (enclosed by the shell, :func:`inside_cells`); marching cubes on that full grid,
+    padded with +1, gives a closed surface.
+
+    Parameters
+    ----------
+    predictor : a :class:`crossgen.runtime.Predictor`
+    state : its :class:`~crossgen.runtime.EncodedState` (from ``decode_latent`` or ``encode``)
+    factor : fine samples per final-level cell edge
+
+    Returns
+    -------
+    V : (n, 3) float64, unit-cube frame
+    F : (f, 3) int64, outward
+    """
+    from skimage.measure import marching_cubes
+
+    from crossgen import surface
+
+    grid = state.shell or state
+    res = int(grid.res)
+    origin, vertex_mask, _, points = surface.shell_grid(grid.coords, res, factor, dilation=1)
+    values = predictor.sdf(grid, points)
+    occ = np.zeros((res, res, res), bool)
+    i, j, k = surface.dilate(grid.coords, res, 1).T
+    occ[i, j, k] = True
+    n = res * factor + 1
+    cell = np.minimum(np.arange(n) // factor, res - 1)
+    fill = np.where(inside_cells(occ), -1.0, 1.0).astype(np.float32)
+    volume = fill[np.ix_(cell, cell, cell)]
+    idx = np.argwhere(vertex_mask) + origin
+    idx_ok = (idx < n).all(axis=1)
+    vals = np.where(np.isfinite(values), values, volume[tuple(idx.T.clip(0, n - 1))])
+    volume[tuple(idx[idx_ok].T)] = vals[idx_ok]
+    volume = np.pad(volume, 1, constant_values=1.0)
+    if volume.min() >= 0:
+        raise ValueError("the decoded signed distances are all positive: no surface")
+    step = 1.0 / (res * factor)
+    V, F, _, _ = marching_cubes(volume, level=0.0, spacing=(step, step, step))
+    V = V - step - 0.5  # one pad vertex; fine vertex v sits at v / (res factor) - 0.5
+    return V.astype(np.float64), np.ascontiguousarray(F, dtype=np.int64)
+
+
 # ----------------------------------------------------------------------------- two stages
 def sample_occupancy(
     occupancy: Callable[[np.ndarray, float, np.ndarray], np.ndarray],
@@ -250,9 +304,10 @@ def sample_occupancy(
 
     Parameters
     ----------
-    occupancy : ``(occ_t (b, 1, g, g, g), t, cond (b, d)) -> occ_0`` (``t`` a float), any
+    occupancy : ``(occ_t (b, 1, g, g, g), t, *cond) -> occ_0`` (``t`` a float), any
         backend (ONNX here, torch in training)
-    cond : (1, d) float32, the sketch embedding
+    cond : (1, d) float32, the sketch embedding, or a tuple of the embedding and its
+        lifted feature grid ``(1, spatial, g, g, g)``
     config : the diffusion config (``grid``)
     seed : the starting noise is ``default_rng(seed)``
 
@@ -263,7 +318,8 @@ def sample_occupancy(
     if not 0.0 <= guidance <= 20.0:
         raise ValueError(f"guidance must be between 0 and 20, not {guidance}")
     g = int(config["grid"])
-    predict = guided(occupancy, np.asarray(cond, np.float32), guidance)
+    conds = cond if isinstance(cond, tuple) else (cond,)
+    predict = guided(occupancy, tuple(np.asarray(c, np.float32) for c in conds), guidance)
     return ddim_sample(predict, (1, 1, g, g, g), steps, seed=seed, clip=1.0)[0, 0] > 0.0
 
 
@@ -362,14 +418,30 @@ class DiffusionModel:
                 "format": s["format"], "codec": self.config.get("codec", "sdf"),
                 "model_dir": str(self.model_dir)}  # fmt: skip
 
-    def embed(self, ink: np.ndarray) -> np.ndarray:
-        """``ink (b, 1, s, s) float32 -> cond (b, cond_dim)``."""
-        return self._sessions["sketch_encoder"].run(None, {"ink": ink.astype(np.float32)})[0]
+    def embed(self, ink: np.ndarray, view: str | None = None) -> tuple[np.ndarray, ...]:
+        """``ink (b, 1, s, s) float32 -> (cond (b, cond_dim),)`` or ``(cond, cond_grid)``.
 
-    def occupancy(self, x: np.ndarray, t: float, cond: np.ndarray) -> np.ndarray:
-        """Stage-1 ``x0`` prediction for a batch ``x (b, 1, g, g, g)``."""
+        A model with spatial conditioning (its graph takes ``lift``) also returns the
+        sketch features lifted into the grid, ``cond_grid (b, spatial, g, g, g)``, for the
+        sketch's ``view`` (default :data:`DEFAULT_VIEW`).
+        """
+        from crossgen.sketch import lift_table
+
+        feeds = {"ink": ink.astype(np.float32)}
+        if "lift" in self.spec["graphs"]["sketch_encoder"]["inputs"]:
+            side = int(self.config["sketch_size"]) // 8
+            table = lift_table(view or DEFAULT_VIEW, int(self.config["grid"]), side)
+            feeds["lift"] = np.repeat(table[None], len(ink), axis=0)
+        return tuple(self._sessions["sketch_encoder"].run(None, feeds))
+
+    def occupancy(self, x: np.ndarray, t: float, *cond: np.ndarray) -> np.ndarray:
+        """Stage-1 ``x0`` prediction for ``x (b, 1, g, g, g)``; ``cond`` as :meth:`embed`."""
         tt = np.full(len(x), t, np.float32)
-        feeds = {"x": x.astype(np.float32), "t": tt, "cond": cond.astype(np.float32)}
+        names = self.spec["graphs"]["occupancy_denoiser"]["inputs"][2:]
+        if len(names) != len(cond):
+            raise ValueError(f"the occupancy graph takes {names}, given {len(cond)} conditions")
+        feeds = {"x": x.astype(np.float32), "t": tt}
+        feeds.update({n: c.astype(np.float32) for n, c in zip(names, cond, strict=True)})
         return self._sessions["occupancy_denoiser"].run(None, feeds)[0]
 
     def latent(self, z: np.ndarray, t: float, occ: np.ndarray) -> np.ndarray:
@@ -447,12 +519,10 @@ def decode_surface(
     from crossgen import runtime
 
     predictor = runtime.load_predictor(autoencoder_dir or model.spec.get("autoencoder"))
-    if not hasattr(predictor, "decode_latent"):
-        raise ValueError("this crossgen.runtime cannot decode latents (no decode_latent)")
     coords = np.argwhere(occ).astype(np.int32)
     mu = codes[occ] * np.asarray(model.config.get("latent_scale", 1.0), np.float32)
     state = predictor.decode_latent(coords, mu.astype(np.float32))
-    V, F = predictor.extract_surface(state)
+    V, F = closed_learned_surface(predictor, state)
     return V, F, lambda p, n: predictor.cross_field(state, p, n), predictor.info
 
 
@@ -488,7 +558,7 @@ def run(
             size = int(model.config["sketch_size"])
             image, view = sketch.load_sketch(sketch_path, size=size)
         with clock("sketch", 0.05):
-            cond = model.embed(sketch_ink(image)[None, None])
+            cond = model.embed(sketch_ink(image)[None, None], options.view or view)
         with clock("occupancy", 0.1):
             occ = sample_occupancy(
                 model.occupancy, cond, model.config, seed=options.seed, steps=options.steps,

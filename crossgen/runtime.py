@@ -274,6 +274,8 @@ class Predictor:
     def encode(self, points: np.ndarray, normals: np.ndarray) -> EncodedState:
         """Encode a point cloud and decode it to the final sparse feature grid.
 
+        :meth:`encode_latent` followed by :meth:`decode_latent`.
+
         Parameters
         ----------
         points : (n, 3) float, unit-cube frame [-0.5, 0.5]^3
@@ -282,6 +284,28 @@ class Predictor:
         Returns
         -------
         state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
+        """
+        coords, mu, counts, seconds = self.encode_latent(points, normals)
+        state = self.decode_latent(coords, mu)
+        state.counts = {**counts, **state.counts}
+        state.seconds = {**seconds, **state.seconds}
+        return state
+
+    def encode_latent(
+        self, points: np.ndarray, normals: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, dict, dict]:
+        """The encoder half of :meth:`encode`: latent cells and their latent means.
+
+        Parameters
+        ----------
+        points : (n, 3) float, unit-cube frame [-0.5, 0.5]^3
+        normals : (n, 3) float, outward normals at the points (normalised here)
+
+        Returns
+        -------
+        coords : (m, 3) int32, occupied latent cells in ``[0, latent_res)``
+        mu : (m, d) float32, the encoder's latent mean there (no sampling)
+        counts, seconds : cells and wall time per stage, as in :class:`EncodedState`
         """
         pts = _check_points(points)
         nrm = _check_normals(normals, len(pts))
@@ -304,10 +328,43 @@ class Predictor:
         available.update({f"down_{i}": a for i, a in enumerate(down)})
         mu = self._run(self._encoder, self._graphs["encoder"], available)[0]
         seconds["encoder"] = time.perf_counter() - t
-        coords, res = levels[-1], self.latent_res
-        counts["latent_cells"] = len(coords)
+        counts["latent_cells"] = len(levels[-1])
+        return levels[-1], mu, counts, seconds
 
-        feats_l = mu
+    def decode_latent(self, coords: np.ndarray, mu: np.ndarray) -> EncodedState:
+        """Decode latent codes on the latent grid to the final sparse feature grid.
+
+        The decoder half of :meth:`encode`: per level, spawn the 8 children of every
+        cell, run the level's graph, keep the children with occupancy logit > 0.
+
+        Parameters
+        ----------
+        coords : (m, 3) int, distinct latent cells in ``[0, latent_res)``
+        mu : (m, d) float32, their latent codes (the encoder's ``mu``, or generated ones)
+
+        Returns
+        -------
+        state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
+        """
+        coords = np.asarray(coords)
+        mu = np.asarray(mu)
+        if coords.ndim != 2 or coords.shape[1] != 3 or len(coords) == 0:
+            raise ValueError(f"latent cells must be a non-empty (m, 3) array, not {coords.shape}")
+        if not np.issubdtype(coords.dtype, np.integer):
+            raise ValueError(f"latent cells must be integers, not {coords.dtype}")
+        if coords.min() < 0 or coords.max() >= self.latent_res:
+            raise ValueError(f"latent cells must lie in [0, {self.latent_res}) on every axis")
+        if mu.ndim != 2 or len(mu) != len(coords):
+            raise ValueError(f"latents must be (m, d) for {len(coords)} cells, not {mu.shape}")
+        if not np.isfinite(mu).all():
+            raise ValueError("latents contain NaN or infinite values")
+        coords = np.ascontiguousarray(coords, dtype=np.int32)
+        if len(np.unique(coords, axis=0)) != len(coords):
+            raise ValueError("latent cells must be distinct")
+        seconds: dict[str, float] = {}
+        counts: dict[str, int] = {"latent_cells": len(coords)}
+        res = self.latent_res
+        feats_l = np.ascontiguousarray(mu, dtype=np.float32)
         for i, (sess, g) in enumerate(zip(self._decoders, self._graphs["decoder"], strict=True)):
             t = time.perf_counter()
             child = sparse.upsample_coords(coords)

@@ -49,6 +49,29 @@ def view_rotation(view: str) -> np.ndarray:
     return np.stack([right, up, towards])
 
 
+def lift_table(view: str, grid: int, side: int) -> np.ndarray:
+    """Pixel of a ``side`` x ``side`` image (of this view) that each cell centre projects to.
+
+    The cells are those of a ``grid``^3 grid over [-0.5, 0.5]^3 (centre of cell ``(i, j,
+    k)`` at ``((i, j, k) + 0.5) / grid - 0.5``, C order); the projection is the
+    orthographic camera of :func:`render_buffers`, and centres outside the image take the
+    nearest border pixel.
+
+    Returns
+    -------
+    index : (grid**3,) int64, flat pixel indices ``row * side + column``
+    """
+    if grid < 1 or side < 1:
+        raise ValueError(f"grid and side must be positive, not {grid} and {side}")
+    axis = (np.arange(grid) + 0.5) / grid - 0.5
+    centres = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 3)
+    cam = centres @ view_rotation(view).T
+    scale = side / (2.0 * HALF_EXTENT)
+    col = np.clip(np.floor((cam[:, 0] + HALF_EXTENT) * scale), 0, side - 1).astype(np.int64)
+    row = np.clip(np.floor((HALF_EXTENT - cam[:, 1]) * scale), 0, side - 1).astype(np.int64)
+    return row * side + col
+
+
 def _rasterize(px: np.ndarray, F: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     """Z-buffer rasterisation of triangles given in pixel coordinates.
 

@@ -1,10 +1,12 @@
 """diffusion.py: the diffusion checkpoint -> three ONNX graphs plus model.json.
 
-Graphs (batch dynamic, standard ONNX ops, opset 17, TorchScript exporter like the
-autoencoder's :mod:`export.onnx_export`):
+Graphs (batch dynamic, standard ONNX ops, opset 17, through the autoencoder's
+:func:`export.onnx_export.export_graph`):
 
-- ``sketch_encoder.onnx``: ``ink (b, 1, s, s) -> cond (b, d)``
-- ``occupancy_denoiser.onnx``: ``x (b, 1, g, g, g), t (b,), cond (b, d) -> x0 (b, 1, g, g, g)``
+- ``sketch_encoder.onnx``: ``ink (b, 1, s, s)[, lift (b, g^3) int64] -> cond (b, d)[,
+  cond_grid (b, spatial, g, g, g)]`` (the bracketed ones with spatial conditioning)
+- ``occupancy_denoiser.onnx``: ``x (b, 1, g, g, g), t (b,), cond (b, d)[, cond_grid] -> x0
+  (b, 1, g, g, g)``
 - ``latent_denoiser.onnx``: ``z (b, c, g, g, g), t (b,), occ (b, 1, g, g, g) -> z0 (b, c, g, g, g)``
 
 ``python -m export.diffusion runs/diffusion/checkpoint.pt -o models/diffusion`` writes
@@ -14,9 +16,7 @@ them and checks torch against onnxruntime on random inputs (:func:`parity`).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -24,20 +24,39 @@ import torch
 from torch import nn
 
 from crossgen.generate import GRAPHS, MODEL_FORMAT
+from export.onnx_export import ALLOWED_OPS, OPSET, export_graph
 from training.diffusion.model import DiffusionConfig
 
-OPSET = 17
 PARITY_ATOL = 1e-4  # max |torch - onnxruntime| accepted on the parity inputs
 
-SIGNATURES = {
-    "sketch_encoder": (["ink"], ["cond"]),
-    "occupancy_denoiser": (["x", "t", "cond"], ["x0"]),
-    "latent_denoiser": (["z", "t", "occ"], ["z0"]),
-}
+#: Op types the diffusion graphs may contain: the autoencoder's list plus the 2-D/3-D
+#: convolutions, group norm (exported as InstanceNormalization with an affine), the
+#: sinusoidal time embedding and the gather of the lifted sketch features.
+DIFFUSION_OPS = ALLOWED_OPS | frozenset(
+    {
+        "Conv", "ConvTranspose", "InstanceNormalization", "Sin", "Cos", "Flatten", "Range",
+        "GatherElements", "Equal", "Where",
+    }
+)  # fmt: skip
+
+
+def signatures(cfg: DiffusionConfig) -> dict[str, tuple[list[str], list[str]]]:
+    """Input and output names of each graph (``lift`` and ``cond_grid`` with ``cfg.spatial``)."""
+    if cfg.spatial:
+        return {
+            "sketch_encoder": (["ink", "lift"], ["cond", "cond_grid"]),
+            "occupancy_denoiser": (["x", "t", "cond", "cond_grid"], ["x0"]),
+            "latent_denoiser": (["z", "t", "occ"], ["z0"]),
+        }
+    return {
+        "sketch_encoder": (["ink"], ["cond"]),
+        "occupancy_denoiser": (["x", "t", "cond"], ["x0"]),
+        "latent_denoiser": (["z", "t", "occ"], ["z0"]),
+    }
 
 
 def example_inputs(cfg: DiffusionConfig, batch: int = 2, seed: int = 0) -> dict[str, tuple]:
-    """Random inputs of each graph (numpy float32), also the parity test's inputs."""
+    """Random inputs of each graph (numpy), also the parity test's inputs."""
     rng = np.random.default_rng(seed)
     g, s = cfg.grid, cfg.sketch_size
 
@@ -46,11 +65,21 @@ def example_inputs(cfg: DiffusionConfig, batch: int = 2, seed: int = 0) -> dict[
 
     occ = (rng.random((batch, 1, g, g, g)) < 0.2).astype(np.float32)
     t = rng.random(batch).astype(np.float32)
+    ink = (rng.random((batch, 1, s, s)) < 0.1).astype(np.float32)
+    if not cfg.spatial:
+        return {
+            "sketch_encoder": (ink,),
+            "occupancy_denoiser": (f(batch, 1, g, g, g), t, f(batch, cfg.cond_dim)),
+            "latent_denoiser": (f(batch, cfg.latent_channels, g, g, g) * occ, t, occ),
+        }
+    lift = rng.integers(0, (s // 8) ** 2, (batch, g**3)).astype(np.int64)
     return {
-        "sketch_encoder": ((rng.random((batch, 1, s, s)) < 0.1).astype(np.float32),),
-        "occupancy_denoiser": (f(batch, 1, g, g, g), t, f(batch, cfg.cond_dim)),
+        "sketch_encoder": (ink, lift),
+        "occupancy_denoiser": (
+            f(batch, 1, g, g, g), t, f(batch, cfg.cond_dim), f(batch, cfg.spatial, g, g, g),
+        ),
         "latent_denoiser": (f(batch, cfg.latent_channels, g, g, g) * occ, t, occ),
-    }
+    }  # fmt: skip
 
 
 def export_models(
@@ -62,32 +91,20 @@ def export_models(
     version: str = "0",
     extra: dict | None = None,
 ) -> Path:
-    """Write the three graphs and ``model.json`` into ``outdir``; returns its path."""
+    """Write the three graphs and ``model.json`` into ``outdir``; returns its path.
+
+    Each graph goes through :func:`export.onnx_export.export_graph` (ops checked against
+    :data:`DIFFUSION_OPS`).
+    """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
     inputs = example_inputs(cfg)
     graphs = {}
-    for graph in GRAPHS:
-        module = models[graph].eval()
-        names_in, names_out = SIGNATURES[graph]
-        path = outdir / f"{graph}.onnx"
+    for graph, (names_in, names_out) in signatures(cfg).items():
         axes = {n: {0: "batch"} for n in names_in + names_out}
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
-            torch.onnx.export(
-                module,
-                tuple(torch.from_numpy(a) for a in inputs[graph]),
-                str(path),
-                input_names=names_in,
-                output_names=names_out,
-                dynamic_axes=axes,
-                opset_version=OPSET,
-                dynamo=False,
-                do_constant_folding=True,
-            )
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
-        graphs[graph] = {"file": path.name, "inputs": names_in, "outputs": names_out,
-                         "sha256": digest}  # fmt: skip
+        graphs[graph] = export_graph(models[graph].eval(), inputs[graph],
+                                     outdir / f"{graph}.onnx", names_in, names_out, axes,
+                                     allowed_ops=DIFFUSION_OPS)  # fmt: skip
     spec = {
         "format": MODEL_FORMAT,
         "name": name,
@@ -118,10 +135,13 @@ def parity(models: dict[str, nn.Module], outdir: str | Path, batch: int = 3) -> 
         sess = ort.InferenceSession(str(outdir / spec["graphs"][graph]["file"]),
                                     providers=["CPUExecutionProvider"])  # fmt: skip
         names_in = spec["graphs"][graph]["inputs"]
-        got = sess.run(None, dict(zip(names_in, inputs[graph], strict=True)))[0]
+        got = sess.run(None, dict(zip(names_in, inputs[graph], strict=True)))
         with torch.no_grad():
-            want = models[graph].eval()(*(torch.from_numpy(a) for a in inputs[graph])).numpy()
-        result[graph] = float(np.abs(got - want).max())
+            want = models[graph].eval()(*(torch.from_numpy(a) for a in inputs[graph]))
+        want = want if isinstance(want, tuple) else (want,)
+        result[graph] = max(
+            float(np.abs(a - b.numpy()).max()) for a, b in zip(got, want, strict=True)
+        )
     return result
 
 
@@ -137,6 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-o", "--outdir", default="models/diffusion")
     p.add_argument("--name", default="diffusion")
     p.add_argument("--version", default="0")
+    p.add_argument("--autoencoder", default=None,
+                   help="autoencoder model folder the codes belong to (codec autoencoder; "
+                        "default: the runtime's, models/default)")  # fmt: skip
     args = p.parse_args(argv)
     models, cfg = load_checkpoint(args.checkpoint)
     if args.latent_checkpoint:
@@ -144,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         if cfg_latent.to_dict() != cfg.to_dict():
             raise ValueError("the two checkpoints were trained with different configs")
         models["latent_denoiser"] = latent["latent_denoiser"]
-    export_models(models, cfg, args.outdir, name=args.name, version=args.version)
+    extra = {"autoencoder": args.autoencoder} if args.autoencoder else None
+    export_models(models, cfg, args.outdir, name=args.name, version=args.version, extra=extra)
     diffs = parity(models, args.outdir)
     print(json.dumps(diffs))
     worst = max(diffs.values())

@@ -127,13 +127,19 @@ def example_inputs(model: CrossGen, points: int = 4000, seed: int = 0) -> dict:
 
 
 def export_graph(
-    module: nn.Module, args: tuple, path: Path, inputs: list, outputs: list, axes: dict
+    module: nn.Module,
+    args: tuple,
+    path: Path,
+    inputs: list,
+    outputs: list,
+    axes: dict,
+    allowed_ops: frozenset[str] = ALLOWED_OPS,
 ) -> dict:
     """Trace ``module`` on numpy ``args`` to ``path`` (TorchScript exporter, :data:`OPSET`).
 
     ``axes`` are the dynamic axes by input/output name. The ops are checked against
-    :data:`ALLOWED_OPS`. Returns the graph's model.json entry
-    ``{file, inputs, outputs, sha256}``.
+    ``allowed_ops`` (default :data:`ALLOWED_OPS`, the autoencoder's). Returns the
+    graph's model.json entry ``{file, inputs, outputs, sha256}``.
     """
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter announces its deprecation
@@ -148,7 +154,7 @@ def export_graph(
             dynamo=False,
             do_constant_folding=True,
         )
-    check_ops(path)
+    check_ops(path, allowed_ops)
     return {"file": path.name, "inputs": inputs, "outputs": outputs, "sha256": _sha256(path)}
 
 
@@ -169,9 +175,9 @@ def graph_op_types(path: str | os.PathLike) -> set[str]:
     return found
 
 
-def check_ops(path: str | os.PathLike) -> None:
-    """Raise ``ValueError`` when ``path`` uses an op outside :data:`ALLOWED_OPS`."""
-    bad = graph_op_types(path) - ALLOWED_OPS
+def check_ops(path: str | os.PathLike, allowed_ops: frozenset[str] = ALLOWED_OPS) -> None:
+    """Raise ``ValueError`` when ``path`` uses an op outside ``allowed_ops``."""
+    bad = graph_op_types(path) - allowed_ops
     if bad:
         raise ValueError(f"{Path(path).name} uses non-standard ops: {sorted(bad)}")
 

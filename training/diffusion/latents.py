@@ -5,7 +5,10 @@ sketches from every canonical view (:mod:`crossgen.sketch`), its occupancy on th
 coarse latent grid and the codes of the occupied cells. Codec ``sdf``
 (:func:`crossgen.generate.encode_sdf_cells`): 4^3 truncated signed distances per cell,
 taken from the shape's exact implicit function. Codec ``autoencoder``
-(:func:`autoencoder_cells`): the trained encoder's latent mean at its latent cells.
+(:func:`predictor_cells`): the trained autoencoder's latent mean at its latent cells,
+from the exported encoder (``models/default`` or any ``--autoencoder`` folder, through
+:meth:`crossgen.runtime.Predictor.encode_latent`), so the latents are exactly those the
+runtime's decoder expects; :func:`autoencoder_cells` does the same with a torch model.
 
 Split: a shape whose seed is ``9 mod 10`` is held out (test); the rest trains.
 The dataset is one ``.npz``; codes are stored sparsely (occupied cells only), float16.
@@ -15,6 +18,7 @@ Torch-free.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 from concurrent.futures import ProcessPoolExecutor
@@ -35,19 +39,34 @@ def is_test(seed: int) -> bool:
 
 
 def shape_record(
-    category: str, seed: int, *, grid: int = 16, size: int = 128, res: int = 80
+    category: str,
+    seed: int,
+    *,
+    grid: int = 16,
+    size: int = 128,
+    res: int = 80,
+    autoencoder: str | None = None,
 ) -> dict:
     """One training record.
+
+    ``autoencoder`` None: codec ``sdf``; else the autoencoder model folder of codec
+    ``autoencoder`` (its latent resolution must be ``grid``).
 
     Returns
     -------
     dict with ``sketches (v, size, size) uint8`` (views in :data:`crossgen.sketch.VIEWS`
     order), ``occ (grid, grid, grid) bool``, ``cells (m,) int32`` flat indices of the
-    occupied cells, ``codes (m, 64) float16``, ``category``, ``seed``.
+    occupied cells, ``codes (m, c) float16`` (c = 64 or the latent width), ``category``,
+    ``seed``.
     """
     shape = generate_shape(category, seed, res=res)
     sketches = render_views(shape.vertices, shape.faces, size=size)
-    occ, codes = encode_sdf_cells(shape.sdf, grid=grid)
+    if autoencoder is None:
+        occ, codes = encode_sdf_cells(shape.sdf, grid=grid)
+    else:
+        occ, codes = predictor_cells(_predictor(autoencoder), shape.vertices, shape.faces)
+        if occ.shape[0] != grid:
+            raise ValueError(f"the autoencoder's latent grid is {occ.shape[0]}, not {grid}")
     cells = np.flatnonzero(occ.reshape(-1)).astype(np.int32)
     return {
         "sketches": np.stack([sketches[v] for v in VIEWS]),
@@ -95,9 +114,54 @@ def autoencoder_cells(
     return occ, codes
 
 
+def predictor_cells(
+    predictor, V: np.ndarray, F: np.ndarray, *, points: int = 50_000, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Codec ``autoencoder`` through the exported encoder (torch-free).
+
+    Parameters
+    ----------
+    predictor : a :class:`crossgen.runtime.Predictor`
+    V, F : (n, 3), (f, 3) the shape in the unit-cube frame
+
+    Returns
+    -------
+    occ : (r, r, r) bool, ``r = predictor.latent_res``
+    codes : (r, r, r, d) float32, the encoder's ``mu``, zero on empty cells
+    """
+    from crossgen.sample import sample_surface
+
+    pts, nrm, _ = sample_surface(V, F, points, seed=seed)
+    coords, mu, _, _ = predictor.encode_latent(np.clip(pts, -0.5, 0.5 - 1e-6), nrm)
+    r = predictor.latent_res
+    occ = np.zeros((r, r, r), bool)
+    codes = np.zeros((r, r, r, mu.shape[1]), np.float32)
+    i, j, k = coords.T
+    occ[i, j, k] = True
+    codes[i, j, k] = mu
+    return occ, codes
+
+
+def _predictor(model_dir: str):
+    from crossgen import runtime
+
+    return runtime.load_predictor(None if model_dir == "default" else model_dir)
+
+
+def latent_scale(data: dict) -> np.ndarray:
+    """Per-channel standard deviation of the training codes: ``(c,) float32``, at least 1e-3.
+
+    Codec ``autoencoder`` trains on ``codes / latent_scale`` (unit variance per channel,
+    as latent diffusion does); generation multiplies back (``latent_scale`` in the config).
+    """
+    train = ~data["test"][data["cell_shape"]]
+    codes = data["codes"][train].astype(np.float64)
+    return np.maximum(codes.std(axis=0), 1e-3).astype(np.float32)
+
+
 def _record(args: tuple) -> dict:
-    category, seed, grid, size, res = args
-    return shape_record(category, seed, grid=grid, size=size, res=res)
+    category, seed, grid, size, res, autoencoder = args
+    return shape_record(category, seed, grid=grid, size=size, res=res, autoencoder=autoencoder)
 
 
 def build_dataset(
@@ -109,10 +173,13 @@ def build_dataset(
     res: int = 80,
     workers: int = 1,
     categories: tuple[str, ...] = CATEGORIES,
+    autoencoder: str | None = None,
 ) -> Path:
     """Generate ``per_category`` shapes of each category (seeds 0..n-1) into ``path`` (.npz).
 
     ``categories`` picks a subset of :data:`~training.diffusion.shapes.CATEGORIES`.
+    ``autoencoder`` None writes codec ``sdf``; a model folder (or ``"default"``, the
+    shipped one) writes codec ``autoencoder`` with that encoder's latents.
 
     Arrays: ``sketches (n, v, s, s) uint8``, ``occ (n, g, g, g) bool``, ``cell_shape (M,)
     int32`` and ``cell_index (M,) int32`` (shape and flat cell of each code row), ``codes
@@ -121,7 +188,10 @@ def build_dataset(
     """
     if per_category < 1:
         raise ValueError(f"per_category must be at least 1, not {per_category}")
-    jobs = [(c, s, grid, size, res) for c in categories for s in range(per_category)]
+    if autoencoder is not None:
+        autoencoder = "default" if autoencoder == "default" else str(Path(autoencoder).resolve())
+        model_info = _predictor(autoencoder).info
+    jobs = [(c, s, grid, size, res, autoencoder) for c in categories for s in range(per_category)]
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
             records = list(pool.map(_record, jobs, chunksize=4))
@@ -144,6 +214,8 @@ def build_dataset(
         seed=np.array([r["seed"] for r in records], np.int64),
         test=np.array([is_test(r["seed"]) for r in records]),
         views=np.array(list(VIEWS)),
+        codec=np.array("sdf" if autoencoder is None else "autoencoder"),
+        autoencoder=np.array("" if autoencoder is None else json.dumps(model_info)),
     )
     log.info("wrote %d shapes to %s", len(records), path)
     return path
@@ -175,10 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--size", type=int, default=128, help="sketch side in pixels")
     p.add_argument("--res", type=int, default=80, help="marching-cubes grid of the shapes")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--codec", choices=("sdf", "autoencoder"), default="sdf")
+    p.add_argument("--autoencoder", default="default",
+                   help="model folder of codec autoencoder (default: the shipped one)")  # fmt: skip
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO)
+    autoencoder = args.autoencoder if args.codec == "autoencoder" else None
     build_dataset(args.out, args.per_category, grid=args.grid, size=args.size, res=args.res,
-                  workers=args.workers)  # fmt: skip
+                  workers=args.workers, autoencoder=autoencoder)  # fmt: skip
     return 0
 
 

@@ -39,6 +39,8 @@ class DiffusionConfig:
     cond_drop: float = 0.1  # probability of training stage 1 without its sketch
     code_clip: float = 1.0  # codes are scaled into [-code_clip, code_clip]
     codec: str = "sdf"  # "sdf" (4^3 SDF samples per cell) or "autoencoder"
+    spatial: int = 0  # channels of the sketch feature map lifted into the grid; 0 = vector only
+    latent_scale: list[float] | None = None  # per-channel code scale (codec autoencoder)
 
     def to_dict(self) -> dict:
         """Plain dict of the fields (JSON friendly)."""
@@ -126,8 +128,37 @@ class SketchEncoder(nn.Module):
         return self.proj(h.flatten(1))  # (b, cond_dim)
 
 
+class SpatialSketchEncoder(SketchEncoder):
+    """Sketch image -> embedding vector plus a feature grid lifted into the 3-D cells.
+
+    The sketch is an orthographic view, so a cell's features are those of the pixel its
+    centre projects to: the third convolution's map (side ``s/8``) is turned into
+    ``cfg.spatial`` channels and gathered at ``lift (b, g^3)`` (flat pixel indices of the
+    cells for the sketch's view, :func:`crossgen.sketch.lift_table`). Inputs ``ink (b, 1,
+    s, s)``, ``lift (b, g^3) int64``; outputs ``cond (b, cond_dim)`` and ``cond_grid (b,
+    spatial, g, g, g)``.
+    """
+
+    def __init__(self, cfg: DiffusionConfig) -> None:
+        super().__init__(cfg)
+        self.grid = cfg.grid
+        self.lift_conv = nn.Conv2d(64, cfg.spatial, 1)
+
+    def forward(self, ink: torch.Tensor, lift: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = self.convs[:9](ink)  # (b, 64, s/8, s/8): three conv-norm-act blocks
+        cond = self.proj(self.convs[9:](h).flatten(1))  # (b, cond_dim)
+        f = self.lift_conv(h).flatten(2)  # (b, spatial, (s/8)^2)
+        idx = lift.unsqueeze(1).expand(-1, f.shape[1], -1)  # (b, spatial, g^3)
+        g = self.grid
+        return cond, torch.gather(f, 2, idx).reshape(len(ink), f.shape[1], g, g, g)
+
+
 class OccupancyDenoiser(nn.Module):
-    """Stage 1: ``(occ_t (b, 1, g, g, g), t (b,), cond (b, cond_dim)) -> occ_0 (b, 1, g, g, g)``."""
+    """Stage 1: ``(occ_t (b, 1, g, g, g), t (b,), cond (b, cond_dim)[, cond_grid]) -> occ_0``.
+
+    With ``cfg.spatial`` the lifted sketch features ``cond_grid (b, spatial, g, g, g)``
+    enter as extra input channels; all zeros (like ``cond``) means "no sketch".
+    """
 
     def __init__(self, cfg: DiffusionConfig) -> None:
         super().__init__()
@@ -135,10 +166,13 @@ class OccupancyDenoiser(nn.Module):
         emb = 4 * cfg.time_dim
         self.time_mlp = nn.Sequential(nn.Linear(cfg.time_dim, emb), nn.SiLU(), nn.Linear(emb, emb))
         self.cond_mlp = nn.Sequential(nn.Linear(cfg.cond_dim, emb), nn.SiLU(), nn.Linear(emb, emb))
-        self.unet = UNet3d(1, 1, cfg.occ_width, emb)
+        self.unet = UNet3d(1 + cfg.spatial, 1, cfg.occ_width, emb)
 
-    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor,
+                cond_grid: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
         emb = self.time_mlp(time_embedding(t, self.cfg.time_dim)) + self.cond_mlp(cond)
+        if cond_grid is not None:
+            x = torch.cat([x, cond_grid], dim=1)  # (b, 1 + spatial, g, g, g)
         return self.unet(x, nnf.silu(emb))
 
 
@@ -168,8 +202,10 @@ def build_models(cfg: DiffusionConfig) -> dict[str, nn.Module]:
         raise ValueError(f"grid must be a multiple of 4 (two poolings), not {cfg.grid}")
     if cfg.sketch_size % 32:
         raise ValueError(f"sketch size must be a multiple of 32, not {cfg.sketch_size}")
+    if cfg.spatial < 0:
+        raise ValueError(f"spatial channels must be >= 0, not {cfg.spatial}")
     return {
-        "sketch_encoder": SketchEncoder(cfg),
+        "sketch_encoder": SpatialSketchEncoder(cfg) if cfg.spatial else SketchEncoder(cfg),
         "occupancy_denoiser": OccupancyDenoiser(cfg),
         "latent_denoiser": LatentDenoiser(cfg),
     }

@@ -26,7 +26,8 @@ import torch
 from torch.nn import functional as nnf
 
 from crossgen.generate import GRAPHS, alpha_bar
-from training.diffusion.latents import dense_codes, load_dataset
+from crossgen.sketch import lift_table
+from training.diffusion.latents import dense_codes, latent_scale, load_dataset
 from training.diffusion.model import DiffusionConfig, build_models
 
 log = logging.getLogger(__name__)
@@ -49,19 +50,30 @@ class TrainConfig:
 
 
 def _batch(data: dict, idx: np.ndarray, rng: np.random.Generator, cfg: DiffusionConfig):
-    """Tensors of one batch: ink (b,1,s,s), occ in {-1,1} (b,1,g,g,g), codes (b,c,g,g,g)."""
+    """Tensors of one batch: ink (b,1,s,s), occ in {0,1} (b,1,g,g,g), codes (b,c,g,g,g)
+    (divided by ``cfg.latent_scale`` when set), lift (b, g^3) int64 (None without spatial
+    conditioning)."""
     views = rng.integers(0, data["sketches"].shape[1], len(idx))
     ink = 1.0 - data["sketches"][idx, views].astype(np.float32) / 255.0
     occ = data["occ"][idx].astype(np.float32)[:, None]
     codes = dense_codes(data, idx)
-    return torch.from_numpy(ink[:, None]), torch.from_numpy(occ), torch.from_numpy(codes)
+    if cfg.latent_scale is not None:
+        codes /= np.asarray(cfg.latent_scale, np.float32)[None, :, None, None, None]
+    lift = None
+    if cfg.spatial:
+        side = cfg.sketch_size // 8
+        tables = np.stack([lift_table(str(v), cfg.grid, side) for v in data["views"]])
+        lift = torch.from_numpy(tables[views])
+    return (torch.from_numpy(ink[:, None]), torch.from_numpy(occ), torch.from_numpy(codes),
+            lift)  # fmt: skip
 
 
 def diffusion_losses(models: dict, cfg: DiffusionConfig, ink, occ, codes, rng,
-                     stages: str = "both"):  # fmt: skip
+                     stages: str = "both", lift=None):  # fmt: skip
     """Stage-1 and stage-2 losses of one batch (``occ`` in {0, 1}), as two scalars.
 
     ``stages`` "occupancy" or "latent" computes only that one (the other is zero).
+    ``lift (b, g^3)``: the cells' sketch pixels, for spatial conditioning.
     """
     b = len(ink)
     t = rng.uniform(0.0, 1.0, size=(2, b))
@@ -69,13 +81,16 @@ def diffusion_losses(models: dict, cfg: DiffusionConfig, ink, occ, codes, rng,
     zero = torch.zeros(())
     if stages == "latent":
         return zero, _latent_loss(models, codes, occ, t[1], ab[1])
-    cond = models["sketch_encoder"](ink)  # (b, d)
     keep = torch.from_numpy((rng.random(b) >= cfg.cond_drop).astype(np.float32))
-    cond = cond * keep[:, None]
+    if cfg.spatial:
+        cond, cond_grid = models["sketch_encoder"](ink, lift)  # (b, d), (b, spatial, g, g, g)
+        conds = (cond * keep[:, None], cond_grid * keep.view(b, 1, 1, 1, 1))
+    else:
+        conds = (models["sketch_encoder"](ink) * keep[:, None],)  # (b, d)
     x0 = 2.0 * occ - 1.0  # (b, 1, g, g, g)
     a = ab[0].view(b, 1, 1, 1, 1)
     x_t = a.sqrt() * x0 + (1 - a).sqrt() * torch.randn_like(x0)
-    pred = models["occupancy_denoiser"](x_t, torch.from_numpy(t[0].astype(np.float32)), cond)
+    pred = models["occupancy_denoiser"](x_t, torch.from_numpy(t[0].astype(np.float32)), *conds)
     loss_occ = nnf.mse_loss(pred, x0)
     if stages == "occupancy":
         return loss_occ, zero
@@ -115,6 +130,12 @@ def train(
     cfg.grid = int(data["occ"].shape[1])
     cfg.latent_channels = int(data["codes"].shape[1])
     cfg.sketch_size = int(data["sketches"].shape[-1])
+    if str(data.get("codec", "sdf")) == "autoencoder":
+        cfg.codec = "autoencoder"
+        scale = latent_scale(data)
+        cfg.latent_scale = [float(v) for v in scale]
+        largest = np.abs(data["codes"][~data["test"][data["cell_shape"]]] / scale).max()
+        cfg.code_clip = float(np.ceil(largest))  # the normalised codes' range
     state = None
     if ckpt_path.is_file():
         state = torch.load(ckpt_path, weights_only=False)
@@ -139,8 +160,9 @@ def train(
         m.train()
     while step < tcfg.steps:
         idx = rng.choice(train_idx, size=min(tcfg.batch, len(train_idx)), replace=False)
-        ink, occ, codes = _batch(data, idx, rng, cfg)
-        loss_occ, loss_lat = diffusion_losses(models, cfg, ink, occ, codes, rng, tcfg.stages)
+        ink, occ, codes, lift = _batch(data, idx, rng, cfg)
+        loss_occ, loss_lat = diffusion_losses(models, cfg, ink, occ, codes, rng, tcfg.stages,
+                                              lift)  # fmt: skip
         for group in opt.param_groups:
             group["lr"] = learning_rate(tcfg, step)
         opt.zero_grad(set_to_none=True)
@@ -205,14 +227,15 @@ def main(argv: list[str] | None = None) -> int:
     for name, value in asdict(t).items():
         p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
     c = DiffusionConfig()
-    for name in ("occ_width", "latent_width", "cond_dim", "cond_drop"):
+    for name in ("occ_width", "latent_width", "cond_dim", "cond_drop", "spatial"):
         p.add_argument(f"--{name.replace('_', '-')}", type=type(getattr(c, name)),
                        default=getattr(c, name))  # fmt: skip
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     tcfg = TrainConfig(**{k: getattr(args, k) for k in asdict(t)})
     cfg = DiffusionConfig(occ_width=args.occ_width, latent_width=args.latent_width,
-                          cond_dim=args.cond_dim, cond_drop=args.cond_drop)  # fmt: skip
+                          cond_dim=args.cond_dim, cond_drop=args.cond_drop,
+                          spatial=args.spatial)  # fmt: skip
     result = train(args.data, args.out, cfg, tcfg)
     print(result)
     return 0
