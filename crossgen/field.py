@@ -58,6 +58,7 @@ import logging
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from threadpoolctl import threadpool_limits
 
 from crossgen import curvature, mesh
 from crossgen._pcg import pcg_hermitian
@@ -267,11 +268,14 @@ def _fill_unconstrained(M, z, diag, f, g, nf) -> np.ndarray:
     sub = M[free][:, free]
     # real form [[Re, -Im], [Im, Re]]: SuperLU is several times faster on it than on complex
     real = sp.bmat([[sub.real, -sub.imag], [sub.imag, sub.real]]).tocsc()
-    lu = spla.splu(real, permc_spec="MMD_AT_PLUS_A")
-    x = np.random.default_rng(0).standard_normal(2 * len(free))
-    for _ in range(30):
-        x = lu.solve(x)
-        x /= np.linalg.norm(x)
+    # SuperLU's BLAS calls are small: with OpenBLAS's default threads they cost more in
+    # thread hand-offs than they gain, most on a busy machine (docs/BENCHMARKS.md, field)
+    with threadpool_limits(limits=1, user_api="blas"):
+        lu = spla.splu(real, permc_spec="MMD_AT_PLUS_A")
+        x = np.random.default_rng(0).standard_normal(2 * len(free))
+        for _ in range(30):
+            x = lu.solve(x)
+            x /= np.linalg.norm(x)
     z = z.copy()
     z[free] = x[: len(free)] + 1j * x[len(free) :]
     return z

@@ -198,3 +198,26 @@ def test_degenerate_faces_get_unit_vectors(solved):
     F = np.vstack([s.F, [[0, n, n + 1]], [[1, 2, 1]]])
     u = field.classical_cross_field(V, F)
     assert np.isfinite(u).all() and np.allclose(np.linalg.norm(u, axis=1), 1.0)
+
+
+def test_superlu_runs_with_one_blas_thread_and_the_caller_keeps_its_own(monkeypatch):
+    # a closed shape without any target goes through the SuperLU inverse iteration
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    seen = []
+    real_splu = field.spla.splu
+
+    def spy(*args, **kwargs):  # records the BLAS pools' sizes at factorisation time
+        seen.append(
+            [pool["num_threads"] for pool in threadpool_info() if pool["user_api"] == "blas"]
+        )
+        return real_splu(*args, **kwargs)
+
+    monkeypatch.setattr(field.spla, "splu", spy)
+    s = analytic.make_shape("ellipsoid", faces=2000, seed=0)
+    with threadpool_limits(limits=2, user_api="blas"):  # a caller with several threads
+        u = field.classical_cross_field(s.V, s.F, curvature_weight=0.0)
+        after = [p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"]
+    assert len(seen) == 1 and seen[0] and all(n == 1 for n in seen[0]), seen
+    assert after and all(n == 2 for n in after)  # restored for the caller
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, atol=1e-9)
