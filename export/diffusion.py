@@ -35,7 +35,7 @@ PARITY_ATOL = 1e-4  # max |torch - onnxruntime| accepted on the parity inputs
 DIFFUSION_OPS = ALLOWED_OPS | frozenset(
     {
         "Conv", "ConvTranspose", "InstanceNormalization", "Sin", "Cos", "Flatten", "Range",
-        "GatherElements", "Equal", "Where",
+        "GatherElements", "Equal", "Where", "Mod",
     }
 )  # fmt: skip
 

@@ -149,8 +149,8 @@ class SpatialSketchEncoder(SketchEncoder):
         cond = self.proj(self.convs[9:](h).flatten(1))  # (b, cond_dim)
         f = self.lift_conv(h).flatten(2)  # (b, spatial, (s/8)^2)
         idx = lift.unsqueeze(1).expand(-1, f.shape[1], -1)  # (b, spatial, g^3)
-        g = self.grid
-        return cond, torch.gather(f, 2, idx).reshape(len(ink), f.shape[1], g, g, g)
+        g = self.grid  # unflatten keeps the batch dynamic in the exported graph
+        return cond, torch.gather(f, 2, idx).unflatten(2, (g, g, g))
 
 
 class OccupancyDenoiser(nn.Module):
