@@ -11,6 +11,22 @@
 3. Global vote: for a closed surface the flux ``sum_i a_i n_i . (p_i - c)`` (``a_i``
    a local area estimate) is 3 x the enclosed volume, positive for outward normals;
    a component whose flux is clearly negative is flipped as a whole.
+4. Thin sheets (walls thinner than a few sample spacings, sharp rims): Hoppe's cost
+   cannot tell the two sides of a sheet apart. The check is the chord-reflection
+   relation: for two nearby points ``i, j`` of a surface with unit chord ``e``, the
+   reflection ``H = I - 2 e e^T`` across the chord's bisector plane maps the oriented
+   normal at ``j`` onto the one at ``i`` (exact on a sphere; on both sides of a thin
+   wall or gap, where ``n_i = -n_j`` and ``e`` runs along them; and across a right-angle
+   edge). ``g_ij = n_i . H n_j`` is near +1 for consistently oriented neighbours and
+   near -1 where one of them is flipped. When more than :data:`INCONSISTENT_SHARE` of
+   the points have a neighbour with ``g < -0.5``, the normals are estimated a second
+   way: wider neighbourhoods (:data:`THIN_K`), PCA re-weighted by the offset from the
+   point's plane (so the other side of a wall drops out), and a spanning tree on
+   ``1 - |g|`` whose edges carry the sign of ``g``; the result with fewer inconsistent
+   points is kept (measured in docs/BENCHMARKS.md, "IO and normals"). Noise also makes
+   ``g`` inconsistent, so above :data:`PROBE_POINTS` points both estimates are first
+   compared on a patch of that many points (same density) around an inconsistent point,
+   and the full second estimate runs only if it wins there.
 """
 
 from __future__ import annotations
@@ -25,6 +41,18 @@ from crossgen.validate import validate_points
 
 #: A component is flipped by the vote only when |flux| exceeds this share of sum |a_i n_i.(p_i-c)|.
 VOTE_MARGIN = 0.1
+#: Share of points with a clearly inconsistent neighbour (``g < -0.5``) above which the
+#: thin-sheet estimate is tried as well (measured: at most 0.06 on the shared meshes the
+#: first estimate orients well, 0.34-0.63 on the paper-thin ones).
+INCONSISTENT_SHARE = 0.02
+#: Neighbours per point of the thin-sheet estimate.
+THIN_K = 24
+#: Re-weighting passes of the thin-sheet PCA and the width of its weight (share of the
+#: distance to the farthest neighbour).
+THIN_PASSES, THIN_WIDTH = 5, 0.2
+#: Larger inputs first compare both estimates on a patch of this many points around an
+#: inconsistent one (the whole thin-sheet estimate costs about 3x the first one).
+PROBE_POINTS = 20_000
 
 
 def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
@@ -88,12 +116,158 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
     if len(p) < 3:
         raise ValueError(f"normals: need at least 3 points, got {len(p)}")
     k = int(min(k, len(p)))
-    dist, idx = cKDTree(p).query(p, k=k, workers=-1)
+    tree = cKDTree(p)
+    dist, idx = tree.query(p, k=k, workers=-1)
     normals = pca_normals(p, idx)
     signs, labels = _orient(p, normals, idx)
     normals *= signs[:, None]
     area = np.maximum(dist[:, -1], 1e-12) ** 2  # local area ~ squared kNN radius
+    normals = _vote(p, normals, area, labels)
+    bad = _inconsistent_points(p, normals, idx)
+    share = float(bad.mean())
+    if share <= INCONSISTENT_SHARE or len(p) <= THIN_K:
+        return normals
+    if len(p) > PROBE_POINTS:  # noisy clouds are inconsistent too: try a patch first
+        centre = p[np.random.default_rng(0).choice(np.flatnonzero(bad))]
+        _, sub = tree.query(centre, k=PROBE_POINTS)  # the patch keeps the sample density
+        sub = np.sort(sub)
+        q, q_tree = p[sub], cKDTree(p[sub])
+        _, q_idx = q_tree.query(q, k=k, workers=-1)
+        q_thin = _thin_sheet_normals(q, q_tree)
+        if inconsistent_share(q, q_thin, q_idx) >= inconsistent_share(q, normals[sub], q_idx):
+            return normals
+    thin = _thin_sheet_normals(p, tree)
+    return thin if inconsistent_share(p, thin, idx) < share else normals
+
+
+def inconsistent_share(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -> float:
+    """Share of points with a neighbour whose normal contradicts theirs (``g < -0.5``).
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    normals : (n, 3) float64
+        Oriented unit normals.
+    neighbors : (n, k) int64
+        Each point's neighbours (the point itself may be included; it is skipped).
+
+    Returns
+    -------
+    float
+        In [0, 1]; ``g`` is the chord-reflection relation of the module docstring.
+    """
+    return float(_inconsistent_points(points, normals, neighbors).mean())
+
+
+def _inconsistent_points(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """``(n,)`` bool: the point has a neighbour with ``g < -0.5``."""
+    rows, cols = _edges(idx)
+    g = _reflection(p, normals, rows, cols)
+    bad = np.zeros(len(p), dtype=bool)
+    bad[rows[g < -0.5]] = True
+    return bad
+
+
+def _edges(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Directed kNN edges ``(rows, cols)`` without self-loops (rows sorted)."""
+    n, k = idx.shape
+    rows = np.repeat(np.arange(n), k - 1)
+    cols = idx[:, 1:].reshape(-1)
+    keep = rows != cols
+    return rows[keep], cols[keep]
+
+
+@numba.njit(cache=True)
+def _reflection(p, normals, rows, cols):
+    """``g = n_i . (I - 2 e e^T) n_j`` per edge ``(i, j)``, ``e`` the unit chord."""
+    g = np.zeros(rows.shape[0])
+    for t in range(rows.shape[0]):
+        i, j = rows[t], cols[t]
+        ex, ey, ez = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+        length = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if length > 0:
+            ex, ey, ez = ex / length, ey / length, ez / length
+        ax, ay, az = normals[i, 0], normals[i, 1], normals[i, 2]
+        bx, by, bz = normals[j, 0], normals[j, 1], normals[j, 2]
+        ae = ax * ex + ay * ey + az * ez
+        be = bx * ex + by * ey + bz * ez
+        g[t] = ax * bx + ay * by + az * bz - 2.0 * ae * be
+    return g
+
+
+def _thin_sheet_normals(p: np.ndarray, tree: cKDTree) -> np.ndarray:
+    """Normals for thin walls: plane-weighted PCA, reflection-relation spanning tree, vote."""
+    dist, idx = tree.query(p, k=THIN_K, workers=-1)
+    normals = _reweighted_pca(p, pca_normals(p, idx), idx, dist[:, -1].copy(), THIN_WIDTH)
+    for _ in range(THIN_PASSES - 1):
+        normals = _reweighted_pca(p, normals, idx, dist[:, -1].copy(), THIN_WIDTH)
+    rows, cols = _edges(idx)
+    g = _reflection(p, normals, rows, cols)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(p)))])
+    graph = csr_matrix((1.0 - np.abs(g) + 1e-6, cols, indptr), shape=(len(p), len(p)))
+    tree_graph = minimum_spanning_tree(graph)
+    tree_graph = tree_graph + tree_graph.T
+    n_comp, labels = connected_components(tree_graph, directed=False)
+    signs = np.ones(len(p))
+    for c in range(n_comp):
+        members = np.flatnonzero(labels == c)
+        centroid = p[members].mean(axis=0)
+        seed = members[np.argmax(np.linalg.norm(p[members] - centroid, axis=1))]
+        order, parent = breadth_first_order(tree_graph, seed, directed=False)
+        seed_sign = 1.0 if normals[seed] @ (p[seed] - centroid) >= 0 else -1.0
+        _propagate_reflection(order, parent, p, normals, seed_sign, signs)
+    normals *= signs[:, None]
+    area = np.maximum(dist[:, -1], 1e-12) ** 2
     return _vote(p, normals, area, labels)
+
+
+@numba.njit(cache=True)
+def _reweighted_pca(p, normals, idx, radius, width):
+    """One pass of PCA with weights ``exp(-(n . (p_j - p_i) / (width r_i))^2)``: unit normals."""
+    n, k = idx.shape
+    out = np.zeros_like(normals)
+    w = np.zeros(k)
+    for i in range(n):
+        sigma = max(width * radius[i], 1e-300)
+        total = 0.0
+        mean = np.zeros(3)
+        for j in range(k):
+            q = idx[i, j]
+            off = 0.0
+            for a in range(3):
+                off += (p[q, a] - p[i, a]) * normals[i, a]
+            w[j] = np.exp(-((off / sigma) ** 2))
+            total += w[j]
+            for a in range(3):
+                mean[a] += w[j] * p[q, a]
+        mean /= total
+        cov = np.zeros((3, 3))
+        for j in range(k):
+            q = idx[i, j]
+            for a in range(3):
+                for b in range(3):
+                    cov[a, b] += w[j] * (p[q, a] - mean[a]) * (p[q, b] - mean[b])
+        _, vecs = np.linalg.eigh(cov)
+        out[i] = vecs[:, 0]
+    return out
+
+
+@numba.njit(cache=True)
+def _propagate_reflection(order, parent, p, normals, seed_sign, signs):
+    """Like :func:`_propagate`, with the sign of the reflection relation ``g`` per tree edge."""
+    signs[order[0]] = seed_sign
+    for t in range(1, order.shape[0]):
+        i = order[t]
+        j = parent[i]
+        ex, ey, ez = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+        length = np.sqrt(ex * ex + ey * ey + ez * ez)
+        if length > 0:
+            ex, ey, ez = ex / length, ey / length, ez / length
+        ae = normals[i, 0] * ex + normals[i, 1] * ey + normals[i, 2] * ez
+        be = normals[j, 0] * ex + normals[j, 1] * ey + normals[j, 2] * ez
+        d = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1]
+        d += normals[i, 2] * normals[j, 2] - 2.0 * ae * be
+        signs[i] = signs[j] if d >= 0 else -signs[j]
 
 
 def _graph(p: np.ndarray, normals: np.ndarray, idx: np.ndarray):

@@ -6,6 +6,7 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from crossgen import io, normals, sample
 
@@ -45,6 +46,68 @@ def test_estimated_normals_agree_in_sign_with_the_outward_mesh_normals(name, mes
     np.testing.assert_allclose(np.linalg.norm(est, axis=1), 1.0, atol=1e-9)
     agree = float(np.mean(np.einsum("ij,ij->i", est, true_normals) > 0))
     assert agree >= 0.95, f"{name}: {agree:.3f} of normals agree in sign"
+
+
+# Paper-thin walls (thinner than a few sample spacings): Hoppe's spanning tree alone gave
+# 0.53 and 0.35 here; the thin-sheet estimate gives 0.956 and 0.953 (docs/BENCHMARKS.md).
+THIN = ["cad/ForgeScan__abc9.stl", "cad/meshes__sword-quad-dominant.obj"]
+
+
+@pytest.mark.parametrize("name", THIN)
+def test_thin_walled_meshes_are_oriented_outward(name, meshes_dir):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        shape = io.load(meshes_dir / name)
+    V, F = shape.vertices, shape.faces
+    points, true_normals, _ = sample.sample_surface(V, F, 20_000, seed=0)
+    true_normals *= np.sign(signed_volume(V, F))
+    agree = float(
+        np.mean(np.einsum("ij,ij->i", normals.estimate_normals(points), true_normals) > 0)
+    )
+    assert agree >= 0.95, f"{name}: {agree:.3f} of normals agree in sign"
+
+
+def _closed_box(a: float, b: float, c: float) -> tuple[np.ndarray, np.ndarray]:
+    """A box ``[0, a] x [0, b] x [0, c]`` as 12 outward-wound triangles."""
+    V = np.array([[x, y, z] for x in (0, a) for y in (0, b) for z in (0, c)], dtype=float)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]])
+    F = np.concatenate([F, [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]])
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    inward = np.einsum("ij,ij->i", n, V[F].mean(axis=1) - V.mean(axis=0)) < 0
+    F[inward] = F[inward][:, ::-1]
+    return V, F
+
+
+def test_a_plate_about_one_sample_spacing_thick_is_oriented_outward():
+    # 20k samples on a 1 x 0.7 x 0.01 plate: spacing ~0.009, so every neighbourhood holds both
+    # faces of the plate (the spanning tree alone: 0.50, a coin flip per side)
+    V, F = _closed_box(1.0, 0.7, 0.01)
+    points, true_normals, _ = sample.sample_surface(V, F, 20_000, seed=0)
+    est = normals.estimate_normals(points)
+    assert float(np.mean(np.einsum("ij,ij->i", est, true_normals) > 0)) >= 0.95
+
+
+def test_a_large_thin_plate_passes_the_patch_probe():
+    # 40k points (above PROBE_POINTS): the thin-sheet estimate first wins on a patch, then
+    # runs on the whole cloud (the spanning tree alone: 0.50)
+    assert normals.PROBE_POINTS < 40_000
+    V, F = _closed_box(1.0, 0.7, 0.006)
+    points, true_normals, _ = sample.sample_surface(V, F, 40_000, seed=0)
+    est = normals.estimate_normals(points)
+    assert float(np.mean(np.einsum("ij,ij->i", est, true_normals) > 0)) >= 0.95
+
+
+def test_inconsistent_share_finds_flipped_normals():
+    rng = np.random.default_rng(3)
+    p = rng.normal(size=(4000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    _, idx = cKDTree(p).query(p, k=16)
+    assert normals.inconsistent_share(p, p.copy(), idx) == 0.0  # exact outward normals
+    flipped = p.copy()
+    flipped[rng.random(len(p)) < 0.1] *= -1.0
+    share = normals.inconsistent_share(p, flipped, idx)
+    assert share >= 0.1  # every flipped point contradicts its neighbours (and they it)
+    assert normals.inconsistent_share(p, -p, idx) == 0.0  # inward but consistent
 
 
 def test_sphere_normals_point_exactly_outward():
