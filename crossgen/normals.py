@@ -119,7 +119,7 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
     tree = cKDTree(p)
     dist, idx = tree.query(p, k=k, workers=-1)
     normals = pca_normals(p, idx)
-    signs, labels = _orient(p, normals, idx)
+    signs, labels = _orient(p, normals, _graph(p, normals, idx))
     normals *= signs[:, None]
     area = np.maximum(dist[:, -1], 1e-12) ** 2  # local area ~ squared kNN radius
     normals = _vote(p, normals, area, labels)
@@ -178,20 +178,27 @@ def _edges(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 @numba.njit(cache=True)
+def _relation(p, normals, i, j, reflect):
+    """``n_i . n_j``, minus ``2 (n_i . e)(n_j . e)`` with ``reflect`` (``e`` the unit chord)."""
+    d = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1]
+    d += normals[i, 2] * normals[j, 2]
+    if not reflect:
+        return d
+    ex, ey, ez = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+    length = np.sqrt(ex * ex + ey * ey + ez * ez)
+    if length > 0:
+        ex, ey, ez = ex / length, ey / length, ez / length
+    ae = normals[i, 0] * ex + normals[i, 1] * ey + normals[i, 2] * ez
+    be = normals[j, 0] * ex + normals[j, 1] * ey + normals[j, 2] * ez
+    return d - 2.0 * ae * be
+
+
+@numba.njit(cache=True)
 def _reflection(p, normals, rows, cols):
     """``g = n_i . (I - 2 e e^T) n_j`` per edge ``(i, j)``, ``e`` the unit chord."""
     g = np.zeros(rows.shape[0])
     for t in range(rows.shape[0]):
-        i, j = rows[t], cols[t]
-        ex, ey, ez = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
-        length = np.sqrt(ex * ex + ey * ey + ez * ez)
-        if length > 0:
-            ex, ey, ez = ex / length, ey / length, ez / length
-        ax, ay, az = normals[i, 0], normals[i, 1], normals[i, 2]
-        bx, by, bz = normals[j, 0], normals[j, 1], normals[j, 2]
-        ae = ax * ex + ay * ey + az * ez
-        be = bx * ex + by * ey + bz * ez
-        g[t] = ax * bx + ay * by + az * bz - 2.0 * ae * be
+        g[t] = _relation(p, normals, rows[t], cols[t], True)
     return g
 
 
@@ -202,20 +209,8 @@ def _thin_sheet_normals(p: np.ndarray, tree: cKDTree) -> np.ndarray:
     for _ in range(THIN_PASSES - 1):
         normals = _reweighted_pca(p, normals, idx, dist[:, -1].copy(), THIN_WIDTH)
     rows, cols = _edges(idx)
-    g = _reflection(p, normals, rows, cols)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=len(p)))])
-    graph = csr_matrix((1.0 - np.abs(g) + 1e-6, cols, indptr), shape=(len(p), len(p)))
-    tree_graph = minimum_spanning_tree(graph)
-    tree_graph = tree_graph + tree_graph.T
-    n_comp, labels = connected_components(tree_graph, directed=False)
-    signs = np.ones(len(p))
-    for c in range(n_comp):
-        members = np.flatnonzero(labels == c)
-        centroid = p[members].mean(axis=0)
-        seed = members[np.argmax(np.linalg.norm(p[members] - centroid, axis=1))]
-        order, parent = breadth_first_order(tree_graph, seed, directed=False)
-        seed_sign = 1.0 if normals[seed] @ (p[seed] - centroid) >= 0 else -1.0
-        _propagate_reflection(order, parent, p, normals, seed_sign, signs)
+    cost = 1.0 - np.abs(_reflection(p, normals, rows, cols)) + 1e-6
+    signs, labels = _orient(p, normals, _csr(rows, cols, cost, len(p)), reflect=True)
     normals *= signs[:, None]
     area = np.maximum(dist[:, -1], 1e-12) ** 2
     return _vote(p, normals, area, labels)
@@ -252,33 +247,15 @@ def _reweighted_pca(p, normals, idx, radius, width):
     return out
 
 
-@numba.njit(cache=True)
-def _propagate_reflection(order, parent, p, normals, seed_sign, signs):
-    """Like :func:`_propagate`, with the sign of the reflection relation ``g`` per tree edge."""
-    signs[order[0]] = seed_sign
-    for t in range(1, order.shape[0]):
-        i = order[t]
-        j = parent[i]
-        ex, ey, ez = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
-        length = np.sqrt(ex * ex + ey * ey + ez * ez)
-        if length > 0:
-            ex, ey, ez = ex / length, ey / length, ez / length
-        ae = normals[i, 0] * ex + normals[i, 1] * ey + normals[i, 2] * ez
-        be = normals[j, 0] * ex + normals[j, 1] * ey + normals[j, 2] * ez
-        d = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1]
-        d += normals[i, 2] * normals[j, 2] - 2.0 * ae * be
-        signs[i] = signs[j] if d >= 0 else -signs[j]
-
-
 def _graph(p: np.ndarray, normals: np.ndarray, idx: np.ndarray):
     """Symmetric-use kNN graph (CSR) with the orientation cost of the module docstring."""
-    n, k = idx.shape
-    rows = np.repeat(np.arange(n), k - 1)
-    cols = idx[:, 1:].reshape(-1)
-    keep = rows != cols
-    rows, cols = rows[keep], cols[keep]
-    cost = _edge_costs(p, normals, rows, cols)
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))])  # rows are sorted
+    rows, cols = _edges(idx)
+    return _csr(rows, cols, _edge_costs(p, normals, rows, cols), len(p))
+
+
+def _csr(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, n: int) -> csr_matrix:
+    """``(n, n)`` CSR graph of the edges ``(rows, cols)`` (rows sorted) weighted by ``cost``."""
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(rows, minlength=n))])
     return csr_matrix((cost, cols, indptr), shape=(n, n))
 
 
@@ -300,12 +277,15 @@ def _edge_costs(p, normals, rows, cols):
     return cost
 
 
-def _orient(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Signs ``(n,)`` of +-1 making the normals consistent along the spanning tree.
+def _orient(
+    p: np.ndarray, normals: np.ndarray, graph: csr_matrix, reflect: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signs ``(n,)`` of +-1 making the normals consistent along the spanning tree of ``graph``.
 
-    Also returns the connected-component label ``(n,)`` of each point.
+    Across a tree edge the sign follows ``n_i . n_j`` (Hoppe), or with ``reflect`` the
+    chord-reflection relation ``g``. Also returns the connected-component label ``(n,)``.
     """
-    tree = minimum_spanning_tree(_graph(p, normals, idx))
+    tree = minimum_spanning_tree(graph)
     tree = tree + tree.T
     n_comp, labels = connected_components(tree, directed=False)
     signs = np.ones(len(p))
@@ -315,20 +295,18 @@ def _orient(p: np.ndarray, normals: np.ndarray, idx: np.ndarray) -> tuple[np.nda
         seed = members[np.argmax(np.linalg.norm(p[members] - centroid, axis=1))]
         order, parent = breadth_first_order(tree, seed, directed=False)
         seed_sign = 1.0 if normals[seed] @ (p[seed] - centroid) >= 0 else -1.0
-        _propagate(order, parent, normals, seed_sign, signs)
+        _propagate(order, parent, p, normals, seed_sign, signs, reflect)
     return signs, labels
 
 
 @numba.njit(cache=True)
-def _propagate(order, parent, normals, seed_sign, signs):
+def _propagate(order, parent, p, normals, seed_sign, signs, reflect):
     """Walk ``order`` (parents first) giving each node its parent's sign, flipped if opposed."""
     signs[order[0]] = seed_sign
     for t in range(1, order.shape[0]):
         i = order[t]
         j = parent[i]
-        d = normals[i, 0] * normals[j, 0] + normals[i, 1] * normals[j, 1]
-        d += normals[i, 2] * normals[j, 2]
-        signs[i] = signs[j] if d >= 0 else -signs[j]
+        signs[i] = signs[j] if _relation(p, normals, j, i, reflect) >= 0 else -signs[j]
 
 
 def _vote(p: np.ndarray, normals: np.ndarray, area: np.ndarray, labels: np.ndarray) -> np.ndarray:

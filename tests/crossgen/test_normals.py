@@ -32,15 +32,20 @@ def signed_volume(V: np.ndarray, F: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum() / 6)
 
 
-@pytest.mark.parametrize("name", CLOSED)
-def test_estimated_normals_agree_in_sign_with_the_outward_mesh_normals(name, meshes_dir):
+def outward_samples(path) -> tuple[np.ndarray, np.ndarray]:
+    """20k area-uniform samples of a closed mesh file and their outward normals."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        shape = io.load(meshes_dir / name)
+        shape = io.load(path)
     V, F = shape.vertices, shape.faces
     points, true_normals, _ = sample.sample_surface(V, F, 20_000, seed=0)
     # the reference is the outward normal: some files (horse.ply) are wound inward
-    true_normals *= np.sign(signed_volume(V, F))
+    return points, true_normals * np.sign(signed_volume(V, F))
+
+
+@pytest.mark.parametrize("name", CLOSED)
+def test_estimated_normals_agree_in_sign_with_the_outward_mesh_normals(name, meshes_dir):
+    points, true_normals = outward_samples(meshes_dir / name)
     est = normals.estimate_normals(points)
     assert est.shape == (20_000, 3)
     np.testing.assert_allclose(np.linalg.norm(est, axis=1), 1.0, atol=1e-9)
@@ -55,12 +60,7 @@ THIN = ["cad/ForgeScan__abc9.stl", "cad/meshes__sword-quad-dominant.obj"]
 
 @pytest.mark.parametrize("name", THIN)
 def test_thin_walled_meshes_are_oriented_outward(name, meshes_dir):
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        shape = io.load(meshes_dir / name)
-    V, F = shape.vertices, shape.faces
-    points, true_normals, _ = sample.sample_surface(V, F, 20_000, seed=0)
-    true_normals *= np.sign(signed_volume(V, F))
+    points, true_normals = outward_samples(meshes_dir / name)
     agree = float(
         np.mean(np.einsum("ij,ij->i", normals.estimate_normals(points), true_normals) > 0)
     )
