@@ -18,14 +18,27 @@ for ``target_faces`` quads it is ``2 sqrt(area / target_faces)``.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from scipy.spatial import cKDTree
 
 from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
-from crossgen.quad import cleanup, extract, hierarchy, position, prepare, smooth, topology
+from crossgen.quad import (
+    cleanup,
+    consistency,
+    extract,
+    hierarchy,
+    position,
+    prepare,
+    smooth,
+    topology,
+)
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["quad_mesh"]
+
+log = logging.getLogger(__name__)
 
 
 def _validate(V, F, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -67,6 +80,26 @@ def _constraint_weight(Q, N, CQ, on_feature, min_cos: float = 0.94) -> np.ndarra
     return (on_feature & (corner | (align > min_cos))).astype(np.float64)
 
 
+def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx) -> np.ndarray:
+    """Lattice origins ``(n, 3)`` without position-field dislocations.
+
+    The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
+    points relaxed to agree with them, and each re-anchored at its lattice point nearest the
+    vertex, as :func:`position.solve_positions` leaves them.
+    """
+    Qc = consistency.comb(ptr, idx, N, Q)
+    r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
+    t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d)
+    log.debug("offsets: %d charged triangles, %d left", charged, remaining)
+    X = consistency.relax_lattice_points(E, N, Qc, O, S, t)
+    T = np.cross(N, Qc)
+    dv = V - X
+    return X + S[:, None] * (
+        Qc * np.round(np.einsum("ij,ij->i", Qc, dv) / S)[:, None]
+        + T * np.round(np.einsum("ij,ij->i", T, dv) / S)[:, None]
+    )
+
+
 def quad_mesh(
     V: np.ndarray,
     F: np.ndarray,
@@ -80,6 +113,7 @@ def quad_mesh(
     adaptive_scale: bool = True,
     parallel: bool = False,
     reduce_defects: bool = True,
+    consistent: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -167,6 +201,8 @@ def quad_mesh(
     levels, maps = hierarchy.build_hierarchy(base, rng)
     O = position.solve_positions(levels, maps, rng, parallel=parallel)
 
+    if consistent:
+        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx)
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)
     )

@@ -1,0 +1,390 @@
+"""consistency.py: globally consistent integer lattice offsets (QuadriFlow-style min-cost flow).
+
+The position field gives every input edge ``(i, j)`` an integer offset ``t`` (in lattice units,
+in the frame of ``i``) between the lattice points of its two vertices, and a rotation ``r``
+(quarter turns) between their crosses. Around a triangle whose rotations sum to zero the offsets
+should sum to zero too; a non-zero sum (a "charge") is a position-field dislocation, which the
+extraction turns into a pair of irregular vertices. Corrections of the offsets move charges
+between the two faces of an edge, so cancelling them all at the least cost is a min-cost flow on
+the dual graph (Huang et al. 2018, QuadriFlow, "consistency"):
+
+- nodes: the two axes of every triangle, plus one free node standing for the orientation-singular
+  triangles and the open boundary (their sums are not constrained);
+- arcs: one per edge, axis and direction, where the change of the offset adds +1 to one node and
+  -1 to the other (an edge across a seam of the combed field may add the same sign to both: it
+  keeps its offset); the cost of a unit change is the growth of the squared distance between
+  the two lattice points it asks to identify, ``(d +- 1)^2 - d^2`` for the residual ``d``;
+- supplies: the charges.
+
+The crosses are combed first (a breadth-first spanning tree with zero rotation on its edges), so
+almost every edge has ``r = 0`` and its two triangles use the same frame.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from crossgen.quad.flow import min_cost_flow
+from crossgen.quad.position import compat_position_extrinsic_index_4
+
+_SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
+_FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
+
+
+@numba.njit(cache=True, inline="always")
+def _rot(q, n, k):
+    """``q`` turned ``k`` quarter turns about ``n`` (``k = 1`` is ``n x q``)."""
+    for _ in range(k % 4):
+        q = (n[1] * q[2] - n[2] * q[1], n[2] * q[0] - n[0] * q[2], n[0] * q[1] - n[1] * q[0])
+    return q
+
+
+@numba.njit(cache=True, inline="always")
+def _best_turn(q0, q1, n1):
+    """Quarter turns ``k`` of ``q1`` about ``n1`` that bring it closest to ``q0``."""
+    best = -2.0
+    bk = 0
+    for k in range(4):
+        c = _rot(q1, n1, k)
+        d = q0[0] * c[0] + q0[1] * c[1] + q0[2] * c[2]
+        if d > best:
+            best = d
+            bk = k
+    return bk
+
+
+@numba.njit(cache=True)
+def comb(ptr, idx, N, Q):
+    """Crosses turned by quarter turns so that every breadth-first tree edge has rotation 0.
+
+    Parameters
+    ----------
+    ptr, idx : CSR adjacency of the vertex graph.
+    N, Q : (n, 3) float64
+        Vertex normals and cross representatives.
+
+    Returns
+    -------
+    (n, 3) float64
+    """
+    n = len(Q)
+    Qc = Q.copy()
+    seen = np.zeros(n, dtype=np.bool_)
+    queue = np.zeros(n, dtype=np.int64)
+    for s in range(n):
+        if seen[s]:
+            continue
+        seen[s] = True
+        head = 0
+        tail = 1
+        queue[0] = s
+        while head < tail:
+            i = queue[head]
+            head += 1
+            qi = (Qc[i, 0], Qc[i, 1], Qc[i, 2])
+            for e in range(ptr[i], ptr[i + 1]):
+                j = idx[e]
+                if seen[j]:
+                    continue
+                seen[j] = True
+                nj = (N[j, 0], N[j, 1], N[j, 2])
+                qj = (Q[j, 0], Q[j, 1], Q[j, 2])
+                c = _rot(qj, nj, _best_turn(qi, qj, nj))
+                Qc[j, 0] = c[0]
+                Qc[j, 1] = c[1]
+                Qc[j, 2] = c[2]
+                queue[tail] = j
+                tail += 1
+    return Qc
+
+
+@numba.njit(cache=True)
+def edge_offsets(E, V, N, Q, O, S):
+    """Rotation, integer offset and residual of every edge ``(i, j)``, in the frame of ``i``.
+
+    Returns
+    -------
+    r : (e,) int64
+        Quarter turns that bring the cross of ``j`` onto the cross of ``i``.
+    t : (e, 2) int64
+        ``O_j - O_i`` in lattice units of ``i``'s frame ``(q_i, n_i x q_i)``.
+    d : (e, 2) float64
+        Distance of the two lattice points the offset identifies, in the same frame and units.
+    """
+    m = len(E)
+    r = np.zeros(m, dtype=np.int64)
+    t = np.zeros((m, 2), dtype=np.int64)
+    d = np.zeros((m, 2))
+    for e in range(m):
+        i = E[e, 0]
+        j = E[e, 1]
+        vi = (V[i, 0], V[i, 1], V[i, 2])
+        ni = (N[i, 0], N[i, 1], N[i, 2])
+        qi = (Q[i, 0], Q[i, 1], Q[i, 2])
+        oi = (O[i, 0], O[i, 1], O[i, 2])
+        nj = (N[j, 0], N[j, 1], N[j, 2])
+        qj = (Q[j, 0], Q[j, 1], Q[j, 2])
+        k = _best_turn(qi, qj, nj)
+        qj = _rot(qj, nj, k)
+        a0, b0, a1, b1, _ = compat_position_extrinsic_index_4(
+            vi, ni, qi, oi, S[i],
+            (V[j, 0], V[j, 1], V[j, 2]), nj, qj, (O[j, 0], O[j, 1], O[j, 2]), S[j],
+        )  # fmt: skip
+        r[e] = k
+        t[e, 0] = a0 - a1
+        t[e, 1] = b0 - b1
+        ti = _rot(qi, ni, 1)
+        tj = _rot(qj, nj, 1)
+        dv = np.zeros(3)
+        for c in range(3):
+            p0 = oi[c] + S[i] * (a0 * qi[c] + b0 * ti[c])
+            p1 = O[j, c] + S[j] * (a1 * qj[c] + b1 * tj[c])
+            dv[c] = p0 - p1
+        s = 0.5 * (S[i] + S[j])
+        d[e, 0] = (dv[0] * qi[0] + dv[1] * qi[1] + dv[2] * qi[2]) / s
+        d[e, 1] = (dv[0] * ti[0] + dv[1] * ti[1] + dv[2] * ti[2]) / s
+    return r, t, d
+
+
+@numba.njit(cache=True, inline="always")
+def _turn2(x, y, p):
+    """``R^p (x, y)`` with ``R (x, y) = (-y, x)``."""
+    for _ in range(p % 4):
+        x, y = -y, x
+    return x, y
+
+
+@numba.njit(cache=True)
+def face_charges(F, FE, E, r, t):
+    """Charges and offset-to-charge maps of the triangles.
+
+    Each non-singular triangle is expressed in the frame of a corner that starts a rotation-0
+    edge; singular triangles (and the rare ones with no such corner) are ``free``.
+
+    Returns
+    -------
+    charge : (f, 2) int64
+    free : (f,) bool
+    sign, turn : (f, 3) int64
+        The offset change ``delta`` of edge ``FE[f, k]`` changes the charge of ``f`` by
+        ``sign R^turn delta``.
+    """
+    nf = len(F)
+    charge = np.zeros((nf, 2), dtype=np.int64)
+    free = np.zeros(nf, dtype=np.bool_)
+    sign = np.zeros((nf, 3), dtype=np.int64)
+    turn = np.zeros((nf, 3), dtype=np.int64)
+    rr = np.zeros(3, dtype=np.int64)
+    for f in range(nf):
+        total = 0
+        for k in range(3):
+            e = FE[f, k]
+            rr[k] = r[e] if F[f, k] == E[e, 0] else (4 - r[e]) % 4
+            total += rr[k]
+        start = -1
+        for k in range(3):
+            if rr[k] == 0:
+                start = k
+                break
+        if total % 4 != 0 or start < 0:
+            free[f] = True
+            continue
+        m = 0
+        cx = 0
+        cy = 0
+        for kk in range(3):
+            c = (start + kk) % 3
+            e = FE[f, c]
+            if F[f, c] == E[e, 0]:
+                sign[f, c] = 1
+                turn[f, c] = m
+                x, y = _turn2(t[e, 0], t[e, 1], m)
+            else:
+                sign[f, c] = -1
+                turn[f, c] = (m + r[e]) % 4
+                x, y = _turn2(t[e, 0], t[e, 1], m + r[e])
+                x, y = -x, -y
+            cx += x
+            cy += y
+            m = (m - rr[c] + 4) % 4
+        charge[f, 0] = cx
+        charge[f, 1] = cy
+    return charge, free, sign, turn
+
+
+def _slot_nodes(f, comp, sign, turn, free, super_node):
+    """Node and sign that offset component ``comp`` of a slot (face, sign, turn) touches."""
+    # R^p e_x = +x, +y, -x, -y and R^p e_y = +y, -x, -y, +x for p = 0..3
+    axis_x = np.array([0, 1, 0, 1])
+    sgn_x = np.array([1, 1, -1, -1])
+    axis_y = np.array([1, 0, 1, 0])
+    sgn_y = np.array([1, -1, -1, 1])
+    axis = (axis_x if comp == 0 else axis_y)[turn]
+    sg = (sgn_x if comp == 0 else sgn_y)[turn] * sign
+    node = np.where(free[f], super_node, 2 * f + axis)
+    return node, sg
+
+
+def consistent_offsets(
+    F: np.ndarray, FE: np.ndarray, E: np.ndarray, r: np.ndarray, t: np.ndarray, d: np.ndarray
+) -> tuple[np.ndarray, int, int]:
+    """Offsets corrected by the cheapest integer changes that cancel every charge.
+
+    Parameters
+    ----------
+    F : (f, 3) int64
+    FE : (f, 3) int64
+        Edge of corners ``k, k + 1`` of each face (:func:`crossgen.mesh.unique_edges`).
+    E : (e, 2) int64
+    r, t, d : as returned by :func:`edge_offsets`.
+
+    Returns
+    -------
+    t : (e, 2) int64
+        Corrected offsets.
+    charged : int
+        Constrained triangles with a non-zero charge before the correction.
+    remaining : int
+        Constrained triangles still charged afterwards (charges absorbed by the fallback arcs).
+    """
+    charge, free, sign, turn = face_charges(F, FE, E, r, t)
+    nf = len(F)
+    super_node = 2 * nf
+    slot_edge = FE.ravel()
+    order = np.argsort(slot_edge, kind="stable")
+    count = np.bincount(slot_edge, minlength=len(E))
+    first = np.concatenate([[0], np.cumsum(count)[:-1]])
+    slot_face = np.repeat(np.arange(nf), 3)[order]
+    slot_sign = sign.ravel()[order]
+    slot_turn = turn.ravel()[order]
+    one = np.flatnonzero(count == 1)
+    two = np.flatnonzero(count == 2)
+    tails, heads, costs, caps, var, delta = [], [], [], [], [], []
+    for comp in range(2):
+        # interior edges: the two slots of the edge; boundary edges: the slot and the free node
+        sa = first[two]
+        na, ga = _slot_nodes(slot_face[sa], comp, slot_sign[sa], slot_turn[sa], free, super_node)
+        nb, gb = _slot_nodes(
+            slot_face[sa + 1], comp, slot_sign[sa + 1], slot_turn[sa + 1], free, super_node
+        )
+        sb = first[one]
+        nc, gc = _slot_nodes(slot_face[sb], comp, slot_sign[sb], slot_turn[sb], free, super_node)
+        node_a = np.concatenate([na, nc])
+        sign_a = np.concatenate([ga, gc])
+        node_b = np.concatenate([nb, np.full(len(one), super_node)])
+        sign_b = np.concatenate([np.where(nb == super_node, -ga, gb), -gc])
+        sign_a = np.where(node_a == super_node, -sign_b, sign_a)
+        edge = np.concatenate([two, one])
+        ok = (sign_a == -sign_b) & ~((node_a == super_node) & (node_b == super_node))
+        node_a, sign_a, node_b, edge = node_a[ok], sign_a[ok], node_b[ok], edge[ok]
+        plus = np.where(sign_a > 0, node_a, node_b)
+        minus = np.where(sign_a > 0, node_b, node_a)
+        res = d[edge, comp]
+        cur = t[edge, comp]
+        # +1: minus -> plus, growth (res + 1)^2 - res^2; -1: the mirror. Offsets stay within
+        # one lattice step per axis, so that every lattice point keeps an input vertex.
+        for direction, tail, head in ((1, minus, plus), (-1, plus, minus)):
+            ok2 = np.abs(cur + direction) <= 1
+            grow = (res * direction + 1.0) ** 2 - res**2
+            tails.append(tail[ok2])
+            heads.append(head[ok2])
+            costs.append(np.maximum(np.rint(grow[ok2] * _SCALE), 1).astype(np.int64))
+            caps.append(np.ones(int(ok2.sum()), dtype=np.int64))
+            var.append(edge[ok2] * 2 + comp)
+            delta.append(np.full(int(ok2.sum()), direction))
+    supply = np.zeros(2 * nf + 1, dtype=np.int64)
+    supply[: 2 * nf] = np.where(np.repeat(free, 2), 0, charge.ravel())
+    supply[super_node] = -supply.sum()
+    # fallback: each charge may go to the free node directly, at a high price (always feasible)
+    nodes = np.flatnonzero(supply[: 2 * nf])
+    tails += [nodes, np.full(len(nodes), super_node)]
+    heads += [np.full(len(nodes), super_node), nodes]
+    for _ in range(2):
+        costs.append(np.full(len(nodes), _FALLBACK, dtype=np.int64))
+        caps.append(np.abs(supply[nodes]))
+        var.append(np.full(len(nodes), -1))
+        delta.append(np.zeros(len(nodes), dtype=np.int64))
+    charged = int((charge[~free] != 0).any(axis=1).sum())
+    t = t.copy()
+    if charged == 0:
+        return t, 0, 0
+    f = min_cost_flow(
+        len(supply),
+        np.concatenate(tails),
+        np.concatenate(heads),
+        np.concatenate(caps),
+        np.concatenate(costs),
+        supply,
+    )
+    var = np.concatenate(var)
+    delta = np.concatenate(delta)
+    used = (f != 0) & (var >= 0)
+    change = np.zeros(2 * len(E), dtype=np.int64)
+    np.add.at(change, var[used], f[used] * delta[used])
+    t += change.reshape(-1, 2)
+    after, _, _, _ = face_charges(F, FE, E, r, t)
+    remaining = int((after[~free] != 0).any(axis=1).sum())
+    return t, charged, remaining
+
+
+@numba.njit(cache=True)
+def _relax_kernel(ptr, dst, D, O, X, anchor, iterations):
+    n = len(O)
+    for _ in range(iterations):
+        for i in range(n):
+            acc0 = anchor * O[i, 0]
+            acc1 = anchor * O[i, 1]
+            acc2 = anchor * O[i, 2]
+            for k in range(ptr[i], ptr[i + 1]):
+                j = dst[k]
+                acc0 += X[j, 0] - D[k, 0]
+                acc1 += X[j, 1] - D[k, 1]
+                acc2 += X[j, 2] - D[k, 2]
+            w = 1.0 / (anchor + ptr[i + 1] - ptr[i])
+            X[i, 0] = acc0 * w
+            X[i, 1] = acc1 * w
+            X[i, 2] = acc2 * w
+    return X
+
+
+def relax_lattice_points(
+    E: np.ndarray,
+    N: np.ndarray,
+    Q: np.ndarray,
+    O: np.ndarray,
+    S: np.ndarray,
+    t: np.ndarray,
+    anchor: float = 0.001,
+    iterations: int = 500,
+) -> np.ndarray:
+    """Lattice points that agree with the offsets ``t``: Gauss-Seidel on
+    ``sum_e |X_j - X_i - s (t_x q_i + t_y n_i x q_i)|^2 + anchor sum_i |X_i - O_i|^2``.
+
+    A corrected offset asks two lattice points one cell apart to be one point; this spreads the
+    shift over the neighbourhood (a dislocation relaxed), so the extracted vertex positions match
+    the corrected connectivity.
+
+    Parameters
+    ----------
+    E : (e, 2) int64
+    N, Q, O : (n, 3) float64
+        Normals, combed crosses (the frames of ``t``) and lattice origins.
+    S : (n,) float64
+    t : (e, 2) int64
+        Offsets in the frame of ``E[:, 0]``.
+
+    Returns
+    -------
+    X : (n, 3) float64
+    """
+    i, j = E[:, 0], E[:, 1]
+    s = 0.5 * (S[i] + S[j])
+    D = s[:, None] * (t[:, :1] * Q[i] + t[:, 1:] * np.cross(N[i], Q[i]))
+    src = np.concatenate([i, j])
+    dst = np.concatenate([j, i])
+    DD = np.concatenate([D, -D])  # X[src] ~ X[dst] - DD
+    order = np.argsort(src, kind="stable")
+    ptr = np.zeros(len(O) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=len(O)), out=ptr[1:])
+    return _relax_kernel(ptr, dst[order], DD[order], O, O.copy(), anchor, iterations)
