@@ -577,7 +577,7 @@ def run(
             surf_v, surf_f, learned_field, decoder = decode_surface(
                 model, occ, codes, options.autoencoder_dir
             )
-            gen["closed_surface"] = _closed(surf_f)
+            gen["closed_surface"] = is_closed(surf_f)
         with clock("field", 0.6):
             face_normals = mesh.face_normals(surf_v, surf_f)
             if learned_field is None:
@@ -620,7 +620,7 @@ def run(
     return out
 
 
-def _closed(F: np.ndarray) -> bool:
+def is_closed(F: np.ndarray) -> bool:
     """Every undirected edge in exactly two faces."""
     from crossgen.mesh import edge_faces
 

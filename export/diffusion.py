@@ -122,6 +122,23 @@ def export_models(
     return path
 
 
+#: Config fields both stages must agree on when they come from two checkpoints.
+SHARED_FIELDS = ("grid", "latent_channels", "sketch_size", "time_dim", "code_clip", "codec",
+                 "latent_scale")  # fmt: skip
+
+
+def merge_configs(occupancy: DiffusionConfig, latent: DiffusionConfig) -> DiffusionConfig:
+    """The config of stage 1 from one run and stage 2 from another (``latent_width`` of the second).
+
+    Raises ``ValueError`` when a field of :data:`SHARED_FIELDS` differs.
+    """
+    a, b = occupancy.to_dict(), latent.to_dict()
+    differ = [k for k in SHARED_FIELDS if a[k] != b[k]]
+    if differ:
+        raise ValueError(f"the two checkpoints disagree on {', '.join(differ)}")
+    return DiffusionConfig(**{**a, "latent_width": b["latent_width"]})
+
+
 def parity(models: dict[str, nn.Module], outdir: str | Path, batch: int = 3) -> dict[str, float]:
     """Max |torch - onnxruntime| per graph on fresh random inputs (another batch size)."""
     import onnxruntime as ort
@@ -164,8 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     models, cfg = load_checkpoint(args.checkpoint)
     if args.latent_checkpoint:
         latent, cfg_latent = load_checkpoint(args.latent_checkpoint)
-        if cfg_latent.to_dict() != cfg.to_dict():
-            raise ValueError("the two checkpoints were trained with different configs")
+        cfg = merge_configs(cfg, cfg_latent)
         models["latent_denoiser"] = latent["latent_denoiser"]
     extra = {"autoencoder": args.autoencoder} if args.autoencoder else None
     export_models(models, cfg, args.outdir, name=args.name, version=args.version, extra=extra)

@@ -117,3 +117,32 @@ def test_ground_truth_latents_decode_to_the_shape(ae_model, ae_data) -> None:
     truth = sketch.sketch_silhouette(data["sketches"][0, 0])
     got = sketch.sketch_silhouette(sketch.render_sketch(V, F, str(data["views"][0]), size=64))
     assert sketch.silhouette_iou(truth, got) > 0.8
+
+
+def test_warm_start_copies_the_weights_whose_shapes_agree(tmp_path) -> None:
+    from training.diffusion.train import warm_start
+
+    torch.manual_seed(0)
+    source = build_models(DiffusionConfig(grid=8, latent_channels=16, sketch_size=64, **TINY))
+    path = tmp_path / "source.pt"
+    torch.save({"models": {k: m.state_dict() for k, m in source.items()}}, path)
+    target = build_models(DiffusionConfig(grid=8, latent_channels=8, sketch_size=64, **TINY))
+    copied = warm_start(target, path)
+    for name in ("sketch_encoder", "occupancy_denoiser"):
+        assert copied[name] == len(source[name].state_dict())
+        for k, v in source[name].state_dict().items():
+            torch.testing.assert_close(target[name].state_dict()[k], v)
+    inp = "unet.inp.weight"  # 8 + 1 input channels instead of 16 + 1: left as it was
+    assert 0 < copied["latent_denoiser"] < len(source["latent_denoiser"].state_dict())
+    assert target["latent_denoiser"].state_dict()[inp].shape[1] == 9
+
+
+def test_merge_configs_takes_stage_two_from_the_second_run() -> None:
+    from export.diffusion import merge_configs
+
+    occ = DiffusionConfig(occ_width=16, latent_width=32, spatial=16)
+    lat = DiffusionConfig(occ_width=8, latent_width=16)
+    merged = merge_configs(occ, lat)
+    assert (merged.occ_width, merged.spatial, merged.latent_width) == (16, 16, 16)
+    with pytest.raises(ValueError, match="codec"):
+        merge_configs(occ, DiffusionConfig(codec="autoencoder"))

@@ -9,7 +9,8 @@ ONNX, torch-free) runs on it with several seeds. Reported: the share of samples 
 closed surface and a non-empty quad mesh, the mean silhouette IoU against the sketch's
 view, the mean pairwise Chamfer distance between the seeds of one sketch (diversity,
 unit-cube frame), the same Chamfer to the held-out ground truth, and seconds per
-generation (wall clock, sketch to quad mesh). Torch-free.
+generation (wall clock, sketch to quad mesh). ``--ceiling`` instead decodes the
+held-out shapes' own codes (:func:`codec_ceiling`): what the codec alone allows. Torch-free.
 """
 
 from __future__ import annotations
@@ -53,9 +54,7 @@ def evaluate(
     out.mkdir(parents=True, exist_ok=True)
     data = load_dataset(data_path)
     views = [str(v) for v in data["views"]]
-    test = np.flatnonzero(data["test"] == (split == "test"))
-    by_cat = [test[data["category"][test] == c] for c in np.unique(data["category"][test])]
-    order = [i for pair in itertools.zip_longest(*by_cat) for i in pair if i is not None]
+    order = _held_out_order(data, split)
     rows = []
     for k, i in enumerate(order[:sketches]):
         view = views[k % len(views)]
@@ -99,6 +98,48 @@ def evaluate(
     return summary
 
 
+def codec_ceiling(model_dir: str | Path, data_path: str | Path, *, sketches: int = 20) -> dict:
+    """The codec alone: the held-out shapes' own codes decoded, no diffusion.
+
+    For the same held-out shapes and views as :func:`evaluate`, the dataset's codes
+    (divided by the model's ``latent_scale``, as the denoiser produces them) go through
+    :func:`crossgen.generate.decode_surface`; reported are the closed-surface share and
+    the mean silhouette IoU against the sketch's view (the most any denoiser can reach
+    with this codec), and seconds per decode.
+    """
+    model = generate.load_model(model_dir)
+    data = load_dataset(data_path)
+    views = [str(v) for v in data["views"]]
+    order = _held_out_order(data, "test")[:sketches]
+    scale = np.asarray(model.config.get("latent_scale") or 1.0, np.float32)
+    rows = []
+    for k, i in enumerate(order):
+        view = views[k % len(views)]
+        occ = data["occ"][i]
+        codes = np.zeros(occ.shape + (data["codes"].shape[1],), np.float32)
+        sel = data["cell_shape"] == i
+        codes.reshape(-1, codes.shape[-1])[data["cell_index"][sel]] = data["codes"][sel]
+        t0 = time.perf_counter()
+        V, F, _, _ = generate.decode_surface(model, occ, codes / scale)
+        seconds = time.perf_counter() - t0
+        iou = sketch.sketch_iou(data["sketches"][i, views.index(view)], V, F, view)
+        rows.append({"closed": generate.is_closed(F), "iou": iou, "seconds": seconds})
+    return {
+        "shapes": len(rows),
+        "codec": model.config.get("codec", "sdf"),
+        "closed_share": float(np.mean([r["closed"] for r in rows])),
+        "mean_silhouette_iou": float(np.mean([r["iou"] for r in rows])),
+        "seconds_median": float(np.median([r["seconds"] for r in rows])),
+    }
+
+
+def _held_out_order(data: dict, split: str) -> list[int]:
+    """Shapes of ``split``, categories alternating."""
+    test = np.flatnonzero(data["test"] == (split == "test"))
+    by_cat = [test[data["category"][test] == c] for c in np.unique(data["category"][test])]
+    return [i for pair in itertools.zip_longest(*by_cat) for i in pair if i is not None]
+
+
 def summarise(rows: list[dict]) -> dict:
     """Aggregate the per-sample rows of :func:`evaluate`."""
     ok = [r for r in rows if r.get("closed") is not None]
@@ -127,8 +168,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=20)
     p.add_argument("--guidance", type=float, default=2.0)
     p.add_argument("--target-faces", type=int, default=2_000)
+    p.add_argument("--ceiling", action="store_true",
+                   help="decode the held-out shapes' own codes (the codec alone)")  # fmt: skip
     args = p.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    if args.ceiling:
+        print(json.dumps(codec_ceiling(args.model_dir, args.data, sketches=args.sketches)))
+        return 0
     summary = evaluate(args.model_dir, args.data, args.out, sketches=args.sketches,
                        seeds=args.seeds, steps=args.steps, guidance=args.guidance,
                        target_faces=args.target_faces)  # fmt: skip

@@ -47,6 +47,7 @@ class TrainConfig:
     max_minutes: float = 0.0  # stop (and save) after this much wall time; 0 = no limit
     stages: str = "both"  # "occupancy" or "latent" trains one stage (two processes in parallel)
     threads: int = 1  # torch threads; more only help on an otherwise idle machine
+    init: str = ""  # start a new run from this checkpoint's weights where shapes agree
 
 
 def _batch(data: dict, idx: np.ndarray, rng: np.random.Generator, cfg: DiffusionConfig):
@@ -152,6 +153,8 @@ def train(
             m.load_state_dict(state["models"][name])
         opt.load_state_dict(state["optimizer"])
         step, curve = int(state["step"]), list(state["curve"])
+    elif tcfg.init:
+        log.info("initialised from %s: %s", tcfg.init, warm_start(models, tcfg.init))
     train_idx = np.flatnonzero(~data["test"])
     rng = np.random.default_rng([tcfg.seed, step])
     torch.manual_seed(tcfg.seed + step)
@@ -184,6 +187,26 @@ def train(
     last = np.array(curve[-min(len(curve), 50) :]) if curve else np.zeros((1, 3))
     return {"step": step, "loss_occ": float(last[:, 1].mean()),
             "loss_lat": float(last[:, 2].mean()), "seconds": time.perf_counter() - t0}  # fmt: skip
+
+
+def warm_start(models: dict, checkpoint: str | Path) -> dict[str, int]:
+    """Copy the weights of ``checkpoint`` into ``models`` wherever name and shape agree.
+
+    A warm start for another dataset (e.g. the sketch encoder and stage 1 trained on one
+    codec's occupancy, continued on the other's). Returns the number of tensors copied
+    per module; the optimiser and the step start afresh.
+    """
+    state = torch.load(checkpoint, weights_only=False)["models"]
+    copied = {}
+    for name, module in models.items():
+        own = module.state_dict()
+        same = {
+            k: v for k, v in state.get(name, {}).items() if k in own and own[k].shape == v.shape
+        }
+        own.update(same)
+        module.load_state_dict(own)
+        copied[name] = len(same)
+    return copied
 
 
 def _save(path: Path, models, opt, step, cfg, tcfg, curve) -> None:
