@@ -30,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repeats", type=int, default=5, help="repeats per timing (median reported)")
     p.add_argument("--peers", action="store_true", help="also run Instant Meshes and QuadriFlow")
     p.add_argument("--quick", action="store_true", help="small inputs, for a smoke run")
+    p.add_argument(
+        "--inputs", choices=["all", "analytic", "shared"], default="all",
+        help="quad suite: analytic shapes, shared meshes or both",
+    )  # fmt: skip
     p.add_argument("--write", action="store_true", help="append the rows to docs/BENCHMARKS.md")
     p.add_argument("--docs", default="docs/BENCHMARKS.md", help="file --write appends to")
 

@@ -148,16 +148,20 @@ def _ours(V, F, target, u):
     return quad_mesh(V, F, u, target_faces=target, seed=0)
 
 
-def _inputs(quick: bool):
+def _inputs(quick: bool, which: str = "all"):
+    """``(name, category, V, F)`` of the bench inputs; ``which``: all, analytic or shared."""
     from crossgen import analytic, io
     from crossgen.normalize import Normalization
 
+    if which not in ("all", "analytic", "shared"):
+        raise ValueError(f"inputs must be all, analytic or shared, got {which!r}")
     faces = 20_000 if quick else 60_000
-    for name in analytic.SHAPES[:2] if quick else analytic.SHAPES:
+    shapes = analytic.SHAPES[:2] if quick else analytic.SHAPES
+    for name in shapes if which != "shared" else []:
         shape = analytic.make_shape(name, faces=faces, seed=0)
         V = Normalization.fit(shape.V).apply(shape.V)
         yield name, "analytic", V, shape.F
-    for category, names in SHARED.items():
+    for category, names in SHARED.items() if which != "analytic" else []:
         for name in names[:2] if quick else names:
             s = io.load(MESHES / name)
             V = Normalization.fit(s.vertices).apply(s.vertices)
@@ -204,7 +208,8 @@ def run(args: argparse.Namespace) -> list[dict]:
     warm = make_shape("torus", faces=2_000, seed=0)
     quad_mesh(warm.V, warm.F, field.classical_cross_field(warm.V, warm.F), target_faces=200)
     rows = []
-    for shape, category, V, F in _inputs(getattr(args, "quick", False)):
+    which = getattr(args, "inputs", "all")
+    for shape, category, V, F in _inputs(getattr(args, "quick", False), which):
         closed = bool(len(mesh.boundary_edges(F)) == 0)
         u = _field(V, F)
         sing = len(field.singularities(V, F, u)[0])

@@ -6,6 +6,9 @@ Pipeline (one module per step):
   the per-face cross field averaged onto vertices, feature curves and their constraints;
 - ``hierarchy``: multi-resolution vertex graph with colour phases;
 - ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel;
+- ``consistency`` (with ``flow``): the integer lattice offsets of the edges made globally
+  consistent by a min-cost flow over the dual graph, which removes the position-field
+  dislocations (QuadriFlow's step), and the lattice origins relaxed to match;
 - ``extract``: lattice graph and its faces (closed, edge-manifold, oriented by construction);
 - ``topology``: adjacent irregular vertices and faces cancelled by local collapses, edge removals
   and splits (the mesh stays closed, edge-manifold and oriented);
@@ -80,18 +83,19 @@ def _constraint_weight(Q, N, CQ, on_feature, min_cos: float = 0.94) -> np.ndarra
     return (on_feature & (corner | (align > min_cos))).astype(np.float64)
 
 
-def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx) -> np.ndarray:
+def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray:
     """Lattice origins ``(n, 3)`` without position-field dislocations.
 
     The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
     points relaxed to agree with them, and each re-anchored at its lattice point nearest the
-    vertex, as :func:`position.solve_positions` leaves them.
+    vertex, as :func:`position.solve_positions` leaves them. ``pinned (n,)`` weights the
+    vertices whose lattice is constrained (feature curves): they hardly move.
     """
     Qc = consistency.comb(ptr, idx, N, Q)
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
     t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d)
     log.debug("offsets: %d charged triangles, %d left", charged, remaining)
-    X = consistency.relax_lattice_points(E, N, Qc, O, S, t)
+    X = consistency.relax_lattice_points(E, N, Qc, O, S, t, 1e-3 + 10.0 * pinned)
     T = np.cross(N, Qc)
     dv = V - X
     return X + S[:, None] * (
@@ -145,6 +149,9 @@ def quad_mesh(
     reduce_defects : bool
         Cancel adjacent irregular vertices and faces of the extracted mesh by local collapses,
         edge removals and splits (:mod:`crossgen.quad.topology`).
+    consistent : bool
+        Cancel the position-field dislocations before extraction
+        (:mod:`crossgen.quad.consistency`): far fewer irregular vertices, about a second more.
 
     Returns
     -------
@@ -194,15 +201,16 @@ def quad_mesh(
 
     ptr, idx, w = hierarchy.csr_from_edges(E, n)
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
+    COw = _constraint_weight(Qv, N, CQ, on_feature)
     base = hierarchy.Level(
         V, N, prepare.vertex_areas(V, F), ptr, idx, w, phase_ptr, phase_idx,
-        np.zeros((0, 2), np.int64), Qv, CO, CQ, _constraint_weight(Qv, N, CQ, on_feature), S,
+        np.zeros((0, 2), np.int64), Qv, CO, CQ, COw, S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
     O = position.solve_positions(levels, maps, rng, parallel=parallel)
 
     if consistent:
-        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx)
+        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx, COw)
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)
     )

@@ -333,15 +333,15 @@ def _relax_kernel(ptr, dst, D, O, X, anchor, iterations):
     n = len(O)
     for _ in range(iterations):
         for i in range(n):
-            acc0 = anchor * O[i, 0]
-            acc1 = anchor * O[i, 1]
-            acc2 = anchor * O[i, 2]
+            acc0 = anchor[i] * O[i, 0]
+            acc1 = anchor[i] * O[i, 1]
+            acc2 = anchor[i] * O[i, 2]
             for k in range(ptr[i], ptr[i + 1]):
                 j = dst[k]
                 acc0 += X[j, 0] - D[k, 0]
                 acc1 += X[j, 1] - D[k, 1]
                 acc2 += X[j, 2] - D[k, 2]
-            w = 1.0 / (anchor + ptr[i + 1] - ptr[i])
+            w = 1.0 / (anchor[i] + ptr[i + 1] - ptr[i])
             X[i, 0] = acc0 * w
             X[i, 1] = acc1 * w
             X[i, 2] = acc2 * w
@@ -355,11 +355,11 @@ def relax_lattice_points(
     O: np.ndarray,
     S: np.ndarray,
     t: np.ndarray,
-    anchor: float = 0.001,
+    anchor: np.ndarray,
     iterations: int = 500,
 ) -> np.ndarray:
     """Lattice points that agree with the offsets ``t``: Gauss-Seidel on
-    ``sum_e |X_j - X_i - s (t_x q_i + t_y n_i x q_i)|^2 + anchor sum_i |X_i - O_i|^2``.
+    ``sum_e |X_j - X_i - s (t_x q_i + t_y n_i x q_i)|^2 + sum_i anchor_i |X_i - O_i|^2``.
 
     A corrected offset asks two lattice points one cell apart to be one point; this spreads the
     shift over the neighbourhood (a dislocation relaxed), so the extracted vertex positions match
@@ -373,6 +373,11 @@ def relax_lattice_points(
     S : (n,) float64
     t : (e, 2) int64
         Offsets in the frame of ``E[:, 0]``.
+    anchor : (n,) float64
+        Weight that keeps each point at its origin: small (a dislocation's shift spreads over
+        about ``anchor ** -0.5`` edges), large on constrained vertices.
+    iterations : int
+        Gauss-Seidel sweeps.
 
     Returns
     -------
@@ -387,4 +392,7 @@ def relax_lattice_points(
     order = np.argsort(src, kind="stable")
     ptr = np.zeros(len(O) + 1, dtype=np.int64)
     np.cumsum(np.bincount(src, minlength=len(O)), out=ptr[1:])
+    anchor = np.asarray(anchor, dtype=np.float64)
+    if anchor.shape != (len(O),) or (anchor < 0).any():
+        raise ValueError("anchor must be (n,) and non-negative")
     return _relax_kernel(ptr, dst[order], DD[order], O, O.copy(), anchor, iterations)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crossgen.bench.quad import SHARED, triangles_to_quads
+from crossgen.bench.quad import SHARED, _inputs, triangles_to_quads
 
 
 def test_triangle_pairs_become_the_original_quads():
@@ -30,3 +30,12 @@ def test_shared_inputs_exist_ten_per_category(meshes_dir):
     for names in SHARED.values():
         assert len(names) == 10 and len(set(names)) == 10
         assert all((meshes_dir / n).is_file() for n in names)
+
+
+def test_inputs_choice_selects_analytic_or_shared():
+    names = [(name, cat) for name, cat, _, _ in _inputs(quick=True, which="analytic")]
+    assert names and all(cat == "analytic" for _, cat in names)
+    cats = {cat for _, cat, _, _ in _inputs(quick=True, which="shared")}
+    assert cats == set(SHARED)
+    with pytest.raises(ValueError, match="inputs must be"):
+        next(_inputs(quick=True, which="cad"))

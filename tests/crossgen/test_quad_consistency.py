@@ -1,0 +1,131 @@
+"""Consistent lattice offsets: the min-cost flow solver, face charges and the effect on quads."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from crossgen import analytic, field, metrics
+from crossgen.mesh import unique_edges, vertex_normals
+from crossgen.quad import consistency, quad_mesh
+from crossgen.quad.flow import min_cost_flow
+from crossgen.quad.hierarchy import csr_from_edges
+
+
+def _random_network(rng, n=30, m=120):
+    tail = rng.integers(0, n, m)
+    head = rng.integers(0, n, m)
+    keep = tail != head
+    tail, head = tail[keep], head[keep]
+    cap = rng.integers(1, 4, len(tail))
+    cost = rng.integers(0, 20, len(tail))
+    supply = np.zeros(n, dtype=np.int64)
+    # supplies routed along arcs of a random feasible flow, so a solution exists
+    f = rng.integers(0, 2, len(tail)) * cap
+    np.add.at(supply, tail, f)
+    np.add.at(supply, head, -f)
+    return n, tail, head, cap, cost, supply
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_min_cost_flow_matches_linear_programming(seed):
+    n, tail, head, cap, cost, supply = _random_network(np.random.default_rng(seed))
+    flow = min_cost_flow(n, tail, head, cap, cost, supply)
+    assert ((flow >= 0) & (flow <= cap)).all()
+    balance = np.zeros(n, dtype=np.int64)
+    np.add.at(balance, tail, flow)
+    np.add.at(balance, head, -flow)
+    assert (balance == supply).all()
+    A = np.zeros((n, len(tail)))
+    A[tail, np.arange(len(tail))] += 1.0
+    A[head, np.arange(len(tail))] -= 1.0
+    lp = linprog(cost, A_eq=A, b_eq=supply, bounds=list(zip(np.zeros(len(cap)), cap, strict=True)))
+    assert lp.status == 0
+    assert flow @ cost == pytest.approx(lp.fun, abs=1e-6)
+
+
+def test_min_cost_flow_rejects_bad_input():
+    with pytest.raises(ValueError, match="sum to zero"):
+        min_cost_flow(2, [0], [1], [1], [1], [1, 0])
+    with pytest.raises(ValueError, match="non-negative"):
+        min_cost_flow(2, [0], [1], [1], [-1], [1, -1])
+    with pytest.raises(ValueError, match="cannot reach"):
+        min_cost_flow(2, [1], [0], [1], [1], [1, -1])
+
+
+def _plane_lattice(rng, nx=14, ny=12, spacing=0.3):
+    """A flat grid mesh with an exact lattice: crosses turned by random quarter turns."""
+    x, y = np.meshgrid(np.arange(nx) * 0.1, np.arange(ny) * 0.1)
+    V = np.stack([x.ravel(), y.ravel(), np.zeros(nx * ny)], axis=1)
+    V[:, :2] += rng.uniform(-0.02, 0.02, (len(V), 2))
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1], idx[:-1, 1:], idx[1:, 1:], idx[1:, :-1]
+    F = np.concatenate([np.stack([a, b, c], -1), np.stack([a, c, d], -1)]).reshape(-1, 3)
+    N = vertex_normals(V, F)
+    ang = 0.3 + rng.integers(0, 4, len(V)) * np.pi / 2
+    Q = np.stack([np.cos(ang), np.sin(ang), np.zeros(len(V))], axis=1)
+    S = np.full(len(V), spacing)
+    base = np.array([0.05, 0.07, 0.0])
+    g0 = np.array([np.cos(0.3), np.sin(0.3), 0.0])
+    g1 = np.array([-np.sin(0.3), np.cos(0.3), 0.0])
+    k0 = np.round((V - base) @ g0 / spacing)
+    k1 = np.round((V - base) @ g1 / spacing)
+    O = base + spacing * (k0[:, None] * g0 + k1[:, None] * g1)  # lattice point nearest V
+    return V, F, N, Q, O, S
+
+
+def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired():
+    rng = np.random.default_rng(0)
+    V, F, N, Q, O, S = _plane_lattice(rng)
+    E, FE = unique_edges(F)
+    ptr, idx, _ = csr_from_edges(E, len(V))
+    Qc = consistency.comb(ptr, idx, N, Q)
+    r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
+    assert (r == 0).all()  # combed: one frame everywhere on a plane
+    charge, free, _, _ = consistency.face_charges(F, FE, E, r, t)
+    assert not free.any() and (charge == 0).all()
+    # a wrong offset on one interior edge makes its two triangles opposite charges
+    inner = np.flatnonzero(np.bincount(FE.ravel(), minlength=len(E)) == 2)
+    bad = t.copy()
+    bad[inner[len(inner) // 2], 0] += 1
+    charge, _, _, _ = consistency.face_charges(F, FE, E, r, bad)
+    assert (charge != 0).any(axis=1).sum() == 2 and (charge.sum(axis=0) == 0).all()
+    fixed, charged, remaining = consistency.consistent_offsets(F, FE, E, r, bad, d)
+    assert charged == 2 and remaining == 0
+    assert (fixed == t).all()  # the cheapest repair puts the offset back
+
+
+def test_relaxed_points_follow_the_offsets():
+    rng = np.random.default_rng(1)
+    V, F, N, Q, O, S = _plane_lattice(rng)
+    E, _ = unique_edges(F)
+    ptr, idx, _ = csr_from_edges(E, len(V))
+    Qc = consistency.comb(ptr, idx, N, Q)
+    r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
+    noisy = O + rng.normal(0.0, 0.02, O.shape) * [1, 1, 0]
+    X = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, np.full(len(V), 1e-3))
+    step = X[E[:, 1]] - X[E[:, 0]]
+    i = E[:, 0]
+    want = S[i, None] * (t[:, :1] * Qc[i] + t[:, 1:] * np.cross(N[i], Qc[i]))
+    before = np.abs(noisy[E[:, 1]] - noisy[E[:, 0]] - want).max()
+    assert np.abs(step - want).max() < 0.1 * before
+    with pytest.raises(ValueError, match="anchor"):
+        consistency.relax_lattice_points(E, N, Qc, O, S, t, np.zeros(3))
+
+
+@pytest.mark.parametrize("name", ["torus", "ellipsoid"])
+def test_consistent_offsets_remove_dislocation_singularities(name):
+    """Analytic shapes at 1000 quads: the torus becomes a regular grid, the ellipsoid keeps
+    at most 1.5x the field's singularities, and both have fewer than without the step."""
+    s = analytic.make_shape(name, faces=8000, seed=0)
+    u = field.classical_cross_field(s.V, s.F)
+    field_sing = len(field.singularities(s.V, s.F, u)[0])
+    counts = {}
+    for consistent in (False, True):
+        QV, Q = quad_mesh(s.V, s.F, u, target_faces=1000, consistent=consistent)
+        q = metrics.quad_quality(QV, Q, s.V, s.F)
+        assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
+        counts[consistent] = q["singular_vertices"]
+    assert counts[True] < counts[False]
+    assert counts[True] <= 1.5 * field_sing
