@@ -316,18 +316,23 @@
     const stride = Math.max(1, Math.ceil(n / maxCrosses));
     const count = Math.ceil(n / stride);
     const half = 0.38 * spacing * Math.sqrt(stride); // arm length: under half the spacing
-    const seg = new Float32Array(count * 12);
-    const segNormals = new Float32Array(count * 12);
+    // with normals, each cross is drawn twice, just above and just below its face, so one copy
+    // shows whichever way the faces are wound (and on both sides of an open surface)
+    const sides = N ? [1, -1] : [0];
+    const seg = new Float32Array(count * 12 * sides.length);
+    const segNormals = new Float32Array(count * 12 * sides.length);
     const anchors = new Float32Array(count * 3); // where each cross sits on the surface
-    const lift = N ? 0.15 * half : 0; // drawn just above the surface, along its normal
+    const lift = N ? 0.15 * half : 0; // distance from the surface, along its normal
     let w = 0;
     for (let i = 0; i < n; i += stride) {
       anchors.set(P.subarray(i * 3, i * 3 + 3), (i / stride) * 3);
-      const c = [0, 1, 2].map((d) => P[i * 3 + d] + (N ? N[i * 3 + d] * lift : 0));
-      for (let k = 0; N && k < 4; k++) segNormals.set(N.subarray(i * 3, i * 3 + 3), w + 3 * k);
-      for (const D of [U, V]) {
-        for (const s of [-half, half]) {
-          seg[w++] = c[0] + s * D[i * 3]; seg[w++] = c[1] + s * D[i * 3 + 1]; seg[w++] = c[2] + s * D[i * 3 + 2];
+      for (const side of sides) {
+        const c = [0, 1, 2].map((d) => P[i * 3 + d] + (N ? side * N[i * 3 + d] * lift : 0));
+        for (let k = 0; N && k < 4; k++) segNormals.set(N.subarray(i * 3, i * 3 + 3), w + 3 * k);
+        for (const D of [U, V]) {
+          for (const s of [-half, half]) {
+            seg[w++] = c[0] + s * D[i * 3]; seg[w++] = c[1] + s * D[i * 3 + 1]; seg[w++] = c[2] + s * D[i * 3 + 2];
+          }
         }
       }
     }
@@ -340,7 +345,7 @@
     return {
       crosses: seg.subarray(0, w), crossNormals: N ? segNormals.subarray(0, w) : null,
       singularities: new Float32Array(sing), singColors: colors,
-      glyphs: { anchors: anchors, stride: stride, lift: lift, half: half },
+      glyphs: { anchors: anchors, stride: stride, lift: lift, half: half, sides: sides.length },
     };
   }
 

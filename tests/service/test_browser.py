@@ -249,7 +249,8 @@ def _check_crosses_sit_on_the_field_surface(page, ref) -> None:
     got = page.evaluate(
         """() => { const v = window.crossgenApp.viewer; return {
             shaded: v.lastShaded, stats: v.fieldStats, triangles: v.buffers.fieldTriangles.count,
-            stride: v.glyphs.stride, lift: v.glyphs.lift, anchors: Array.from(v.glyphs.anchors),
+            stride: v.glyphs.stride, lift: v.glyphs.lift, sides: v.glyphs.sides,
+            anchors: Array.from(v.glyphs.anchors),
             segments: Array.from(v.crossSegments)}; }"""
     )
     assert got["shaded"] == "field"  # not the quad mesh
@@ -260,29 +261,40 @@ def _check_crosses_sit_on_the_field_surface(page, ref) -> None:
     radius = np.linalg.norm(V.max(axis=0) - V.min(axis=0))
     # each cross is anchored at the centroid of its own triangle of the field surface ...
     np.testing.assert_allclose(anchors, V[F[idx]].mean(axis=1), atol=1e-5 * radius)
-    # ... drawn a small lift above it along the face normal, with both arms in its plane
-    seg = np.array(got["segments"]).reshape(-1, 4, 3)  # u arm ends, v arm ends
-    assert 0 < got["lift"] < 0.01 * radius
-    np.testing.assert_allclose(seg.mean(axis=1), anchors + got["lift"] * N[idx], atol=1e-5 * radius)
-    for a, b in ((0, 1), (2, 3)):
-        arm = seg[:, b] - seg[:, a]
-        cos = np.abs(np.sum(arm * N[idx], axis=1)) / np.linalg.norm(arm, axis=1)
-        assert cos.max() < 1e-3
+    # ... drawn a small lift above and below it along the face normal (one copy shows however
+    # the faces are wound), with both arms in the face's plane
+    assert got["sides"] == 2
+    seg = np.array(got["segments"]).reshape(-1, 2, 4, 3)  # side, (u arm ends, v arm ends)
+    assert len(seg) == len(idx) and 0 < got["lift"] < 0.01 * radius
+    for side, sign in ((0, 1.0), (1, -1.0)):
+        centres = seg[:, side].mean(axis=1)
+        np.testing.assert_allclose(
+            centres, anchors + sign * got["lift"] * N[idx], atol=1e-5 * radius
+        )
+        for a, b in ((0, 1), (2, 3)):
+            arm = seg[:, side, b] - seg[:, side, a]
+            cos = np.abs(np.sum(arm * N[idx], axis=1)) / np.linalg.norm(arm, axis=1)
+            assert cos.max() < 1e-3
     # the crosses are visible on that surface: hiding them changes the picture
-    canvas = page.locator("#viewer")
-    with_crosses = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
-    page.uncheck("[data-layer=crosses]")
-    page.wait_for_timeout(200)
-    without = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
-    page.check("[data-layer=crosses]")
-    changed = (np.abs(with_crosses - without).max(axis=-1) > 24).mean()
-    assert changed > 0.01, changed
+    assert _cross_pixels(page) > 0.01
     # the quad faces can be shaded instead
     page.select_option("#shade", "quads")
     page.wait_for_timeout(200)
     assert page.evaluate("window.crossgenApp.viewer.lastShaded") == "quads"
     page.select_option("#shade", "field")
     page.wait_for_timeout(200)
+
+
+def _cross_pixels(page) -> float:
+    """Share of the canvas's pixels that change when the cross-field layer is hidden."""
+    canvas = page.locator("#viewer")
+    with_crosses = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
+    page.uncheck("[data-layer=crosses]")
+    page.wait_for_timeout(200)
+    without = np.asarray(Image.open(io.BytesIO(canvas.screenshot())), dtype=int)
+    page.check("[data-layer=crosses]")
+    page.wait_for_timeout(200)
+    return float((np.abs(with_crosses - without).max(axis=-1) > 24).mean())
 
 
 def test_page_fits_a_phone_and_follows_a_job_link(server, browser, small_torus, shots):
@@ -310,6 +322,9 @@ def test_page_fits_a_phone_and_follows_a_job_link(server, browser, small_torus, 
     assert view["width"] > 0.85 * 390
     page.wait_for_timeout(300)
     page.locator("#view-panel").scroll_into_view_if_needed()
+    # this torus is wound inward: its crosses still show on the side facing the camera
+    share = _cross_pixels(page)
+    assert share > 0.01, share
     page.screenshot(path=str(shots / "web_phone.png"))
     # a file dropped on the drop zone is chosen like one from the file dialog
     page.evaluate(
