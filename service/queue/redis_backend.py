@@ -198,6 +198,9 @@ class RedisBackend(Backend):
         return bool(removed)
 
     def purge(self, cutoff: float) -> list[str]:
+        if not getattr(self, "_backfilled", False):  # once per process: records of old versions
+            self._index_finished_records()
+            self._backfilled = True
         ids = [i.decode() for i in self.client.zrangebyscore(FINISHED, "-inf", f"({cutoff}")]
         if not ids:
             return []
@@ -221,6 +224,25 @@ class RedisBackend(Backend):
         for job_id in ids:
             self.artifacts.delete(job_id)
         return ids
+
+    def _index_finished_records(self) -> None:
+        """Give finished records written before job TTLs existed their TTL and index entry."""
+        ids = sorted(set().union(*(self.client.smembers(self._status_key(s)) for s in FINAL)))
+        if not ids:
+            return
+        scores = self.client.zmscore(FINISHED, ids)
+        missing = [i for i, score in zip(ids, scores, strict=True) if score is None]
+        now, ttl = time.time(), self.settings.job_retention_s
+        for job_id in missing:
+            data = self.client.get(self._job_key(job_id.decode()))
+            if data is None:
+                continue
+            job = JobRecord.from_json(data)
+            pipe = self.client.pipeline(transaction=True)
+            self._mark_finished(pipe, job)
+            left = max(1, int((job.finished_at or now) + ttl - now))  # what is left of its TTL
+            pipe.expire(self._job_key(job.id), left)
+            pipe.execute()
 
     def counts(self) -> dict[str, int]:
         pipe = self.client.pipeline(transaction=False)

@@ -261,3 +261,30 @@ def test_a_job_finished_longer_ago_than_job_ttl_s_is_gone(backend_name, tmp_path
         assert backend.counts()["succeeded"] == 0
     finally:
         backend.close()
+
+
+def test_redis_records_of_an_older_version_get_their_ttl_and_are_purged(redis_url, tmp_path):
+    # finished records as versions before job TTLs wrote them: no TTL, no purge index entry
+    from tests.service.conftest import make_settings
+
+    settings = make_settings("redis", tmp_path / "d", redis_url)
+    backend = open_backend(settings)
+    try:
+        old = _finish_with_report(backend, tmp_path)
+        recent = _finish_with_report(backend, tmp_path)
+        old.finished_at = 1.0  # finished long ago
+        for job in (old, recent):
+            backend.client.set(f"crossgen:job:{job.id}", job.to_json())  # no TTL
+            backend.client.zrem("crossgen:finished", job.id)
+            backend.client.hdel("crossgen:finished:owner", job.id)
+            assert backend.client.ttl(f"crossgen:job:{job.id}") == -1
+        keep = settings.job_retention_s
+        # the first purge indexes both; only `old` is past the retention
+        now = recent.finished_at + keep - 5
+        assert backend.purge_expired(now=now) == [old.id]
+        assert backend.get(old.id) is None
+        assert 0 < backend.client.ttl(f"crossgen:job:{recent.id}") <= keep
+        assert backend.purge_expired(now=recent.finished_at + keep + 1) == [recent.id]
+        assert backend.counts()["succeeded"] == 0 and backend.list(None, 10, 0)[1] == 0
+    finally:
+        backend.close()
