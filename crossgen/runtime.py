@@ -233,6 +233,7 @@ class Predictor:
         spec_path = self.model_dir / "model.json"
         try:
             self.input_res = int(spec["input_res"])
+            self.voxel_moments = int(spec.get("config", {}).get("in_features", 6)) == 12
             self.latent_res = int(spec["latent_res"])
             self.encoder_levels = int(spec["encoder_levels"])
             graphs = spec["graphs"]
@@ -317,7 +318,7 @@ class Predictor:
         seconds: dict[str, float] = {}
         counts: dict[str, int] = {}
         t = time.perf_counter()
-        coords, feats, _ = sparse.voxelize(pts, nrm, self.input_res)
+        coords, feats, _ = sparse.voxelize(pts, nrm, self.input_res, self.voxel_moments)
         levels, nbr, down = sparse.encoder_pyramid(coords, self.input_res, self.encoder_levels)
         seconds["tables_encoder"] = time.perf_counter() - t
         counts["input_voxels"] = len(coords)
@@ -447,6 +448,7 @@ class Predictor:
         pts = _check_points(points)
         nrm = _check_normals(normals, len(pts))
         raw = np.zeros((len(pts), 3), dtype=np.float64)
+        g = self._graphs["cross_field"]
         for lo in range(0, len(pts), CHUNK):
             chunk = pts[lo : lo + CHUNK]
             idx, w, missing = sparse.trilinear_table(
@@ -454,9 +456,9 @@ class Predictor:
             )
             if missing.any():
                 idx[missing], w[missing] = _nearest_cell(chunk[missing], state)
-            raw[lo : lo + len(chunk)] = self._head(
-                self._cross, self._graphs["cross_field"], state, idx, w
-            )
+            n_chunk = nrm[lo : lo + len(chunk)].astype(np.float32)
+            feeds = {"feats": state.feats, "idx": idx, "w": w, "normals": n_chunk}
+            raw[lo : lo + len(chunk)] = self._run(self._cross, g, feeds)[0]
         return tangent_unit(raw, nrm)
 
     def extract_surface(

@@ -191,10 +191,18 @@ def _lookup_offsets(
 # ---------------------------------------------------------------------------- voxelize
 
 
+#: Components of the normal second moment feature, in this order: xx, yy, zz, xy, xz, yz.
+MOMENT_PAIRS = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
 def voxelize(
-    points: np.ndarray, normals: np.ndarray, res: int
+    points: np.ndarray, normals: np.ndarray, res: int, moments: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One voxel per occupied cell, with the mean normal and mean offset as feature.
+
+    With ``moments`` the feature also holds the mean of ``n n^T`` over the voxel's points
+    (6 values, :data:`MOMENT_PAIRS`): how the normals spread inside the voxel, the local
+    curvature anisotropy a cross field follows.
 
     Points outside the unit cube are clamped into the boundary voxels.
 
@@ -208,7 +216,8 @@ def voxelize(
     -------
     coords : (m, 3) int32, occupied voxels sorted by linearised key
     feats : (m, 6) float32, [mean normal (3), mean offset of the points from the
-        voxel centre in voxel units (3), each in [-0.5, 0.5]]
+        voxel centre in voxel units (3), each in [-0.5, 0.5]]; (m, 12) with ``moments``,
+        followed by the mean normal second moment (6)
     point_voxel : (n,) int64, row of each point's voxel
     """
     res = _check_res(res)
@@ -224,10 +233,14 @@ def voxelize(
     uniq, point_voxel = np.unique(keys(cell), return_inverse=True)
     m = len(uniq)
     count = np.bincount(point_voxel, minlength=m).astype(np.float64)
-    feats = np.zeros((m, 6), dtype=np.float64)
+    feats = np.zeros((m, 12 if moments else 6), dtype=np.float64)
     for ch in range(3):
         feats[:, ch] = np.bincount(point_voxel, weights=normals[:, ch], minlength=m)
         feats[:, 3 + ch] = np.bincount(point_voxel, weights=offset[:, ch], minlength=m)
+    if moments:
+        for ch, (a, b) in enumerate(MOMENT_PAIRS):
+            w = normals[:, a] * normals[:, b]
+            feats[:, 6 + ch] = np.bincount(point_voxel, weights=w, minlength=m)
     feats /= count[:, None]
     coords = np.stack(
         [uniq >> (2 * _SHIFT), (uniq >> _SHIFT) & (MAX_RES - 1), uniq & (MAX_RES - 1)], axis=1
@@ -235,7 +248,7 @@ def voxelize(
     return coords, feats.astype(np.float32), point_voxel.astype(np.int64).reshape(-1)
 
 
-def _voxelize_naive(points, normals, res):
+def _voxelize_naive(points, normals, res, moments=False):
     """Dictionary-loop reference of :func:`voxelize` (tests only)."""
     cells: dict[tuple, list[int]] = {}
     for i, p in enumerate(points):
@@ -243,14 +256,17 @@ def _voxelize_naive(points, normals, res):
         cells.setdefault(c, []).append(i)
     order = sorted(cells)
     coords = np.array(order, dtype=np.int32).reshape(-1, 3)
-    feats = np.zeros((len(order), 6), dtype=np.float32)
+    feats = np.zeros((len(order), 12 if moments else 6), dtype=np.float32)
     point_voxel = np.zeros(len(points), dtype=np.int64)
     for r, c in enumerate(order):
         ids = cells[c]
         point_voxel[ids] = r
         feats[r, :3] = np.mean([normals[i] for i in ids], axis=0)
         off = [(np.asarray(points[i]) + 0.5) * res - (np.array(c) + 0.5) for i in ids]
-        feats[r, 3:] = np.mean(off, axis=0)
+        feats[r, 3:6] = np.mean(off, axis=0)
+        if moments:
+            nn = np.mean([np.outer(normals[i], normals[i]) for i in ids], axis=0)
+            feats[r, 6:] = [nn[a, b] for a, b in MOMENT_PAIRS]
     return coords, feats, point_voxel
 
 

@@ -7,7 +7,8 @@ Graphs (all voxel and point counts dynamic, standard ONNX ops only):
 - ``decoder_<i>.onnx``: ``parent_feats (p, c_in), child_nbr (8p, 27) -> child_feats
   (8p, c_out), occ_logit (8p,)``
 - ``sdf_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8) -> sdf (n,)``
-- ``cross_field_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8) -> cf (n, 3)``
+- ``cross_field_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8), normals (n, 3) -> cf (n, 3)``
+  unit tangent directions (the head and :func:`training.cross_output.direction`)
 
 The runtime (:mod:`crossgen.runtime`) reads only ``model.json`` and the graphs.
 """
@@ -28,17 +29,18 @@ from torch import Tensor, nn
 from crossgen import sparse
 from crossgen.runtime import MODEL_FORMAT
 from training import model as tmodel
-from training.model import CrossGen, load_model
+from training.model import CrossFieldDirection, CrossGen, load_model
 
 OPSET = 17
 
 #: Op types the exported graphs may contain (checked after export and in the tests).
 ALLOWED_OPS = frozenset(
     {
-        "Add", "Cast", "Clip", "Concat", "Constant", "ConstantOfShape", "Div", "Exp",
-        "Expand", "Gather", "Gemm", "Identity", "LayerNormalization", "MatMul", "Max",
-        "Min", "Mul", "Neg", "Pow", "ReduceMean", "ReduceSum", "Relu", "Reshape", "Shape",
-        "Sigmoid", "Slice", "Split", "Sqrt", "Squeeze", "Sub", "Tanh", "Unsqueeze",
+         "Add", "Cast", "Clip", "Concat", "Constant", "ConstantOfShape", "Div", "Exp", "Expand",
+         "Gather", "Gemm", "GreaterOrEqual", "Identity", "LayerNormalization", "MatMul", "Max",
+         "Min", "Mul", "Neg", "Pow", "Reciprocal", "ReduceL2", "ReduceMean", "ReduceSum", "Relu",
+         "Reshape", "Shape", "Sigmoid", "Slice", "Split", "Sqrt", "Squeeze", "Sub", "Tanh",
+         "Unsqueeze", "Where",
     }
 )  # fmt: skip
 # LayerNormalization is a standard operator of the default domain since opset 17.
@@ -103,7 +105,7 @@ def example_inputs(model: CrossGen, points: int = 4000, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(points, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    coords0, feats0, _ = sparse.voxelize(0.35 * d, d, cfg.input_res)
+    coords0, feats0, _ = sparse.voxelize(0.35 * d, d, cfg.input_res, cfg.voxel_moments)
     coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
     enc = [feats0, *nbr, *down]
     with torch.no_grad():
@@ -123,7 +125,8 @@ def example_inputs(model: CrossGen, points: int = 4000, seed: int = 0) -> dict:
             x, parent = x[torch.from_numpy(keep)], child[keep]
     q = 0.35 * d[:500] + rng.normal(scale=0.5 / res, size=(500, 3))
     idx, w = sparse.trilinear_table(q, parent, res)
-    return {"encoder": enc, "decoder": dec, "heads": (x.numpy().copy(), idx, w)}
+    heads = (x.numpy().copy(), idx, w)
+    return {"encoder": enc, "decoder": dec, "heads": heads, "normals": d[:500].astype(np.float32)}
 
 
 def export_graph(
@@ -243,8 +246,9 @@ def export_model(
             {**head_axes, "sdf": {0: "n"}},
         )  # fmt: skip
         graphs["cross_field"] = export_graph(
-            model.cf_head, ex["heads"], tmp / "cross_field_head.onnx", ["feats", "idx", "w"],
-            ["cf"], {**head_axes, "cf": {0: "n"}},
+            CrossFieldDirection(model.cf_head), (*ex["heads"], ex["normals"]),
+            tmp / "cross_field_head.onnx", ["feats", "idx", "w", "normals"], ["cf"],
+            {**head_axes, "normals": {0: "n"}, "cf": {0: "n"}},
         )  # fmt: skip
     spec = {
         "format": MODEL_FORMAT,

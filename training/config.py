@@ -24,8 +24,9 @@ class ModelConfig:
     decoder_blocks: int = 1  # residual blocks (2 convs each) per decoder level
     head_hidden: int = 64  # width of the SDF and cross-field MLPs
     head_layers: int = 2  # hidden layers of each MLP
-    in_features: int = 6  # voxel feature: mean normal (3) + mean offset (3)
+    in_features: int = 6  # voxel feature: mean normal (3) + mean offset (3) [+ n n^T (6)]
     sdf_scale: float = 0.02  # the SDF head's output is multiplied by this (shell width)
+    cf_output: str = "vector"  # cross-field head: "vector" (paper, 3) or "tensor" (6)
 
     def __post_init__(self) -> None:
         self.encoder_channels = tuple(self.encoder_channels)
@@ -40,6 +41,20 @@ class ModelConfig:
             raise ValueError("decoder_channels[0] must equal latent_dim")
         if len(self.decoder_channels) < 2:
             raise ValueError("the decoder needs at least one upsampling level")
+        if self.in_features not in (6, 12):
+            raise ValueError(f"in_features must be 6 or 12 (moments), not {self.in_features}")
+        if self.cf_output not in ("vector", "tensor"):
+            raise ValueError(f"cf_output must be 'vector' or 'tensor', not {self.cf_output!r}")
+
+    @property
+    def voxel_moments(self) -> bool:
+        """Whether the voxel features carry the normal second moment (``in_features`` 12)."""
+        return self.in_features == 12
+
+    @property
+    def cf_channels(self) -> int:
+        """Columns of the cross-field head's output."""
+        return 6 if self.cf_output == "tensor" else 3
 
     @property
     def encoder_levels(self) -> int:
@@ -66,15 +81,19 @@ class ModelConfig:
         return cls(**d)
 
 
+#: The shipped variant: normal moments in, tensor cross field out (docs/MODEL.md says why).
+_CF = {"in_features": 12, "cf_output": "tensor"}
+
 PRESETS: dict[str, ModelConfig] = {
-    "small": ModelConfig(),
+    "small": ModelConfig(**_CF),
     "paper": ModelConfig(
         name="paper",
         input_res=256,
         encoder_channels=(16, 32, 64, 128, 128),
         decoder_blocks=2,
+        **_CF,
     ),
-    "res128": ModelConfig(name="res128", input_res=128, encoder_channels=(16, 32, 64, 128)),
+    "res128": ModelConfig(name="res128", input_res=128, encoder_channels=(16, 32, 64, 128), **_CF),
     "tiny": ModelConfig(
         name="tiny",
         input_res=32,
@@ -83,6 +102,7 @@ PRESETS: dict[str, ModelConfig] = {
         decoder_channels=(16, 16, 8),
         head_hidden=16,
         head_layers=1,
+        **_CF,
     ),
 }
 
@@ -108,7 +128,7 @@ class TrainConfig:
     w_cf: float = 1.0  # paper: 1
     w_sdf: float = 1.0  # paper: 1, on SDF / sdf_scale (see docs/MODEL.md)
     w_kl: float = 1e-6  # paper: 1e-6
-    cf_loss: str = "paper"  # "paper": |a.mu| + |a.nu| - 1; "cos4": (1 - cos 4 theta) / 2
+    cf_loss: str = "tensor"  # "tensor" regression, or angle: "paper" |a.mu|+|a.nu|-1, "cos4"
     n_cf: int = 8192  # cross-field supervision points per draw
     n_sdf: int = 8192  # SDF queries per draw
     val_every: int = 500

@@ -386,15 +386,16 @@ def prepare(
 
     Returns
     -------
-    dict: ``feats0 (m0, 6)``, ``nbr`` / ``down`` lists of encoder tables, per decoder level
-    ``child_nbr (8p, 27)``, ``occ_target (8p,)`` and ``keep_rows (k,)``, then ``cf_idx,
-    cf_w (n_cf, 8)``, ``cf_points, cf_normals, cf_u, cf_pd1 (n_cf, 3)``, ``cf_k (n_cf, 2)``,
+    dict: ``feats0 (m0, cfg.in_features)``, ``nbr`` / ``down`` lists of encoder tables,
+    per decoder level ``child_nbr (8p, 27)``, ``occ_target (8p,)`` and ``keep_rows (k,)``,
+    then ``cf_idx, cf_w (n_cf, 8)``, ``cf_points, cf_normals, cf_u, cf_pd1 (n_cf, 3)``,
+    ``cf_k (n_cf, 2)``,
     ``sdf_idx, sdf_w (n_sdf, 8)``, ``sdf_points (n_sdf, 3)``, ``sdf (n_sdf,)``, ``sdf_valid`` /
     ``cf_valid`` bool masks, ``gt_keys`` the ground-truth keys of the last level.
     """
     from crossgen import sparse
 
-    coords0, feats0, _ = sparse.voxelize(pts, nrm, cfg.input_res)
+    coords0, feats0, _ = sparse.voxelize(pts, nrm, cfg.input_res, cfg.voxel_moments)
     coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
     out: dict = {"feats0": feats0, "nbr": nbr, "down": down}
     parent = coords[-1]

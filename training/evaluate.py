@@ -28,6 +28,17 @@ def _unit_tangent(m: np.ndarray, n: np.ndarray) -> np.ndarray:
     return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
 
 
+def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`training.cross_output.direction` and :func:`~training.cross_output.definiteness`
+    on numpy arrays: ``raw (k, 3 | 6)``, normals ``n (k, 3)`` -> float64 ``(k, 3), (k,)``."""
+    import torch
+
+    from training.cross_output import definiteness, direction
+
+    r, nt = torch.from_numpy(raw.astype(np.float64)), torch.from_numpy(n.astype(np.float64))
+    return _unit_tangent(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
+
+
 def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0) -> dict:
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -56,7 +67,7 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
             item["sdf_points"], device=str(device),
         )  # fmt: skip
         n = item["cf_normals"].astype(np.float64)
-        a = _unit_tangent(out["cf"].astype(np.float64), n)
+        a = direction_np(out["cf"], n)[0]
         u = _unit_tangent(item["cf_u"].astype(np.float64), n)
         d1 = _unit_tangent(item["cf_pd1"].astype(np.float64), n)
         ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
@@ -120,7 +131,7 @@ def evaluate_analytic(
         out = reconstruct(model, p_in, n_in, p_in[sel], p_in[sel[:16]])
         k1, k2, d1, d2 = shape.principal(pts[sel])
         mask = metrics.anisotropic_mask(k1, k2)
-        a = _unit_tangent(out["cf"].astype(np.float64), n_in[sel])
+        a = direction_np(out["cf"], n_in[sel])[0]
         row = {"model_ae_aniso": float(metrics.angular_error(a, d1, d2)[mask].mean())}
         if baseline:
             Vn = norm.apply(shape.V) + rng.normal(scale=noise, size=shape.V.shape)

@@ -9,6 +9,14 @@ and with the ground-truth cross ``(mu, nu = n x mu)``
 which is 0 exactly when ``a`` is one of the four cross directions (4-fold symmetric).
 The smooth alternative ``"cos4"`` writes ``a = cos t mu + sin t nu`` and uses
 ``(1 - cos 4t) / 2`` with ``cos 4t = c^4 - 6 c^2 s^2 + s^4`` (``c = a.mu``, ``s = a.nu``).
+Both work on the direction ``a`` of either head output (:mod:`training.cross_output`).
+
+``"tensor"`` (tensor head only) regresses the tangent traceless part of the head's tensor
+onto the teacher cross combed to the principal direction
+(:func:`training.cross_output.combed_target`): ``|A - S|_F^2 / 2``, 1 for a zero output,
+0 when aligned. Unlike the angle losses it has no saddle at a random start (their
+gradient averages to zero over a random initial orientation, because both the cross and
+its quarter turn are minima); docs/MODEL.md has the measurements.
 """
 
 from __future__ import annotations
@@ -17,18 +25,30 @@ import torch
 from torch import Tensor
 from torch.nn import functional as Fn
 
+from training.cross_output import combed_target, direction, tangent_traceless
 
-def tangent_unit(m: Tensor, n: Tensor, eps: float = 1e-8) -> Tensor:
-    """Project ``m (n, 3)`` into the planes of unit normals ``n (n, 3)`` and normalise."""
-    a = m - (m * n).sum(1, keepdim=True) * n
-    return a / (a.norm(dim=1, keepdim=True) + eps)
+CF_LOSSES = ("paper", "cos4", "tensor")
 
 
 def cross_field_loss(
-    m: Tensor, n: Tensor, u: Tensor, kind: str = "paper", mask: Tensor | None = None
+    m: Tensor,
+    n: Tensor,
+    u: Tensor,
+    kind: str = "paper",
+    mask: Tensor | None = None,
+    d1: Tensor | None = None,
 ) -> Tensor:
-    """Symmetric cross-field loss; ``m`` raw ``(n, 3)``, ``n`` normals, ``u`` teacher ``(n, 3)``."""
-    a = tangent_unit(m, n)
+    """Symmetric cross-field loss.
+
+    ``m`` raw head output ``(n, 3)`` or ``(n, 6)``, ``n`` unit normals, ``u`` teacher
+    direction, ``d1`` principal direction (``"tensor"`` only), all ``(n, 3)``.
+    """
+    if kind == "tensor":
+        if m.shape[1] != 6 or d1 is None:
+            raise ValueError("the 'tensor' cross-field loss needs the tensor head and d1")
+        diff = tangent_traceless(m, n) - combed_target(u, n, d1)
+        return _masked_mean(0.5 * (diff**2).sum((1, 2)), mask)
+    a = direction(m, n)
     v = torch.cross(n, u, dim=1)
     c, s = (a * u).sum(1), (a * v).sum(1)
     if kind == "paper":
@@ -36,7 +56,7 @@ def cross_field_loss(
     elif kind == "cos4":
         per = 0.5 * (1.0 - (c**4 - 6 * c**2 * s**2 + s**4))
     else:
-        raise ValueError(f"cross-field loss must be 'paper' or 'cos4', not {kind!r}")
+        raise ValueError(f"cross-field loss must be one of {CF_LOSSES}, not {kind!r}")
     return _masked_mean(per, mask)
 
 
@@ -70,7 +90,12 @@ def total_loss(out: dict, batch: dict, tcfg, sdf_scale: float) -> tuple[Tensor, 
     terms = {
         "occ": occupancy_loss(out["occ_logits"], batch["occ_target"]),
         "cf": cross_field_loss(
-            out["cf"], batch["cf_normals"], batch["cf_u"], tcfg.cf_loss, batch["cf_valid"]
+            out["cf"],
+            batch["cf_normals"],
+            batch["cf_u"],
+            tcfg.cf_loss,
+            batch["cf_valid"],
+            batch.get("cf_pd1"),
         ),
         "sdf": sdf_loss(out["sdf"], batch["sdf"], sdf_scale, batch["sdf_valid"]),
         "kl": kl_loss(out["mu"], out["logvar"]),

@@ -9,7 +9,8 @@ modules append the all-zero row themselves (``cat(feats, zeros(1, c))``).
 - :class:`DecoderLevel` ``(parent_feats (p, c_in), child_nbr (8p, 27)) -> (child_feats
   (8p, c_out), occ_logit (8p,))``
 - :class:`SDFHead` ``(feats, idx, w) -> (n,)`` and :class:`CrossFieldHead`
-  ``(feats, idx, w) -> (n, 3)``: trilinear gather, weighted sum, MLP
+  ``(feats, idx, w) -> (n, 3 | 6)``: trilinear gather, weighted sum, MLP
+  (:mod:`training.cross_output` says what the cross-field output means)
 
 :func:`build_model` rebuilds the whole model from ``ModelConfig.to_dict()`` alone.
 """
@@ -24,6 +25,7 @@ from torch import Tensor, nn
 from torch.nn import functional as Fn
 
 from training.config import ModelConfig
+from training.cross_output import direction
 
 
 def _pad(x: Tensor) -> Tensor:
@@ -112,7 +114,7 @@ class ResBlock(nn.Module):
 class Encoder(nn.Module):
     """Shallow local encoder: one 3x3x3 conv per level, one strided conv per step.
 
-    ``forward(feats0 (m0, 6), nbr: list of (m_l, 27), down: list of (m_{l+1}, 8))``
+    ``forward(feats0 (m0, in_features), nbr: list of (m_l, 27), down: list of (m_{l+1}, 8))``
     returns ``mu, logvar (m_L, latent_dim)`` at the latent level (``L = len(down)``).
     """
 
@@ -193,15 +195,28 @@ class SDFHead(nn.Module):
 
 
 class CrossFieldHead(nn.Module):
-    """One raw cross-field direction per point, ``(n, 3)``; the caller projects it
-    into the tangent plane and normalises it."""
+    """Raw cross-field output per point: a vector ``(n, 3)`` or a tensor ``(n, 6)``
+    (``cfg.cf_output``); :func:`training.cross_output.direction` turns it into the unit
+    tangent direction."""
 
     def __init__(self, cfg: ModelConfig) -> None:
         super().__init__()
-        self.mlp = _mlp(cfg.decoder_channels[-1], cfg.head_hidden, cfg.head_layers, 3)
+        self.mlp = _mlp(cfg.decoder_channels[-1], cfg.head_hidden, cfg.head_layers, cfg.cf_channels)
 
     def forward(self, feats: Tensor, idx: Tensor, w: Tensor) -> Tensor:
         return self.mlp(trilinear(feats, idx, w))
+
+
+class CrossFieldDirection(nn.Module):
+    """The head followed by :func:`training.cross_output.direction`:
+    ``(feats, idx, w, normals (n, 3)) -> (n, 3)`` unit tangent (what the ONNX graph exports)."""
+
+    def __init__(self, head: CrossFieldHead) -> None:
+        super().__init__()
+        self.head = head
+
+    def forward(self, feats: Tensor, idx: Tensor, w: Tensor, normals: Tensor) -> Tensor:
+        return direction(self.head(feats, idx, w), normals)
 
 
 class CrossGen(nn.Module):
@@ -302,7 +317,9 @@ def reconstruct(
     def t(a):
         return torch.from_numpy(np.ascontiguousarray(a)).to(device)
 
-    coords0, feats0, _ = sparse.voxelize(np.clip(points, -0.5, clip), normals, cfg.input_res)
+    coords0, feats0, _ = sparse.voxelize(
+        np.clip(points, -0.5, clip), normals, cfg.input_res, cfg.voxel_moments
+    )
     coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
     x, _ = model.encoder(t(feats0), [t(a) for a in nbr], [t(a) for a in down])
     parent, res = coords[-1], cfg.latent_res

@@ -25,7 +25,7 @@ import torch
 from crossgen.io import atomic_write
 from training import data
 from training.config import ModelConfig, TrainConfig, preset
-from training.losses import total_loss
+from training.losses import CF_LOSSES, total_loss
 from training.model import build_model, to_tensors
 
 
@@ -80,6 +80,30 @@ def _run_info(run: Path) -> dict:
     return info
 
 
+def warm_start(model, path: str | Path) -> list[str]:
+    """Copy the weights of checkpoint ``path`` into ``model`` where they fit.
+
+    A tensor of the same shape is copied; one that differs only in its last (input)
+    dimension, as the encoder's input projection does when voxel features are added, gets
+    the old columns and zeros for the new ones; anything else (a head with another output
+    size) keeps its fresh initialisation. Returns the names not copied in full.
+    """
+    old = torch.load(path, map_location="cpu", weights_only=False)["model"]
+    state, partial = model.state_dict(), []
+    for name, new in state.items():
+        src = old.get(name)
+        if src is not None and src.shape == new.shape:
+            new.copy_(src.to(new.dtype))
+            continue
+        partial.append(name)
+        if src is not None and src.dim() == 2 and src.shape[0] == new.shape[0]:
+            k = min(src.shape[1], new.shape[1])
+            new.zero_()
+            new[:, :k] = src[:, :k].to(new.dtype)
+    model.load_state_dict(state)
+    return partial
+
+
 def lr_at(step: int, tcfg: TrainConfig) -> float:
     """Linear warm-up then cosine decay from ``lr`` to ``lr_min`` over ``steps``."""
     if step < tcfg.warmup:
@@ -100,6 +124,13 @@ class _Stop:
         self.flag = True
 
 
+def _ignore_stop_signals(_worker_id: int) -> None:
+    """DataLoader worker init: SIGTERM / SIGINT are for the main process (a ``pkill`` of
+    the command line reaches the workers too), which then saves and stops them."""
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def _loader(draws: data.StepDraws, start: int, stop: int, workers: int):
     if workers == 0:
         return (draws[s] for s in range(start, stop))
@@ -109,6 +140,7 @@ def _loader(draws: data.StepDraws, start: int, stop: int, workers: int):
         sampler=range(start, stop),
         num_workers=workers,
         collate_fn=lambda x: x,
+        worker_init_fn=_ignore_stop_signals,
         prefetch_factor=2,
         persistent_workers=False,
     )
@@ -125,8 +157,13 @@ def train(
     train_ids: list[str] | None = None,
     val_ids: list[str] | None = None,
     device: str | None = None,
+    init: str | Path | None = None,
 ) -> dict:
-    """Train ``cfg`` on the cache ``data_dir`` into ``out``; returns the last log record."""
+    """Train ``cfg`` on the cache ``data_dir`` into ``out``; returns the last log record.
+
+    ``init`` names a checkpoint to start a new run from (:func:`warm_start`); it is
+    ignored when the run resumes from its own checkpoint.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(tcfg.threads)
@@ -146,6 +183,9 @@ def train(
         step = int(ckpt["step"])
     else:
         model = build_model(cfg).to(device)
+        if init is not None:
+            fresh = warm_start(model, init)
+            sys.stderr.write(f"warm start from {init}; not copied in full: {fresh}\n")
         opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
     if train_ids is None or val_ids is None:
         split = json.loads(data.SPLIT_FILE.read_text())
@@ -218,7 +258,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=TrainConfig.threads)
     p.add_argument("--workers", type=int, default=1, help="data-loading processes (0: inline)")
     p.add_argument("--val-every", type=int, default=TrainConfig.val_every)
-    p.add_argument("--cf-loss", default=TrainConfig.cf_loss, choices=["paper", "cos4"])
+    p.add_argument("--cf-loss", default=TrainConfig.cf_loss, choices=list(CF_LOSSES))
+    p.add_argument("--init", help="checkpoint to warm-start a new run from (matching weights)")
     p.add_argument("--w-cf", type=float, default=TrainConfig.w_cf, help="weight of L_cf")
     p.add_argument("--export-fp16", nargs=2, metavar=("CKPT", "DST"),
                    help="only write CKPT's weights as float16 to DST and exit")  # fmt: skip
@@ -231,7 +272,9 @@ def main(argv: list[str] | None = None) -> int:
         steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed, threads=args.threads,
         val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
     )  # fmt: skip
-    record = train(args.data, args.out, preset(args.config), tcfg, args.resume, args.workers)
+    record = train(
+        args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, init=args.init
+    )
     sys.stdout.write(json.dumps(record) + "\n")
     return 0
 

@@ -36,6 +36,19 @@ def test_voxelize_matches_naive(n: int, res: int) -> None:
     assert np.abs(feats[:, 3:]).max() <= 0.5 + 1e-6
 
 
+@pytest.mark.parametrize("res", RESOLUTIONS)
+def test_voxelize_moments_match_naive(res: int) -> None:
+    pts, nrm = _cloud(500, seed=res)
+    coords, feats, _ = sparse.voxelize(pts, nrm, res, moments=True)
+    _, f2, _ = sparse._voxelize_naive(pts, nrm, res, moments=True)
+    assert feats.shape == (len(coords), 12)
+    np.testing.assert_allclose(feats, f2, atol=1e-6)
+    # the first six features do not depend on the moments option
+    np.testing.assert_allclose(feats[:, :6], sparse.voxelize(pts, nrm, res)[1], atol=1e-7)
+    # the trace of the mean n n^T is 1 for unit normals
+    np.testing.assert_allclose(feats[:, 6:9].sum(1), 1.0, atol=1e-5)
+
+
 def test_voxelize_sorted_and_deterministic() -> None:
     pts, nrm = _cloud(2000, seed=3)
     a = sparse.voxelize(pts, nrm, 32)

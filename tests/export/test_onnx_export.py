@@ -21,7 +21,8 @@ from crossgen import runtime, sparse
 from export import onnx_export
 from export.__main__ import main as export_main
 from training.config import ModelConfig
-from training.model import reconstruct
+from training.evaluate import direction_np
+from training.model import CrossFieldDirection, reconstruct
 
 from .conftest import FACTS
 
@@ -45,7 +46,9 @@ def test_graphs_use_only_standard_ops(tiny_export) -> None:
         assert ops <= onnx_export.ALLOWED_OPS, (f, ops - onnx_export.ALLOWED_OPS)
         assert "Gather" in ops and ops & {"MatMul", "Gemm"}, (f, ops)
         if "head" in f:  # trilinear sum exported as a batched MatMul (export.matmul_trilinear)
-            assert "ReduceSum" not in ops and "MatMul" in ops, (f, ops)
+            assert "MatMul" in ops, (f, ops)
+        if f == spec["graphs"]["sdf"]["file"]:  # (the cross-field graph sums dot products)
+            assert "ReduceSum" not in ops, (f, ops)
 
 
 def test_model_json_contents(tiny_export, tiny_model) -> None:
@@ -81,10 +84,14 @@ def test_each_graph_matches_torch(tiny_export, tiny_model, points: int, seed: in
             got = _session(tiny_export / g["file"]).run(None, feeds)
             for a, b in zip(got, want, strict=True):
                 assert a.shape == b.shape and np.abs(a - b).max() <= ATOL
-        for key, head in (("sdf", tiny_model.sdf_head), ("cross_field", tiny_model.cf_head)):
-            want = head(*_t(ex["heads"])).numpy()
+        cf = CrossFieldDirection(tiny_model.cf_head)
+        for key, head, args in (
+            ("sdf", tiny_model.sdf_head, ex["heads"]),
+            ("cross_field", cf, (*ex["heads"], ex["normals"])),
+        ):
+            want = head(*_t(args)).numpy()
             got = _session(tiny_export / spec[key]["file"]).run(
-                None, dict(zip(spec[key]["inputs"], ex["heads"], strict=True))
+                None, dict(zip(spec[key]["inputs"], args, strict=True))
             )[0]
             assert got.shape == want.shape and np.abs(got - want).max() <= ATOL
 
@@ -112,13 +119,12 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     assert np.abs(sdf[ok] - want["sdf"][ok]).max() <= ATOL
     assert np.isnan(sdf[~ok]).all()
     u = pred.cross_field(state, pts, nrm)
-    u_torch = runtime.tangent_unit(want["cf"], nrm)
+    u_torch, strength = direction_np(want["cf"], nrm)
     good = ~want["cf_missing"]
     assert good.mean() > 0.5
-    # normalising amplifies float32 noise by 1 / |tangent part of the raw output|: the
+    # normalising amplifies float32 noise by 1 / definiteness of the raw output: the
     # 1e-4 bound holds where that part is not tiny, 1e-3 everywhere
-    raw = want["cf"] - np.einsum("ij,ij->i", want["cf"], nrm)[:, None] * nrm
-    sound = good & (np.linalg.norm(raw, axis=1) >= 0.05)
+    sound = good & (strength >= 0.05)
     assert sound.mean() > 0.4
     assert np.abs(u[sound] - u_torch[sound]).max() <= ATOL
     assert np.abs(u[good] - u_torch[good]).max() <= 10 * ATOL

@@ -51,6 +51,7 @@ def test_shipped_model_is_the_export_of_its_checkpoint(spec: dict, checkpoint: P
 
 
 def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) -> None:
+    from training.evaluate import direction_np
     from training.model import load_model, reconstruct
 
     opts = pipeline.RunOptions(
@@ -64,14 +65,13 @@ def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) ->
     pts, nrm, _ = sample.sample_surface(V, shape.faces, opts.points, seed=opts.seed)
     centroids, fn = V[shape.faces].mean(axis=1), mesh.face_normals(V, shape.faces)
     want = reconstruct(load_model(checkpoint), pts, nrm, centroids, centroids[:8])
-    u_torch = runtime.tangent_unit(want["cf"], fn)
+    u_torch, strength = direction_np(want["cf"], fn)
     assert got["u"].shape == u_torch.shape
     # faces with no kept cell around them use the nearest cell in the runtime (torch: none)
     ok = ~want["cf_missing"]
     assert ok.mean() > 0.95
-    # normalising amplifies float32 noise by 1 / |tangent part of the raw output|
-    raw = want["cf"] - np.einsum("ij,ij->i", want["cf"], fn)[:, None] * fn
-    sound = ok & (np.linalg.norm(raw, axis=1) >= 0.05)
+    # normalising amplifies float32 noise by 1 / definiteness of the raw output
+    sound = ok & (strength >= 0.05)
     assert sound.mean() > 0.9
     diff = np.abs(got["u"][sound] - u_torch[sound]).max()
     assert diff <= ATOL, f"max abs difference {diff:.2e}"

@@ -81,7 +81,7 @@ def test_draw_tables_are_consistent(tmp_path):
     assert len(ds) == 1  # only cached ids
     item = ds[0]
     m = [len(t) for t in item["nbr"]]
-    assert len(m) == cfg.encoder_levels + 1 and item["feats0"].shape == (m[0], 6)
+    assert len(m) == cfg.encoder_levels + 1 and item["feats0"].shape == (m[0], cfg.in_features)
     for level, down in enumerate(item["down"]):
         assert down.shape == (m[level + 1], 8) and down.max() <= m[level]
     p = m[-1]

@@ -84,12 +84,12 @@ def test_config_trains_and_infers_on_a_tiny_input(name):
     assert len(item["nbr"]) == cfg.encoder_levels + 1
     out = model(to_tensors(item))
     assert out["mu"].shape == (len(item["nbr"][-1]), cfg.latent_dim)
-    assert out["cf"].shape == (512, 3) and out["sdf"].shape == (512,)
+    assert out["cf"].shape == (512, cfg.cf_channels) and out["sdf"].shape == (512,)
     assert [len(x) for x in out["occ_logits"]] == [len(t) for t in item["child_nbr"]]
     model.eval()
     rec = reconstruct(model, item["cf_points"], item["cf_normals"], item["cf_points"][:50],
                       item["sdf_points"][:60])  # fmt: skip
-    assert rec["cf"].shape == (50, 3) and rec["sdf"].shape == (60,)
+    assert rec["cf"].shape == (50, cfg.cf_channels) and rec["sdf"].shape == (60,)
     assert np.isfinite(rec["cf"]).all() and np.isfinite(rec["sdf"]).all()
     assert rec["coords"].max() < cfg.output_res
 
