@@ -100,7 +100,9 @@ def autoencoder_cells(
 
     cfg = model.cfg
     pts, nrm, _ = sample_surface(V, F, points, seed=seed)
-    coords0, feats0, _ = sparse.voxelize(np.clip(pts, -0.5, 0.5 - 1e-6), nrm, cfg.input_res)
+    coords0, feats0, _ = sparse.voxelize(
+        np.clip(pts, -0.5, 0.5 - 1e-6), nrm, cfg.input_res, cfg.voxel_moments
+    )
     coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
     with torch.no_grad():
         mu, _ = model.encoder(torch.from_numpy(feats0), [torch.from_numpy(a) for a in nbr],
