@@ -1,0 +1,99 @@
+"""The cross-field head outputs: tensor direction, frames, combed targets and the losses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from training import cross_output as co
+from training.losses import cross_field_loss
+
+
+def _unit(x: np.ndarray) -> np.ndarray:
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def _random(n: int, seed: int):
+    rng = np.random.default_rng(seed)
+    normals = _unit(rng.normal(size=(n, 3)))
+    normals[:4] = [[0, 0, 1], [0, 0, -1], [1, 0, 0], [0, -1e-9, -1]]  # frame switch cases
+    normals = _unit(normals)
+    t = rng.normal(size=(n, 6))
+    return torch.from_numpy(t), torch.from_numpy(normals)
+
+
+def test_tangent_frame_is_orthonormal_and_right_handed() -> None:
+    _, n = _random(500, 0)
+    e1, e2 = co.tangent_frame(n)
+    for a, b in ((e1, e2), (e1, n), (e2, n)):
+        assert (a * b).sum(1).abs().max() < 1e-9
+    assert ((e1.norm(dim=1) - 1).abs().max()) < 1e-9 and ((e2.norm(dim=1) - 1).abs().max()) < 1e-9
+    assert torch.allclose(torch.cross(e1, e2, dim=1), n, atol=1e-9)
+
+
+def test_tensor_direction_is_the_major_tangent_eigenvector() -> None:
+    t, n = _random(400, 1)
+    d = co.tensor_direction(t, n).numpy()
+    T, N = co.symmetric(t).numpy(), n.numpy()
+    P = np.eye(3)[None] - N[:, :, None] * N[:, None, :]
+    w, V = np.linalg.eigh(P @ T @ P)
+    # eigenvalues of P T P: 0 along n and the two tangent ones; the major tangent one is the
+    # largest of the two eigenvectors orthogonal to n
+    tangent = np.abs(np.einsum("nij,ni->nj", V, N)) < 0.5
+    vals = np.where(tangent, w, -np.inf)
+    major = V[np.arange(len(N)), :, vals.argmax(1)]
+    np.testing.assert_allclose(np.abs((d * major).sum(1)), 1.0, atol=1e-6)
+    np.testing.assert_allclose((d * N).sum(1), 0.0, atol=1e-9)
+
+
+def test_tensor_direction_is_rotation_equivariant() -> None:
+    t, n = _random(300, 2)
+    rng = np.random.default_rng(3)
+    R, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    R = torch.from_numpy(R * np.sign(np.linalg.det(R)))
+    T = co.symmetric(t)
+    Tr = R @ T @ R.T
+    tr = torch.stack(
+        [Tr[:, 0, 0], Tr[:, 1, 1], Tr[:, 2, 2], Tr[:, 0, 1], Tr[:, 0, 2], Tr[:, 1, 2]], 1
+    )
+    a = co.tensor_direction(t, n) @ R.T
+    b = co.tensor_direction(tr, n @ R.T)
+    np.testing.assert_allclose((a * b).sum(1).abs().numpy(), 1.0, atol=1e-6)
+
+
+def test_direction_and_definiteness_of_either_output() -> None:
+    t, n = _random(50, 4)
+    v = t[:, :3]
+    a = co.direction(v, n)
+    assert torch.allclose(a, co.tangent_unit(v, n))
+    assert torch.allclose(co.definiteness(v, n), (v - (v * n).sum(1, keepdim=True) * n).norm(dim=1))
+    isotropic = torch.cat([torch.ones(50, 3), torch.zeros(50, 3)], 1).double()  # T = I
+    assert co.definiteness(isotropic, n).max() < 1e-9
+    with pytest.raises(ValueError, match="3 or 6"):
+        co.direction(torch.zeros(5, 4), n[:5])
+
+
+def test_combed_target_and_tensor_loss() -> None:
+    _, n = _random(200, 5)
+    e1, e2 = co.tangent_frame(n)
+    theta = torch.linspace(0, 6.0, 200, dtype=torch.float64)[:, None]
+    u = torch.cos(theta) * e1 + torch.sin(theta) * e2
+    v = torch.cross(n, u, dim=1)
+    d1 = torch.cos(theta + 1.2) * e1 + torch.sin(theta + 1.2) * e2  # 1.2 rad: nearer v than u
+    S = co.combed_target(u, n, d1)
+    # the target's major axis is v (the cross axis nearer d1), |S|_F^2 = 2, traceless, tangent
+    assert torch.allclose((S @ v.unsqueeze(2)).squeeze(2), v, atol=1e-9)
+    assert torch.allclose((S @ u.unsqueeze(2)).squeeze(2), -u, atol=1e-9)
+    assert torch.allclose((S @ n.unsqueeze(2)).squeeze(2), torch.zeros_like(n), atol=1e-9)
+    # a head output equal to the target (plus any multiple of n n^T) has zero tensor loss
+    out = S + 3.0 * n.unsqueeze(2) * n.unsqueeze(1)
+    t = torch.stack(
+        [out[:, 0, 0], out[:, 1, 1], out[:, 2, 2], out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]], 1
+    )
+    assert cross_field_loss(t, n, u, "tensor", d1=d1) < 1e-12
+    assert cross_field_loss(torch.zeros_like(t), n, u, "tensor", d1=d1).item() == pytest.approx(1.0)
+    # and its direction is a cross axis, so the angle losses are zero too
+    assert cross_field_loss(t, n, u, "paper") < 1e-9
+    with pytest.raises(ValueError, match="tensor head"):
+        cross_field_loss(t[:, :3], n, u, "tensor", d1=d1)
