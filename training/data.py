@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from crossgen.io import atomic_write
 from training import shapes
 
 log = logging.getLogger(__name__)
@@ -207,15 +208,10 @@ def cache_path(out: Path, shape_id: str) -> Path:
     return Path(out) / (shape_id.replace("/", "__") + ".npz")
 
 
-def _save_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-    np.savez(tmp, **arrays)
-    os.replace(tmp, path)
-
-
 def _build_one(out: Path, sid: str, n_points: int, n_queries: int) -> None:
     V, F = load_shape(sid)
-    _save_atomic(cache_path(out, sid), build_sample(V, F, n_points, n_queries, shape_seed(sid)))
+    sample = build_sample(V, F, n_points, n_queries, shape_seed(sid))
+    atomic_write(cache_path(out, sid), lambda f: np.savez(f, **sample))
 
 
 def build(
