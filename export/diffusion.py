@@ -16,6 +16,7 @@ them and checks torch against onnxruntime on random inputs (:func:`parity`).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 from pathlib import Path
 
@@ -28,6 +29,7 @@ from export.onnx_export import ALLOWED_OPS, OPSET, export_graph
 from training.diffusion.model import DiffusionConfig
 
 PARITY_ATOL = 1e-4  # max |torch - onnxruntime| accepted on the parity inputs
+PARITY_ATOL_HALF = 5e-3  # the same with float16 weights (--half; measured 9.4e-4)
 
 #: Op types the diffusion graphs may contain: the autoencoder's list plus the 2-D/3-D
 #: convolutions, group norm (exported as InstanceNormalization with an affine), the
@@ -82,6 +84,43 @@ def example_inputs(cfg: DiffusionConfig, batch: int = 2, seed: int = 0) -> dict[
     }  # fmt: skip
 
 
+def store_half(path: str | Path, min_size: int = 1024) -> str:
+    """Store the float32 weights of an ONNX file as float16, cast back to float32 on load.
+
+    Every float32 initializer of at least ``min_size`` values becomes a float16 initializer
+    followed by a ``Cast`` to float32 under the original name, so the graph still computes
+    in float32 (half the file; weights rounded to 11 significant bits). Returns the new
+    sha256 of the file.
+    """
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    model = onnx.load(str(path))
+    graph = model.graph
+    casts, kept = [], []
+    for init in graph.initializer:
+        size = int(np.prod(init.dims)) if init.dims else 1
+        if init.data_type != TensorProto.FLOAT or size < min_size:
+            kept.append(init)
+            continue
+        half = numpy_helper.from_array(
+            numpy_helper.to_array(init).astype(np.float16), init.name + "__fp16"
+        )
+        kept.append(half)
+        casts.append(
+            helper.make_node("Cast", [half.name], [init.name], to=TensorProto.FLOAT,
+                             name=init.name + "__cast")
+        )  # fmt: skip
+    del graph.initializer[:]
+    graph.initializer.extend(kept)
+    nodes = casts + list(graph.node)
+    del graph.node[:]
+    graph.node.extend(nodes)
+    onnx.checker.check_model(model)
+    onnx.save(model, str(path))
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def export_models(
     models: dict[str, nn.Module],
     cfg: DiffusionConfig,
@@ -90,11 +129,12 @@ def export_models(
     name: str = "diffusion",
     version: str = "0",
     extra: dict | None = None,
+    half: bool = False,
 ) -> Path:
     """Write the three graphs and ``model.json`` into ``outdir``; returns its path.
 
     Each graph goes through :func:`export.onnx_export.export_graph` (ops checked against
-    :data:`DIFFUSION_OPS`).
+    :data:`DIFFUSION_OPS`); ``half`` stores the weights as float16 (:func:`store_half`).
     """
     outdir = Path(outdir)
     outdir.mkdir(parents=True, exist_ok=True)
@@ -105,6 +145,9 @@ def export_models(
         graphs[graph] = export_graph(models[graph].eval(), inputs[graph],
                                      outdir / f"{graph}.onnx", names_in, names_out, axes,
                                      allowed_ops=DIFFUSION_OPS)  # fmt: skip
+        if half:
+            graphs[graph]["sha256"] = store_half(outdir / f"{graph}.onnx")
+            graphs[graph]["weights"] = "float16"
     spec = {
         "format": MODEL_FORMAT,
         "name": name,
@@ -174,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("-o", "--outdir", default="models/diffusion")
     p.add_argument("--name", default="diffusion")
     p.add_argument("--version", default="0")
+    p.add_argument("--half", action="store_true", help="store the weights as float16")
     p.add_argument("--autoencoder", default=None,
                    help="autoencoder model folder the codes belong to (codec autoencoder; "
                         "default: the runtime's, models/default)")  # fmt: skip
@@ -184,12 +228,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg = merge_configs(cfg, cfg_latent)
         models["latent_denoiser"] = latent["latent_denoiser"]
     extra = {"autoencoder": args.autoencoder} if args.autoencoder else None
-    export_models(models, cfg, args.outdir, name=args.name, version=args.version, extra=extra)
+    export_models(models, cfg, args.outdir, name=args.name, version=args.version, extra=extra,
+                  half=args.half)  # fmt: skip
     diffs = parity(models, args.outdir)
     print(json.dumps(diffs))
-    worst = max(diffs.values())
-    if worst > PARITY_ATOL:
-        print(f"parity failed: max difference {worst:.3g} > {PARITY_ATOL}")
+    worst, atol = max(diffs.values()), PARITY_ATOL_HALF if args.half else PARITY_ATOL
+    if worst > atol:
+        print(f"parity failed: max difference {worst:.3g} > {atol}")
         return 1
     return 0
 

@@ -146,3 +146,24 @@ def test_merge_configs_takes_stage_two_from_the_second_run() -> None:
     assert (merged.occ_width, merged.spatial, merged.latent_width) == (16, 16, 16)
     with pytest.raises(ValueError, match="codec"):
         merge_configs(occ, DiffusionConfig(codec="autoencoder"))
+
+
+def test_half_weights_halve_the_files_and_keep_parity(tmp_path) -> None:
+    from export.diffusion import PARITY_ATOL_HALF
+
+    torch.manual_seed(0)
+    cfg = DiffusionConfig(grid=8, latent_channels=8, sketch_size=64, **TINY)
+    models = build_models(cfg)
+    for name in ("occupancy_denoiser", "latent_denoiser"):  # outputs that depend on weights
+        torch.nn.init.normal_(models[name].unet.out.weight, std=0.2)
+    export_models(models, cfg, tmp_path / "full")
+    export_models(models, cfg, tmp_path / "half", half=True)
+    spec = json.loads((tmp_path / "half" / "model.json").read_text())
+    for graph in generate.GRAPHS:
+        full = (tmp_path / "full" / f"{graph}.onnx").stat().st_size
+        half = (tmp_path / "half" / f"{graph}.onnx").stat().st_size
+        assert half < 0.7 * full
+        assert spec["graphs"][graph]["weights"] == "float16"
+        assert onnx_export.graph_op_types(tmp_path / "half" / f"{graph}.onnx") <= DIFFUSION_OPS
+    diffs = parity(models, tmp_path / "half")
+    assert 0 < max(diffs.values()) < PARITY_ATOL_HALF
