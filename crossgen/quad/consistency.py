@@ -16,8 +16,13 @@ the dual graph (Huang et al. 2018, QuadriFlow, "consistency"):
   the two lattice points it asks to identify, ``(d +- 1)^2 - d^2`` for the residual ``d``;
 - supplies: the charges.
 
-The crosses are combed first (a breadth-first spanning tree with zero rotation on its edges), so
-almost every edge has ``r = 0`` and its two triangles use the same frame.
+Each offset changes by at most one step and stays within one step per axis, so that every lattice
+point the corrected offsets ask for keeps an input vertex. The crosses are combed first (a
+breadth-first spanning tree with zero rotation on its edges), so almost every edge has ``r = 0``
+and its two triangles use the same frame. The corrected offsets are not used as edge classes
+directly (a cancelled dislocation leaves a strip of cells of zero width); instead the lattice
+points are relaxed to agree with them (:func:`relax_lattice_points`), which spreads the shift over
+the neighbourhood, and the extraction classifies the relaxed lattices as usual.
 """
 
 from __future__ import annotations
