@@ -44,6 +44,7 @@ _DEFAULT_DIRS = (
     Path(__file__).resolve().parent / "models" / "diffusion",  # inside the package
 )
 DEFAULT_VIEW = "three_quarter"  # the sketch's view when neither the PNG nor the options say
+FIELD_POINTS = 30_000  # points sampled on a generated surface for the shipped model's field
 STAGES = ("load", "sketch", "occupancy", "latents", "surface", "field", "quad", "write")
 
 ProgressFn = Callable[[str, float], None]
@@ -520,12 +521,40 @@ def decode_surface(
         raise ValueError(f"{model.model_dir}: unknown codec {codec!r}")
     from crossgen import runtime
 
-    predictor = runtime.load_predictor(autoencoder_dir or model.spec.get("autoencoder"))
+    predictor = runtime.load_predictor(autoencoder_dir or _own_autoencoder(model))
     coords = np.argwhere(occ).astype(np.int32)
     mu = codes[occ] * np.asarray(model.config.get("latent_scale", 1.0), np.float32)
     state = predictor.decode_latent(coords, mu.astype(np.float32))
     V, F = closed_learned_surface(predictor, state)
-    return V, F, lambda p, n: predictor.cross_field(state, p, n), predictor.info
+    shipped = runtime.find_model_dir()
+    if shipped is None or Path(predictor.model_dir).resolve() == Path(shipped).resolve():
+        return V, F, lambda p, n: predictor.cross_field(state, p, n), predictor.info
+    return V, F, _shipped_field(V, F), {**predictor.info, "cross_field_model": str(shipped)}
+
+
+def _own_autoencoder(model: DiffusionModel) -> str | None:
+    """The autoencoder folder named by the diffusion model.json (relative to its folder)."""
+    name = model.spec.get("autoencoder")
+    if not name:
+        return None
+    path = Path(name)
+    return str(path if path.is_absolute() else model.model_dir / path)
+
+
+def _shipped_field(V: np.ndarray, F: np.ndarray) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The shipped autoencoder's cross field on a generated surface ``V (n, 3), F (f, 3)``.
+
+    Used when the latents belong to another autoencoder (the one the diffusion model was
+    trained with): its decoder gives the surface, the shipped model, re-encoding points
+    sampled on that surface, gives the field.
+    """
+    from crossgen import runtime
+    from crossgen.sample import sample_surface
+
+    predictor = runtime.load_predictor()
+    pts, nrm, _ = sample_surface(V, F, FIELD_POINTS, seed=0)
+    state = predictor.encode(np.clip(pts, -0.5, 0.5), nrm)
+    return lambda p, n: predictor.cross_field(state, p, n)
 
 
 def run(

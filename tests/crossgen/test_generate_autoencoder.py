@@ -1,4 +1,5 @@
-"""Codec ``autoencoder`` of `crossgen generate`: latents decoded by the shipped autoencoder.
+"""Codec ``autoencoder`` of `crossgen generate`: latents decoded by the diffusion model's
+own autoencoder (``models/diffusion/autoencoder``, the one its latents came from).
 
 ``Predictor.decode_latent`` is the decoder half of ``Predictor.encode`` (same state for the
 encoder's own latents), and :func:`crossgen.generate.closed_learned_surface` turns the
@@ -17,7 +18,7 @@ from crossgen.mesh import edge_faces
 from crossgen.sample import sample_surface
 from training.diffusion import shapes
 
-MODEL = Path(__file__).resolve().parents[2] / "models" / "default"
+MODEL = Path(__file__).resolve().parents[2] / "models" / "diffusion" / "autoencoder"
 
 
 @pytest.fixture(scope="module")
@@ -77,3 +78,21 @@ def test_closed_learned_surface_closes_the_shell_and_keeps_the_shape(predictor, 
         closed_iou = sketch.sketch_iou(ref, V, F, view)
         assert closed_iou > 0.85
         assert closed_iou == pytest.approx(sketch.sketch_iou(ref, open_v, open_f, view), abs=0.02)
+
+
+def test_shipped_generation_takes_the_field_of_the_shipped_autoencoder(chair, tmp_path) -> None:
+    g, _, _ = chair
+    path = tmp_path / "chair.png"
+    sketch.save_sketch(path, sketch.render_sketch(g.vertices, g.faces, "front"), "front")
+    opts = generate.GenerateOptions(seed=1, steps=8, target_faces=500, previews=False)
+    report = generate.run(path, tmp_path / "out", opts)
+    # the diffusion model's latents belong to its own autoencoder, which decodes the surface;
+    # the cross field comes from the shipped model, re-encoding that surface
+    assert report["model"]["decoder"]["model_dir"].endswith("autoencoder")
+    shipped = runtime.find_model_dir()
+    assert report["model"]["decoder"]["cross_field_model"] == str(shipped)
+    assert report["model"]["field"] == "learned"
+    field = np.load(tmp_path / "out" / "cross_field.npz")
+    assert np.allclose(np.linalg.norm(field["u"], axis=1), 1.0, atol=1e-5)
+    assert np.abs(np.einsum("ij,ij->i", field["u"], field["normals"])).max() < 1e-4
+    assert (tmp_path / "out" / "quad_mesh.obj").stat().st_size > 0
