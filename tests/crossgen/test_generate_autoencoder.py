@@ -96,3 +96,14 @@ def test_shipped_generation_takes_the_field_of_the_shipped_autoencoder(chair, tm
     assert np.allclose(np.linalg.norm(field["u"], axis=1), 1.0, atol=1e-5)
     assert np.abs(np.einsum("ij,ij->i", field["u"], field["normals"])).max() < 1e-4
     assert (tmp_path / "out" / "quad_mesh.obj").stat().st_size > 0
+
+
+def test_vector_head_models_still_run(predictor, chair) -> None:
+    # models/diffusion/autoencoder is a stage-A export: the paper's vector cross-field head,
+    # whose ONNX graph takes no normals; the runtime projects its output itself
+    assert predictor.spec["config"].get("cf_output", "vector") == "vector"
+    _, pts, nrm = chair
+    state = predictor.encode(pts, nrm)
+    u = predictor.cross_field(state, pts[:500], nrm[:500])
+    np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, atol=1e-6)
+    assert np.abs(np.einsum("ij,ij->i", u, nrm[:500])).max() < 1e-6
