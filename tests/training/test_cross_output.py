@@ -14,6 +14,12 @@ def _unit(x: np.ndarray) -> np.ndarray:
     return x / np.linalg.norm(x, axis=1, keepdims=True)
 
 
+def _flat(T: torch.Tensor) -> torch.Tensor:
+    """Inverse of :func:`training.cross_output.symmetric`: ``(n, 3, 3) -> (n, 6)``."""
+    pairs = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+    return torch.stack([T[:, i, j] for i, j in pairs], 1)
+
+
 def _random(n: int, seed: int):
     rng = np.random.default_rng(seed)
     normals = _unit(rng.normal(size=(n, 3)))
@@ -54,9 +60,7 @@ def test_tensor_direction_is_rotation_equivariant() -> None:
     R = torch.from_numpy(R * np.sign(np.linalg.det(R)))
     T = co.symmetric(t)
     Tr = R @ T @ R.T
-    tr = torch.stack(
-        [Tr[:, 0, 0], Tr[:, 1, 1], Tr[:, 2, 2], Tr[:, 0, 1], Tr[:, 0, 2], Tr[:, 1, 2]], 1
-    )
+    tr = _flat(Tr)
     a = co.tensor_direction(t, n) @ R.T
     b = co.tensor_direction(tr, n @ R.T)
     np.testing.assert_allclose((a * b).sum(1).abs().numpy(), 1.0, atol=1e-6)
@@ -88,9 +92,7 @@ def test_combed_target_and_tensor_loss() -> None:
     assert torch.allclose((S @ n.unsqueeze(2)).squeeze(2), torch.zeros_like(n), atol=1e-9)
     # a head output equal to the target (plus any multiple of n n^T) has zero tensor loss
     out = S + 3.0 * n.unsqueeze(2) * n.unsqueeze(1)
-    t = torch.stack(
-        [out[:, 0, 0], out[:, 1, 1], out[:, 2, 2], out[:, 0, 1], out[:, 0, 2], out[:, 1, 2]], 1
-    )
+    t = _flat(out)
     assert cross_field_loss(t, n, u, "tensor", d1=d1) < 1e-12
     assert cross_field_loss(torch.zeros_like(t), n, u, "tensor", d1=d1).item() == pytest.approx(1.0)
     # and its direction is a cross axis, so the angle losses are zero too
