@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from crossgen.sparse import MOMENT_PAIRS
 from training import cross_output as co
 from training.losses import cross_field_loss
 
@@ -16,8 +17,7 @@ def _unit(x: np.ndarray) -> np.ndarray:
 
 def _flat(T: torch.Tensor) -> torch.Tensor:
     """Inverse of :func:`training.cross_output.symmetric`: ``(n, 3, 3) -> (n, 6)``."""
-    pairs = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
-    return torch.stack([T[:, i, j] for i, j in pairs], 1)
+    return torch.stack([T[:, i, j] for i, j in MOMENT_PAIRS], 1)
 
 
 def _random(n: int, seed: int):
