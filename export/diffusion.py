@@ -25,6 +25,7 @@ import torch
 from torch import nn
 
 from crossgen.generate import GRAPHS, MODEL_FORMAT
+from crossgen.io import atomic_write
 from export.onnx_export import ALLOWED_OPS, OPSET, export_graph
 from training.diffusion.model import DiffusionConfig
 
@@ -159,9 +160,7 @@ def export_models(
         **(extra or {}),
     }
     path = outdir / "model.json"
-    tmp = path.with_name(".model.json.tmp")
-    tmp.write_text(json.dumps(spec, indent=2))
-    tmp.replace(path)
+    atomic_write(path, lambda f: f.write(json.dumps(spec, indent=2).encode()))
     return path
 
 
@@ -220,9 +219,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--half", action="store_true", help="store the weights as float16")
     p.add_argument("--autoencoder", default=None,
                    help="autoencoder model folder the codes belong to (codec autoencoder; "
-                        "default: the runtime's, models/default)")  # fmt: skip
+                        "required: the codes decode only with their own autoencoder)")  # fmt: skip
     args = p.parse_args(argv)
     models, cfg = load_checkpoint(args.checkpoint)
+    if cfg.codec == "autoencoder" and not args.autoencoder:
+        print("codec autoencoder: name the autoencoder folder the latents were encoded with "
+              "(--autoencoder DIR, relative to the output folder or absolute)")  # fmt: skip
+        return 2
     if args.latent_checkpoint:
         latent, cfg_latent = load_checkpoint(args.latent_checkpoint)
         cfg = merge_configs(cfg, cfg_latent)

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import yaml
 
+from crossgen.io import atomic_write
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -37,9 +39,7 @@ def main(argv: list[str] | None = None) -> int:
             sys.stderr.write("openapi.yaml is out of date: run python -m service.openapi\n")
             return 1
         return 0
-    tmp = target.with_name(".openapi.yaml.tmp")
-    tmp.write_text(text)
-    tmp.replace(target)
+    atomic_write(target, lambda f: f.write(text.encode()))
     sys.stdout.write(f"wrote {target}\n")
     return 0
 

@@ -167,3 +167,15 @@ def test_half_weights_halve_the_files_and_keep_parity(tmp_path) -> None:
         assert onnx_export.graph_op_types(tmp_path / "half" / f"{graph}.onnx") <= DIFFUSION_OPS
     diffs = parity(models, tmp_path / "half")
     assert 0 < max(diffs.values()) < PARITY_ATOL_HALF
+
+
+def test_export_cli_names_the_autoencoder_of_the_codes(ae_model, tmp_path, capsys) -> None:
+    from export.diffusion import main as export_main
+
+    ckpt = str(ae_model.parent / "run" / "checkpoint.pt")
+    assert export_main([ckpt, "-o", str(tmp_path / "refused")]) == 2
+    assert "--autoencoder" in capsys.readouterr().out
+    assert not (tmp_path / "refused" / "model.json").exists()
+    assert export_main([ckpt, "-o", str(tmp_path / "named"), "--autoencoder", "ae"]) == 0
+    spec = json.loads((tmp_path / "named" / "model.json").read_text())
+    assert spec["autoencoder"] == "ae"

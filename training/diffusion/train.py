@@ -26,6 +26,7 @@ import torch
 from torch.nn import functional as nnf
 
 from crossgen.generate import GRAPHS, alpha_bar
+from crossgen.io import atomic_write
 from crossgen.sketch import lift_table
 from training.diffusion.latents import dense_codes, latent_scale, load_dataset
 from training.diffusion.model import DiffusionConfig, build_models
@@ -218,9 +219,7 @@ def _save(path: Path, models, opt, step, cfg, tcfg, curve) -> None:
         "train_config": asdict(tcfg),
         "curve": curve,
     }
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(state, tmp)
-    tmp.replace(path)
+    atomic_write(path, lambda tmp: torch.save(state, tmp), to_path=True)
 
 
 def _write_curve(path: Path, curve: list) -> None:
