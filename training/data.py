@@ -13,7 +13,8 @@ The cache holds each distinct shape once, in its canonical orientation (``<out>/
 
 Rotations, re-fitting into the unit box, augmentation, the occupancy targets of every
 decoder level and all sparse tables are computed per draw in :class:`CrossGenDataset`
-(occupancy depends on the rotation, so it cannot be cached per shape).
+(:mod:`training.occupancy`; occupancy depends on the rotation, so it cannot be cached
+per shape).
 
 CLI: ``python -m training.data build --out cache/dataset --shapes N``.
 """
@@ -32,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from crossgen.io import atomic_write
-from training import shapes
+from training import occupancy, shapes
 
 log = logging.getLogger(__name__)
 
@@ -161,7 +162,12 @@ def _face_curvature(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 
 def build_sample(
-    V: np.ndarray, F: np.ndarray, n_points: int = 50_000, n_queries: int = 32_768, seed: int = 0
+    V: np.ndarray,
+    F: np.ndarray,
+    n_points: int = 50_000,
+    n_queries: int = 32_768,
+    seed: int = 0,
+    teacher: bool = True,
 ) -> dict[str, np.ndarray]:
     """Points, normals, teacher cross field, curvature and thin-shell SDF of one mesh.
 
@@ -172,34 +178,48 @@ def build_sample(
     n_points : surface samples
     n_queries : shell queries (before keeping those with ``|sdf| < SHELL``)
     seed : sampling seed
+    teacher : also the teacher field and curvature (``u``, ``k``, ``pd1``); without
+        them the sample holds only the geometry (same points and queries)
 
     Returns
     -------
     dict with the arrays listed in the module docstring
     """
-    from crossgen import field, sample
+    from crossgen import sample
 
     rng = np.random.default_rng(seed)
-    u_face = field.classical_cross_field(V, F)
-    k_face, pd_face = _face_curvature(V, F)
     pts, nrm, fi = sample.sample_surface(V, F, n_points, seed=seed)
-    u = u_face[fi]
-    u = u - (u * nrm).sum(1, keepdims=True) * nrm
-    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
     qp, qn, _ = sample.sample_surface(V, F, n_queries, seed=seed + 1)
     t = rng.uniform(-SHELL, SHELL, n_queries)
     t[: n_queries // 8] = 0.0  # the input points are part of the query set (paper: P in Q)
     q = qp + t[:, None] * qn + rng.normal(scale=0.002, size=qp.shape)
     sdf = signed_distance(V, F, q)
     keep = np.abs(sdf) < SHELL
-    return {
+    out = {
         "points": pts.astype(np.float32),
         "normals": nrm.astype(np.float16),
+        "query": q[keep].astype(np.float32),
+        "sdf": sdf[keep].astype(np.float32),
+    }
+    if teacher:
+        out.update(_teacher(V, F, fi, nrm))
+    return out
+
+
+def _teacher(V: np.ndarray, F: np.ndarray, fi: np.ndarray, nrm: np.ndarray) -> dict:
+    """Teacher cross field ``u``, curvature ``k`` and direction ``pd1`` at the samples on
+    faces ``fi (n,)`` with normals ``nrm (n, 3)``."""
+    from crossgen import field
+
+    u_face = field.classical_cross_field(V, F)
+    k_face, pd_face = _face_curvature(V, F)
+    u = u_face[fi]
+    u = u - (u * nrm).sum(1, keepdims=True) * nrm
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-12)
+    return {
         "u": u.astype(np.float16),
         "k": np.clip(k_face[fi], -6e4, 6e4).astype(np.float16),
         "pd1": pd_face[fi].astype(np.float16),
-        "query": q[keep].astype(np.float32),
-        "sdf": sdf[keep].astype(np.float32),
     }
 
 
@@ -288,23 +308,40 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
     return shapes.random_rotation(rng)
 
 
-def orient(sample: dict, R: np.ndarray) -> dict[str, np.ndarray]:
+def fitting(points: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre ``(3,)`` and scale that fit ``points (n, 3)`` rotated by ``R`` into the
+    unit box (bounding box centred, longest side 0.9)."""
+    pts = np.asarray(points, dtype=np.float64) @ R.T
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return 0.5 * (lo + hi), float(0.9 / (hi - lo).max())
+
+
+def apply_fit(X: np.ndarray, R: np.ndarray, fit: tuple[np.ndarray, float]) -> np.ndarray:
+    """Positions ``X (n, 3)`` rotated by ``R`` and fitted by ``fit`` (:func:`fitting`)."""
+    centre, scale = fit
+    return (np.asarray(X, dtype=np.float64) @ R.T - centre) * scale
+
+
+def orient(sample: dict, R: np.ndarray, fit=None) -> dict[str, np.ndarray]:
     """Rotate a cached sample by ``R (3, 3)`` and re-fit it into the unit box.
 
-    Positions are rotated, re-centred and scaled so the longest bounding-box side is 0.9;
-    the SDF is scaled by the same factor; directions are rotated only. Returns float32 arrays.
+    Positions are rotated, re-centred and scaled so the longest bounding-box side of the
+    rotated points is 0.9 (or by ``fit``, :func:`fitting`, when given); the SDF is scaled
+    by the same factor; directions are rotated only. Returns float32 arrays of the keys
+    the sample has.
     """
-    pts = sample["points"].astype(np.float64) @ R.T
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    centre, scale = 0.5 * (lo + hi), 0.9 / (hi - lo).max()
+    fit = fit or fitting(sample["points"], R)
+    scale = fit[1]
     out = {
-        "points": (pts - centre) * scale,
-        "query": (sample["query"].astype(np.float64) @ R.T - centre) * scale,
+        "points": apply_fit(sample["points"], R, fit),
+        "query": apply_fit(sample["query"], R, fit),
         "sdf": sample["sdf"].astype(np.float64) * scale,
-        "k": sample["k"].astype(np.float64) / scale,
     }
+    if "k" in sample:
+        out["k"] = sample["k"].astype(np.float64) / scale
     for name in ("normals", "u", "pd1"):
-        out[name] = sample[name].astype(np.float64) @ R.T
+        if name in sample:
+            out[name] = sample[name].astype(np.float64) @ R.T
     return {k: v.astype(np.float32) for k, v in out.items()}
 
 
@@ -359,14 +396,6 @@ def augment_points(
 # ---------------------------------------------------------------- tables per draw
 
 
-def occupied(points: np.ndarray, res: int) -> np.ndarray:
-    """Sorted linearised keys of the cells of ``res^3`` that contain a point. ``(k,) int64``."""
-    from crossgen import sparse
-
-    cell = np.clip(np.floor((points + 0.5) * res), 0, res - 1).astype(np.int64)
-    return np.unique(sparse.keys(cell))
-
-
 def prepare(
     oriented: dict, keep: np.ndarray, pts: np.ndarray, nrm: np.ndarray, cfg, rng, n_cf: int,
     n_sdf: int,
@@ -397,14 +426,14 @@ def prepare(
     parent = coords[-1]
     res = cfg.latent_res
     child_nbr, occ_target, keep_rows = [], [], []
-    # occupied = cells meeting the surface or the band |sdf| < one final voxel, so that
-    # the SDF varies across the kept voxels (surface cells alone give a flat SDF field)
-    band = oriented["query"][np.abs(oriented["sdf"]) < 1.0 / cfg.output_res]
-    occ_points = np.clip(np.concatenate([oriented["points"], band]), -0.5, 0.5 - 1e-6)
-    for _ in cfg.decoder_channels[1:]:
+    # ground truth: the cells within one voxel of the clean surface and their parents
+    # (training.occupancy), the same for every input subset of a rotation
+    targets = occupancy.level_targets(
+        oriented["points"], oriented["normals"], cfg.output_res, len(cfg.decoder_channels) - 1
+    )
+    for gt in targets:
         res *= 2
         child = sparse.upsample_coords(parent)
-        gt = occupied(occ_points, res)
         target = np.isin(sparse.keys(child), gt)
         child_nbr.append(sparse.neighbor_table(child, res))
         occ_target.append(target.astype(np.float32))
