@@ -21,11 +21,7 @@ import json
 import numpy as np
 
 from crossgen import metrics, sparse
-
-
-def _unit_tangent(m: np.ndarray, n: np.ndarray) -> np.ndarray:
-    a = m - (m * n).sum(1, keepdims=True) * n
-    return a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-12)
+from crossgen.runtime import tangent_unit
 
 
 def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -36,7 +32,7 @@ def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray
     from training.cross_output import definiteness, direction
 
     r, nt = torch.from_numpy(raw.astype(np.float64)), torch.from_numpy(n.astype(np.float64))
-    return _unit_tangent(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
+    return tangent_unit(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
 
 
 def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0) -> dict:
@@ -68,8 +64,8 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
         )  # fmt: skip
         n = item["cf_normals"].astype(np.float64)
         a = direction_np(out["cf"], n)[0]
-        u = _unit_tangent(item["cf_u"].astype(np.float64), n)
-        d1 = _unit_tangent(item["cf_pd1"].astype(np.float64), n)
+        u = tangent_unit(item["cf_u"].astype(np.float64), n)
+        d1 = tangent_unit(item["cf_pd1"].astype(np.float64), n)
         ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
         ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
         k = item["cf_k"].astype(np.float64)

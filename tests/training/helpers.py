@@ -43,3 +43,9 @@ def write_cache(root: Path, ids: list[str], **kw) -> Path:
     for i, sid in enumerate(ids):
         np.savez(data.cache_path(root, sid), **ellipsoid_sample(seed=i, **kw))
     return root
+
+
+def coords_of(keys: np.ndarray) -> np.ndarray:
+    """Voxel coordinates ``(k, 3) int64`` of linearised keys (inverse of ``sparse.keys``)."""
+    mask = (1 << 21) - 1
+    return np.stack([keys >> 42, (keys >> 21) & mask, keys & mask], axis=1)

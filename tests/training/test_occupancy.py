@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from crossgen import sparse
-from tests.training.helpers import write_cache
+from tests.training.helpers import coords_of, write_cache
 from training import data, occupancy
 from training.config import preset
 
@@ -58,8 +58,7 @@ def test_levels_nest():
     levels = occupancy.level_targets(p, n, 64, 3)
     assert [len(x) > 0 for x in levels] == [True] * 3
     for coarse, fine in zip(levels[:-1], levels[1:], strict=True):
-        c = np.stack([fine >> 42, (fine >> 21) & (2**21 - 1), fine & (2**21 - 1)], 1)
-        assert np.array_equal(coarse, np.unique(sparse.keys(c // 2)))
+        assert np.array_equal(coarse, np.unique(sparse.keys(coords_of(fine) // 2)))
     assert len(levels[0]) < len(levels[1]) < len(levels[2])
 
 

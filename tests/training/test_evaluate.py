@@ -1,0 +1,51 @@
+"""Validation figures (training.evaluate): directions and the occupancy IoU."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from crossgen import metrics
+from tests.training.helpers import coords_of, write_cache
+from training import data
+from training.config import preset
+from training.evaluate import direction_np, evaluate
+from training.model import build_model
+
+
+@pytest.mark.parametrize("channels", [3, 6])
+def test_direction_of_a_zero_output_is_still_a_unit_tangent(channels):
+    # a zero vector-head output once gave a zero direction, whose AE is -1
+    n = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.6, 0.8]])
+    a, _ = direction_np(np.zeros((3, channels)), n)
+    np.testing.assert_allclose(np.linalg.norm(a, axis=1), 1.0, atol=1e-9)
+    assert np.abs((a * n).sum(1)).max() < 1e-9
+    u = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    ae = metrics.angular_error(a, u, np.cross(n, u))
+    assert (ae >= -1e-12).all() and (ae <= np.sqrt(2) - 1 + 1e-12).all()
+
+
+def test_iou_is_one_when_the_model_keeps_exactly_the_ground_truth(tmp_path, monkeypatch):
+    cfg = preset("tiny")
+    write_cache(tmp_path, ["organic/0", "torus/0"], n=8000)
+    ds = data.CrossGenDataset(tmp_path, ["organic/0", "torus/0"], cfg, aug=None, n_cf=200,
+                              n_sdf=200)  # fmt: skip
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    base = evaluate(model, ds, n_shapes=2)
+    assert base["shapes"] == 2 and 0.0 <= base["iou"] < 0.99
+    assert 0.0 <= base["ae_teacher_aniso"] <= np.sqrt(2) - 1
+
+    from training import model as model_mod
+
+    def oracle(m, points, normals, cf_points, queries, device="cpu"):
+        item = ds.draw(oracle.i, np.random.default_rng([0, 7, oracle.i]))
+        oracle.i += 1
+        k = len(cf_points), len(queries)
+        return {"coords": coords_of(item["gt_keys"]).astype(np.int32), "cf": np.ones((k[0], 6)),
+                "sdf": np.zeros(k[1]), "sdf_missing": np.zeros(k[1], bool)}  # fmt: skip
+
+    oracle.i = 0
+    monkeypatch.setattr(model_mod, "reconstruct", oracle)
+    assert evaluate(model, ds, n_shapes=2)["iou"] == 1.0
