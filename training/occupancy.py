@@ -48,7 +48,7 @@ def surface_distance(
     from scipy.spatial import cKDTree
 
     p = np.asarray(points, dtype=np.float64)
-    dist, j = cKDTree(p).query(centres, k=1)
+    dist, j = cKDTree(p, balanced_tree=False, compact_nodes=False).query(centres, k=1)
     n = np.asarray(normals, dtype=np.float64)[j]
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     h = np.abs(((centres - p[j]) * n).sum(1))
@@ -79,8 +79,9 @@ def surface_cells(
     own = _unique_rows(_cells(points, res))
     cand = (own[:, None, :] + _BLOCK[None]).reshape(-1, 3)
     cand = _unique_rows(cand[((cand >= 0) & (cand < res)).all(1)])
-    d = surface_distance(sparse.voxel_centers(cand, res), points, normals, disk / res)
-    keep = (d <= tau / res) | np.isin(sparse.keys(cand), sparse.keys(own))
+    keep = np.isin(sparse.keys(cand), sparse.keys(own))  # kept whatever the distance
+    centres = sparse.voxel_centers(cand[~keep], res)
+    keep[~keep] = surface_distance(centres, points, normals, disk / res) <= tau / res
     return cand[keep].astype(np.int32)
 
 
