@@ -253,6 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=TrainConfig.steps, help="total steps")
     p.add_argument("--config", default="small", help="model preset: small, paper, tiny")
     p.add_argument("--lr", type=float, default=TrainConfig.lr)
+    p.add_argument("--lr-min", type=float, default=TrainConfig.lr_min, help="cosine floor")
     p.add_argument("--warmup", type=int, default=TrainConfig.warmup)
     p.add_argument("--seed", type=int, default=TrainConfig.seed)
     p.add_argument("--threads", type=int, default=TrainConfig.threads)
@@ -269,8 +270,8 @@ def main(argv: list[str] | None = None) -> int:
         sys.stdout.write(f"wrote {args.export_fp16[1]} (step {small['step']})\n")
         return 0
     tcfg = TrainConfig(
-        steps=args.steps, lr=args.lr, warmup=args.warmup, seed=args.seed, threads=args.threads,
-        val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
+        steps=args.steps, lr=args.lr, lr_min=args.lr_min, warmup=args.warmup, seed=args.seed,
+        threads=args.threads, val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
     )  # fmt: skip
     record = train(
         args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, init=args.init
