@@ -118,6 +118,8 @@ def quad_mesh(
     parallel: bool = False,
     reduce_defects: bool = True,
     consistent: bool = True,
+    relax_rounds: int = 3,
+    chord_fit: float = 0.7,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -139,7 +141,15 @@ def quad_mesh(
     feature_angle : float
         Dihedral angle in degrees above which an edge is a sharp feature.
     smooth_iterations : int
-        Smoothing and reprojection passes.
+        Local smoothing and reprojection passes (curve vertices slide along their curves).
+    relax_rounds : int
+        Sparse solves that then take the interior vertices to the harmonic equilibrium in their
+        tangent planes (:func:`smooth.relax_tangential`); 0 keeps the local passes only.
+    chord_fit : float
+        Interior vertices move along their normals by this fraction of their quads' chord sag
+        (:func:`smooth.chord_offset`), so that the quads straddle the input surface instead of
+        cutting inside its convex parts: about a third of the Chamfer distance; 0 leaves every
+        vertex on the input surface.
     adaptive_scale : bool
         Scale the lattice by the conformal factor that makes the field integrable
         (:mod:`crossgen.quad.scale`); fewer irregular vertices, less uniform quad sizes.
@@ -245,6 +255,9 @@ def quad_mesh(
         fixed[:m] = pc & (dist < 0.5 * h)
         QV[fixed] = corners[near[fixed[:m]]]
     QV = smooth.smooth_and_project(QV, Q, projector, on_curve, fixed, smooth_iterations)
+    QV = smooth.relax_tangential(QV, Q, projector, ~on_curve & ~fixed, relax_rounds)
+    if chord_fit > 0.0:
+        QV = smooth.chord_offset(QV, Q, projector, ~on_curve & ~fixed, chord_fit)
     used = np.unique(Q)
     remap = np.full(len(QV), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))

@@ -3,14 +3,20 @@
 Interior vertices move towards the centroid of their neighbours and are projected back to the
 closest point of the input triangles; vertices on feature curves or boundary loops move along the
 curve (centroid of their curve neighbours) and are projected onto the curve's segments; feature
-corners stay fixed.
+corners stay fixed. :func:`relax_tangential` then takes the interior vertices to the harmonic
+(uniform-weight) equilibrium in a few sparse solves, which local passes reach only slowly, and
+:func:`chord_offset` moves them off the surface by part of the chord sag.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
+
+from crossgen.quad.prepare import tangent_frames
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -121,6 +127,137 @@ def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
 
 
+def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts."""
+    key = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1)
+    return np.unique(key, axis=0, return_counts=True)
+
+
+def relax_tangential(
+    P: np.ndarray,
+    Q: np.ndarray,
+    projector: SurfaceProjector,
+    free: np.ndarray,
+    rounds: int = 3,
+    damping: float = 0.01,
+    reach: float = 2.0,
+) -> np.ndarray:
+    """Free vertices moved to the harmonic equilibrium in their tangent planes, then reprojected.
+
+    Each round minimises ``sum_edges |x_j - x_i|^2 + damping sum_free |d_i|^2`` over tangential
+    displacements ``d_i`` of the free vertices (the others fixed; one sparse solve of ``2 f``
+    unknowns) and projects the moved vertices back onto the surface. It is the limit of the
+    uniform Laplacian passes of :func:`smooth_and_project`, reached in a few solves.
+
+    Parameters
+    ----------
+    P : (m, 3) float64
+    Q : (q, 4) int64
+    projector : SurfaceProjector
+    free : (m,) bool
+        Vertices that may move (vertices in no quad or with a vanishing normal never do).
+    rounds : int
+        Solves, each in the tangent planes of the previous result.
+    damping : float
+        Weight of the displacement penalty (against a vertex's valence).
+    reach : float
+        Largest move per round, in units of the vertex's longest edge (the equilibrium can be
+        more than an edge away: the grid slides).
+
+    Returns
+    -------
+    (m, 3) float64
+    """
+    E, _ = _edges(Q)
+    m = len(P)
+    ones = np.ones(len(E))
+    A = sp.csr_matrix((ones, (E[:, 0], E[:, 1])), shape=(m, m))
+    A = A + A.T
+    L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    P = P.copy()
+    longest = np.zeros(m)  # longest edge at each vertex
+    np.maximum.at(longest, E.ravel(), np.repeat(np.linalg.norm(P[E[:, 1]] - P[E[:, 0]], axis=1), 2))
+    for _ in range(rounds):
+        N = quad_vertex_normals(P, Q)
+        fi = np.flatnonzero(free & (np.linalg.norm(N, axis=1) > 0.5))
+        if len(fi) == 0:
+            break
+        t1, t2 = tangent_frames(N[fi])
+        Lff = L[fi][:, fi].tocoo()
+        T = (t1, t2)
+        blocks = [
+            [
+                sp.csr_matrix(
+                    (Lff.data * np.einsum("ij,ij->i", T[k][Lff.row], T[j][Lff.col]),
+                     (Lff.row, Lff.col)),
+                    shape=Lff.shape,
+                )
+                for j in range(2)
+            ]
+            for k in range(2)
+        ]  # fmt: skip
+        M = sp.bmat(blocks).tocsc() + damping * sp.identity(2 * len(fi), format="csc")
+        g = (L @ P)[fi]  # energy gradient per free vertex
+        b = -np.concatenate([np.einsum("ij,ij->i", g, t) for t in T])
+        x = spla.spsolve(M, b)
+        d = x[: len(fi), None] * t1 + x[len(fi) :, None] * t2
+        length = np.linalg.norm(d, axis=1)
+        d *= np.minimum(1.0, reach * longest[fi] / np.maximum(length, 1e-300))[:, None]
+        P[fi] += d
+        P[fi] = projector.to_surface(P[fi])
+    return P
+
+
+def chord_offset(
+    P: np.ndarray,
+    Q: np.ndarray,
+    projector: SurfaceProjector,
+    movable: np.ndarray,
+    fraction: float = 0.7,
+    cap: float = 0.1,
+) -> np.ndarray:
+    """Vertices moved off the surface so that the quads straddle it instead of cutting chords.
+
+    With every vertex on a curved surface, each quad lies on one side of it (inside on convex
+    parts) and its distance to the surface peaks at the centre (the chord sag). Each movable
+    vertex moves along its normal by ``fraction`` times the mean normal sag of its quads (the
+    distance from the quad's centroid to its closest surface point), at most ``cap`` times its
+    mean edge length, which halves the sag on both sides (a least-squares rather than an
+    interpolating fit).
+
+    Parameters
+    ----------
+    P : (m, 3) float64
+        Vertices on the surface.
+    Q : (q, 4) int64
+    projector : SurfaceProjector
+    movable : (m,) bool
+        Vertices that may leave the surface (not on curves or corners); vertices on open edges
+        of ``Q`` never move.
+    fraction, cap : float
+
+    Returns
+    -------
+    (m, 3) float64
+    """
+    centre = P[Q].mean(axis=1)
+    sag = projector.to_surface(centre) - centre  # (q, 3)
+    N = quad_vertex_normals(P, Q)
+    acc = np.zeros_like(P)
+    np.add.at(acc, Q.ravel(), np.repeat(sag, 4, axis=0))
+    cnt = np.bincount(Q.ravel(), minlength=len(P)).astype(np.float64)
+    along = np.einsum("ij,ij->i", acc, N) / np.maximum(cnt, 1.0)  # (m,)
+    L = np.linalg.norm(P[Q] - P[np.roll(Q, -1, axis=1)], axis=2)  # (q, 4) edge k: corner k->k+1
+    elen = np.zeros(len(P))
+    np.add.at(elen, Q.ravel(), (0.5 * (L + np.roll(L, 1, axis=1))).ravel())
+    elen /= np.maximum(cnt, 1.0)
+    along = np.clip(fraction * along, -cap * elen, cap * elen)
+    E, count = _edges(Q)
+    movable = movable.copy()
+    movable[E[count == 1].ravel()] = False
+    return np.where(movable[:, None], P + along[:, None] * N, P)
+
+
 def smooth_and_project(
     QV: np.ndarray,
     Q: np.ndarray,
@@ -146,7 +283,7 @@ def smooth_and_project(
     -------
     (m, 3) float64
     """
-    E = np.unique(np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1), axis=0)
+    E, _ = _edges(Q)
     m = len(QV)
     P = QV.copy()
     curve_edge = on_curve[E[:, 0]] & on_curve[E[:, 1]]

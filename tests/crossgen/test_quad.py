@@ -10,7 +10,7 @@ from crossgen.mesh import face_normals
 from crossgen.normalize import Normalization
 from crossgen.quad import quad_mesh
 from crossgen.quad.scale import conformal_scale
-from crossgen.quad.smooth import SurfaceProjector
+from crossgen.quad.smooth import SurfaceProjector, chord_offset, relax_tangential
 
 CLOSED = [
     "cad/ForgeScan__abc6.stl",
@@ -220,3 +220,45 @@ def test_bad_faces_raise():
         bad = V.copy()
         bad[0, 0] = np.nan
         quad_mesh(bad, F, u)
+
+
+def _grid_on_torus():
+    """A coarse regular quad grid on the fine triangle torus (vertices projected onto it)."""
+    from tests.crossgen.test_quad_topology import torus_grid
+
+    V, F, _ = torus()
+    faces, P = torus_grid(nu=40, nv=16)
+    proj = SurfaceProjector(V, F, np.zeros((0, 2), np.int64))
+    return V, F, proj, np.array(faces), proj.to_surface(P)
+
+
+def test_chord_offset_lets_quads_straddle_the_surface():
+    V, F, proj, Q, P = _grid_on_torus()
+    before = metrics.chamfer_distance(P, Q, V, F)
+    moved = chord_offset(P, Q, proj, np.ones(len(P), bool), 0.7)
+    assert metrics.chamfer_distance(moved, Q, V, F) < 0.6 * before
+    step = np.linalg.norm(moved - P, axis=1)
+    edge = np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1).min()
+    assert 0 < step.max() <= 0.1 * 2 * edge  # along the normal, capped by the edge length
+    assert np.array_equal(chord_offset(P, Q, proj, np.zeros(len(P), bool)), P)
+    # vertices on open edges stay on the surface: drop a strip of quads, offset the rest
+    cut = Q[16:]
+    rim = _open_degree(cut, len(P)) > 0
+    kept = chord_offset(P, cut, proj, np.ones(len(P), bool))
+    assert rim.sum() == 2 * 16 and np.array_equal(kept[rim], P[rim])
+    assert not np.allclose(kept[~rim], P[~rim])
+
+
+def test_relax_tangential_restores_a_perturbed_grid():
+    V, F, proj, Q, P = _grid_on_torus()
+    rng = np.random.default_rng(0)
+    noisy = proj.to_surface(P + rng.normal(0.0, 0.02, P.shape))
+    free = np.ones(len(P), bool)
+    free[:5] = False
+    relaxed = relax_tangential(noisy, Q, proj, free)
+    regular = metrics.quad_quality(P, Q)["angle_distortion_deg"]
+    perturbed = metrics.quad_quality(noisy, Q)["angle_distortion_deg"]
+    after = metrics.quad_quality(relaxed, Q)["angle_distortion_deg"]
+    assert perturbed > 3 * regular and after < regular + 0.2 * (perturbed - regular)
+    assert np.array_equal(relaxed[:5], noisy[:5])
+    assert np.linalg.norm(proj.to_surface(relaxed) - relaxed, axis=1).max() < 1e-9
