@@ -11,6 +11,7 @@ from crossgen.normalize import Normalization
 from crossgen.quad import quad_mesh
 from crossgen.quad.scale import conformal_scale
 from crossgen.quad.smooth import SurfaceProjector, chord_offset, relax_tangential
+from tests.crossgen.quad_shapes import torus, torus_grid
 
 CLOSED = [
     "cad/ForgeScan__abc6.stl",
@@ -22,25 +23,6 @@ OPEN = [
     "primitive/libigl-tests-data__halftunnel.off",
 ]
 TARGET = 1200
-
-
-def torus(R: float = 1.0, r: float = 0.4, nu: int = 200, nv: int = 80):
-    """Grid torus with outward faces and its exact principal (toroidal) direction per face."""
-    a = np.linspace(0, 2 * np.pi, nu, endpoint=False)
-    b = np.linspace(0, 2 * np.pi, nv, endpoint=False)
-    A, B = np.meshgrid(a, b, indexing="ij")
-    ring = R + r * np.cos(B)
-    V = np.stack([ring * np.cos(A), ring * np.sin(A), r * np.sin(B)], -1).reshape(-1, 3)
-    i, j = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
-    v00, v01 = i * nv + j, i * nv + (j + 1) % nv
-    v10, v11 = ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv
-    F = np.concatenate(
-        [np.stack([v00, v10, v11], -1).reshape(-1, 3), np.stack([v00, v11, v01], -1).reshape(-1, 3)]
-    )
-    c = V[F].mean(axis=1)
-    ang = np.arctan2(c[:, 1], c[:, 0])
-    u = np.stack([-np.sin(ang), np.cos(ang), np.zeros_like(ang)], -1)
-    return V, F, u
 
 
 def axis_field(V, F):
@@ -224,8 +206,6 @@ def test_bad_faces_raise():
 
 def _grid_on_torus():
     """A coarse regular quad grid on the fine triangle torus (vertices projected onto it)."""
-    from tests.crossgen.test_quad_topology import torus_grid
-
     V, F, _ = torus()
     faces, P = torus_grid(nu=40, nv=16)
     proj = SurfaceProjector(V, F, np.zeros((0, 2), np.int64))

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from crossgen import analytic, field, metrics
+from crossgen import field, metrics
 from crossgen.mesh import unique_edges, vertex_normals
 from crossgen.quad import consistency, quad_mesh
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.hierarchy import csr_from_edges
+from tests.crossgen.quad_shapes import analytic_field
 
 
 def _random_network(rng, n=30, m=120):
@@ -118,13 +119,12 @@ def test_relaxed_points_follow_the_offsets():
 def test_consistent_offsets_remove_dislocation_singularities(name):
     """Analytic shapes at 1000 quads: the torus becomes a regular grid, the ellipsoid keeps
     at most 1.5x the field's singularities, and both have fewer than without the step."""
-    s = analytic.make_shape(name, faces=8000, seed=0)
-    u = field.classical_cross_field(s.V, s.F)
-    field_sing = len(field.singularities(s.V, s.F, u)[0])
+    V, F, u = analytic_field(name)
+    field_sing = len(field.singularities(V, F, u)[0])
     counts = {}
     for consistent in (False, True):
-        QV, Q = quad_mesh(s.V, s.F, u, target_faces=1000, consistent=consistent)
-        q = metrics.quad_quality(QV, Q, s.V, s.F)
+        QV, Q = quad_mesh(V, F, u, target_faces=1000, consistent=consistent)
+        q = metrics.quad_quality(QV, Q, V, F)
         assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
         counts[consistent] = q["singular_vertices"]
     assert counts[True] < counts[False]

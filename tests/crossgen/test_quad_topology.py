@@ -5,25 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crossgen import analytic, field, metrics
+from crossgen import metrics
 from crossgen.quad import quad_mesh
 from crossgen.quad.topology import reduce_irregular
-
-
-def torus_grid(nu: int = 24, nv: int = 12, R: float = 1.0, r: float = 0.4):
-    """Regular quad torus (every vertex valence 4), faces counter-clockwise from outside."""
-    a = np.linspace(0, 2 * np.pi, nu, endpoint=False)
-    b = np.linspace(0, 2 * np.pi, nv, endpoint=False)
-    A, B = np.meshgrid(a, b, indexing="ij")
-    ring = R + r * np.cos(B)
-    P = np.stack([ring * np.cos(A), ring * np.sin(A), r * np.sin(B)], -1).reshape(-1, 3)
-    faces = []
-    for i in range(nu):
-        for j in range(nv):
-            v00, v01 = i * nv + j, i * nv + (j + 1) % nv
-            v10, v11 = ((i + 1) % nu) * nv + j, ((i + 1) % nu) * nv + (j + 1) % nv
-            faces.append(np.array([v00, v10, v11, v01]))
-    return faces, P
+from tests.crossgen.quad_shapes import analytic_field, torus_grid
 
 
 def defects(faces):
@@ -98,11 +83,10 @@ def test_protected_flags_must_match_vertices():
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_quad_mesh_has_fewer_singular_vertices_with_the_cleanup(seed):
-    s = analytic.make_shape("ellipsoid", faces=8000, seed=0)
-    u = field.classical_cross_field(s.V, s.F)
-    off = metrics.quad_quality(*quad_mesh(s.V, s.F, u, target_faces=1500, seed=seed,
+    V, F, u = analytic_field("ellipsoid")
+    off = metrics.quad_quality(*quad_mesh(V, F, u, target_faces=1500, seed=seed,
                                           reduce_defects=False))  # fmt: skip
-    on = metrics.quad_quality(*quad_mesh(s.V, s.F, u, target_faces=1500, seed=seed))
+    on = metrics.quad_quality(*quad_mesh(V, F, u, target_faces=1500, seed=seed))
     assert on["singular_vertices"] < 0.85 * off["singular_vertices"]
     assert on["quad_share"] == 1.0 and on["orientation_consistency"] == 1.0
     assert on["non_manifold_edges"] == 0 and on["open_edges"] == 0
