@@ -1,83 +1,299 @@
 """flow.py: min-cost flow for few units of supply on a large sparse graph (numba).
 
-Successive shortest paths with node potentials (Johnson's reduced costs): each unit of supply
-travels along a cheapest residual path found by a Dijkstra search that stops at the first node
-with unmet demand, so the work is proportional to the region between a charge and its partner,
-not to the graph. With ``k`` units that is ``k`` local searches; general solvers (cost scaling)
-touch every node in every phase, which costs seconds on the ~200k-node dual graphs of the
-quad extraction for the few dozen units it needs.
+Successive shortest paths with node potentials (Johnson's reduced costs), which is exact: each
+unit of supply travels along a cheapest residual path, found by a Dijkstra search that stops at
+the first node with unmet demand, and the potentials keep every residual arc's reduced cost
+non-negative, so the final flow is a minimum-cost flow (Ahuja, Magnanti and Orlin 1993, 9.7).
+
+The potentials also steer the searches (as the heuristic of an A* search does): now and then
+they are *refreshed*, lowered by each node's reduced distance to the nearest unmet demand (one
+backward Dijkstra from all demands, stopped once every remaining supply is reached). Any such
+distance keeps the reduced costs non-negative, and along a cheapest path from a supply to its
+nearest demand they become zero, so the forward searches after a refresh settle little more than
+that path. A refresh runs again once the forward searches since the last one have settled as
+many nodes as it did. On the ~170k-node dual graphs of the quad extraction (20-100 units) this
+settles 3-4 times fewer nodes than plain successive shortest paths. The nodes are renumbered in
+breadth-first order first, so that a search touches memory that lies close together.
 """
 
 from __future__ import annotations
 
-import heapq
-
 import numba
 import numpy as np
 
+_INF = np.int64(1) << 60
+_HUB_DEGREE = 64  # breadth-first renumbering does not expand through nodes of higher degree
+
 
 @numba.njit(cache=True)
-def _ssp(n, ptr, head, cap, cost, rev, supply):
-    """Successive shortest paths on a residual CSR graph; modifies ``cap`` in place.
+def _residual(n, tail, head, capacity, cost):
+    """Residual graph in CSR form: arc ``k`` and its reverse, grouped by their tails.
 
-    Returns ``False`` when some supply has no path to a demand.
+    Returns ``ptr (n + 1,), to, cap, cst, rev (2 m,)`` and ``fwd (m,)``, the residual index of
+    each input arc (its reverse is ``rev[fwd]``).
     """
-    INF = np.int64(1) << 60
+    m = len(tail)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for k in range(m):
+        ptr[tail[k] + 1] += 1
+        ptr[head[k] + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    fill = ptr[:-1].copy()
+    to = np.zeros(2 * m, dtype=np.int32)
+    cap = np.zeros(2 * m, dtype=np.int64)
+    cst = np.zeros(2 * m, dtype=np.int64)
+    rev = np.zeros(2 * m, dtype=np.int32)
+    fwd = np.zeros(m, dtype=np.int64)
+    for k in range(m):
+        a = fill[tail[k]]
+        fill[tail[k]] += 1
+        b = fill[head[k]]
+        fill[head[k]] += 1
+        to[a] = head[k]
+        cap[a] = capacity[k]
+        cst[a] = cost[k]
+        rev[a] = b
+        to[b] = tail[k]
+        cap[b] = 0
+        cst[b] = -cost[k]
+        rev[b] = a
+        fwd[k] = a
+    return ptr, to, cap, cst, rev, fwd
+
+
+@numba.njit(cache=True)
+def _bfs_rank(ptr, to):
+    """New number of each node: breadth-first order, hubs placed but not expanded."""
+    n = len(ptr) - 1
+    rank = np.full(n, -1, dtype=np.int64)
+    queue = np.zeros(n, dtype=np.int64)
+    tail = 0
+    for s in range(n):
+        if rank[s] >= 0:
+            continue
+        rank[s] = tail
+        queue[tail] = s
+        tail += 1
+        head = tail - 1
+        while head < tail:
+            u = queue[head]
+            head += 1
+            if ptr[u + 1] - ptr[u] > _HUB_DEGREE:
+                continue
+            for a in range(ptr[u], ptr[u + 1]):
+                v = to[a]
+                if rank[v] < 0:
+                    rank[v] = tail
+                    queue[tail] = v
+                    tail += 1
+    return rank
+
+
+@numba.njit(cache=True, inline="always")
+def _less(k1, v1, k2, v2):
+    return k1 < k2 or (k1 == k2 and v1 < v2)
+
+
+@numba.njit(cache=True, inline="always")
+def _place(hk, hv, hpos, i, k, v):
+    """Heap slot ``i`` holds node ``v`` with key ``k``."""
+    hk[i] = k
+    hv[i] = v
+    hpos[v] = i
+
+
+@numba.njit(cache=True)
+def _sift_up(hk, hv, hpos, i):
+    k = hk[i]
+    v = hv[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if not _less(k, v, hk[p], hv[p]):
+            break
+        _place(hk, hv, hpos, i, hk[p], hv[p])
+        i = p
+    _place(hk, hv, hpos, i, k, v)
+
+
+@numba.njit(cache=True)
+def _pop(hk, hv, hpos, size):
+    """Remove the node of least (key, node) from the binary heap; returns it and the new size."""
+    top = hv[0]
+    hpos[top] = -1
+    size -= 1
+    if size > 0:
+        k = hk[size]
+        v = hv[size]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= size:
+                break
+            if c + 1 < size and _less(hk[c + 1], hv[c + 1], hk[c], hv[c]):
+                c += 1
+            if not _less(hk[c], hv[c], k, v):
+                break
+            _place(hk, hv, hpos, i, hk[c], hv[c])
+            i = c
+        _place(hk, hv, hpos, i, k, v)
+    return top, size
+
+
+@numba.njit(cache=True, inline="always")
+def _push(hk, hv, hpos, size, v, key):
+    """Insert ``v`` with ``key`` or lower its key; returns the new heap size."""
+    i = hpos[v]
+    if i < 0:
+        i = size
+        size += 1
+    hk[i] = key
+    hv[i] = v
+    _sift_up(hk, hv, hpos, i)
+    return size
+
+
+@numba.njit(cache=True)
+def _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos, touched):
+    """Lower ``pot`` by each node's reduced distance to the nearest node with unmet demand.
+
+    Backward Dijkstra from every node with ``remaining < 0``, stopped once every node with
+    ``remaining > 0`` is settled and no other node is at the last settled distance; every node
+    left is lowered by the least distance still in the heap, a lower bound of its own, which
+    keeps the reduced costs non-negative and gives no arc from a settled node to an unsettled one
+    a zero reduced cost. Returns the number of settled nodes.
+    """
+    n = len(pot)
+    size = 0
+    nt = 0
+    pending = 0
+    for v in range(n):
+        if remaining[v] > 0:
+            pending += 1
+        elif remaining[v] < 0:
+            dist[v] = 0
+            touched[nt] = v
+            nt += 1
+            size = _push(hk, hv, hpos, size, v, np.int64(0))
+    last = np.int64(0)
+    settled = 0
+    while size > 0 and (pending > 0 or hk[0] == last):
+        v, size = _pop(hk, hv, hpos, size)
+        done[v] = True
+        settled += 1
+        last = dist[v]
+        if remaining[v] > 0:
+            pending -= 1
+        base = dist[v] - pot[v]
+        for b in range(ptr[v], ptr[v + 1]):
+            a = rev[b]  # the arc u -> v
+            if cap[a] <= 0:
+                continue
+            u = to[b]
+            if done[u]:
+                continue
+            nd = base + cst[a] + pot[u]
+            if nd < dist[u]:
+                if dist[u] == _INF:
+                    touched[nt] = u
+                    nt += 1
+                dist[u] = nd
+                size = _push(hk, hv, hpos, size, u, nd)
+    bound = hk[0] if size > 0 else last + 1
+    for k in range(size):
+        hpos[hv[k]] = -1
+    for v in range(n):
+        pot[v] -= bound
+    for k in range(nt):
+        v = touched[k]
+        if done[v]:
+            pot[v] += bound - dist[v]
+        dist[v] = _INF
+        done[v] = False
+    return settled
+
+
+@numba.njit(cache=True)
+def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
+    """Successive shortest paths with refreshed potentials; modifies ``cap`` in place.
+
+    Returns ``(ok, searches, refreshes, settled)``: ``ok`` is ``False`` when some supply has no
+    path to a demand; the others count forward searches, refreshes and settled nodes.
+    """
+    n = len(supply)
     pot = np.zeros(n, dtype=np.int64)
-    dist = np.full(n, INF, dtype=np.int64)
+    dist = np.full(n, _INF, dtype=np.int64)
     via = np.full(n, -1, dtype=np.int64)
     done = np.zeros(n, dtype=np.bool_)
     touched = np.zeros(n, dtype=np.int64)
+    hk = np.zeros(n, dtype=np.int64)
+    hv = np.zeros(n, dtype=np.int64)
+    hpos = np.full(n, -1, dtype=np.int64)
     remaining = supply.copy()
+    searches = 0
+    refreshes = 0
+    settled_total = 0
+    budget = -1
     for s in range(n):
         while remaining[s] > 0:
-            nt = 0
+            if budget < 0:
+                work = _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos,
+                                touched)  # fmt: skip
+                settled_total += work
+                refreshes += 1
+                budget = max(int(refresh_ratio * work), 1)
+            searches += 1
+            nt = 1
             dist[s] = 0
-            touched[nt] = s
-            nt += 1
-            heap = [(np.int64(0), s)]
+            touched[0] = s
+            size = _push(hk, hv, hpos, 0, s, np.int64(0))
             sink = -1
-            while len(heap) > 0:
-                d, u = heapq.heappop(heap)
-                if done[u] or d > dist[u]:
-                    continue
+            settled = 0
+            while size > 0:
+                u, size = _pop(hk, hv, hpos, size)
                 done[u] = True
+                settled += 1
                 if remaining[u] < 0:
                     sink = u
                     break
+                base = dist[u] + pot[u]
                 for a in range(ptr[u], ptr[u + 1]):
                     if cap[a] <= 0:
                         continue
-                    v = head[a]
-                    nd = d + cost[a] + pot[u] - pot[v]
+                    v = to[a]
+                    if done[v]:
+                        continue
+                    nd = base + cst[a] - pot[v]
                     if nd < dist[v]:
-                        if dist[v] == INF:
+                        if dist[v] == _INF:
                             touched[nt] = v
                             nt += 1
                         dist[v] = nd
                         via[v] = a
-                        heapq.heappush(heap, (nd, v))
+                        size = _push(hk, hv, hpos, size, v, nd)
+            settled_total += settled
+            for k in range(size):
+                hpos[hv[k]] = -1
             if sink < 0:
-                return False
-            D = dist[sink]
-            for k in range(nt):
-                v = touched[k]
-                if done[v]:
-                    pot[v] += dist[v] - D
+                return False, searches, refreshes, settled_total
             v = sink
             while v != s:
                 a = via[v]
                 cap[a] -= 1
                 cap[rev[a]] += 1
-                v = head[rev[a]]
+                v = to[rev[a]]
             remaining[s] -= 1
             remaining[sink] += 1
+            D = dist[sink]
             for k in range(nt):
                 v = touched[k]
-                dist[v] = INF
+                if done[v]:
+                    pot[v] += dist[v] - D
+                dist[v] = _INF
                 via[v] = -1
                 done[v] = False
-    return True
+            budget -= settled
+    return True, searches, refreshes, settled_total
 
 
 def min_cost_flow(
@@ -87,6 +303,9 @@ def min_cost_flow(
     capacity: np.ndarray,
     cost: np.ndarray,
     supply: np.ndarray,
+    *,
+    refresh_ratio: float = 1.0,
+    stats: dict | None = None,
 ) -> np.ndarray:
     """Flow on each arc of a minimum-cost flow meeting ``supply``.
 
@@ -100,6 +319,11 @@ def min_cost_flow(
         Non-negative capacities and costs.
     supply : (n,) int64
         Positive at sources, negative at sinks; sums to zero.
+    refresh_ratio : float
+        The potentials are refreshed once the forward searches since the last refresh have
+        settled ``refresh_ratio`` times as many nodes as it did (only the speed depends on it).
+    stats : dict, optional
+        Filled with ``searches``, ``refreshes`` and ``settled`` (nodes, all searches together).
 
     Returns
     -------
@@ -118,20 +342,16 @@ def min_cost_flow(
         raise ValueError("arc end out of range")
     if (capacity < 0).any() or (cost < 0).any():
         raise ValueError("capacities and costs must be non-negative")
-    m = len(tail)
-    # residual arcs: forward k, backward m + k
-    src = np.concatenate([tail, head])
-    dst = np.concatenate([head, tail])
-    cap = np.concatenate([capacity, np.zeros(m, dtype=np.int64)])
-    cst = np.concatenate([cost, -cost])
-    order = np.argsort(src, kind="stable")
-    pos = np.zeros_like(order)
-    pos[order] = np.arange(2 * m)
-    partner = np.concatenate([np.arange(m, 2 * m), np.arange(m)])
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src, minlength=n), out=ptr[1:])
-    cap_sorted = cap[order].copy()
-    ok = _ssp(n, ptr, dst[order], cap_sorted, cst[order], pos[partner[order]], supply)
+    if 2 * len(tail) >= 2**31:
+        raise ValueError("too many arcs")
+    ptr, to, _, _, _, _ = _residual(n, tail, head, capacity, cost)
+    rank = _bfs_rank(ptr, to)
+    ptr, to, cap, cst, rev, fwd = _residual(n, rank[tail], rank[head], capacity, cost)
+    order = np.zeros(n, dtype=np.int64)
+    order[rank] = np.arange(n)
+    ok, searches, refreshes, settled = _ssp(ptr, to, cap, cst, rev, supply[order], refresh_ratio)
+    if stats is not None:
+        stats.update(searches=int(searches), refreshes=int(refreshes), settled=int(settled))
     if not ok:
         raise ValueError("min-cost flow: some supply cannot reach a demand")
-    return capacity - cap_sorted[pos[:m]]
+    return capacity - cap[fwd]

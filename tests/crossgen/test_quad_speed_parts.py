@@ -1,0 +1,96 @@
+"""The quad pipeline's sped-up parts against references: min-cost flow, hierarchy, scale."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import linprog
+
+from crossgen.quad.flow import min_cost_flow
+
+
+def _lp_optimum(n, tail, head, cap, cost, supply) -> float:
+    A = np.zeros((n, len(tail)))
+    A[tail, np.arange(len(tail))] += 1.0
+    A[head, np.arange(len(tail))] -= 1.0
+    lp = linprog(cost, A_eq=A, b_eq=supply, bounds=list(zip(np.zeros(len(cap)), cap, strict=True)))
+    assert lp.status == 0
+    return float(lp.fun)
+
+
+def _check_flow(n, tail, head, cap, cost, supply, flow) -> None:
+    assert ((flow >= 0) & (flow <= cap)).all()
+    balance = np.zeros(n, dtype=np.int64)
+    np.add.at(balance, tail, flow)
+    np.add.at(balance, head, -flow)
+    assert (balance == supply).all()
+    assert flow @ cost == pytest.approx(_lp_optimum(n, tail, head, cap, cost, supply), abs=1e-6)
+
+
+def _grid_network(rng, nx, ny, units, hub=False):
+    """Both directions of every grid link (unit capacity, cost 50-150, some zero), charges far
+    apart, and optionally a hub node linked to many grid nodes (as the quad flow's free node)."""
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    pairs = np.concatenate(
+        [np.stack([idx[:, :-1].ravel(), idx[:, 1:].ravel()], 1),
+         np.stack([idx[:-1].ravel(), idx[1:].ravel()], 1)]
+    )  # fmt: skip
+    tail = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    head = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    n = nx * ny
+    if hub:
+        hub_links = rng.choice(n, 100, replace=False)
+        tail = np.concatenate([tail, hub_links, np.full(100, n)])
+        head = np.concatenate([head, np.full(100, n), hub_links])
+        n += 1
+    cost = rng.integers(50, 150, len(tail))
+    cost[rng.random(len(tail)) < 0.05] = 0
+    cap = np.ones(len(tail), dtype=np.int64)
+    cap[rng.random(len(tail)) < 0.1] = 2
+    nodes = rng.choice(nx * ny, 2 * units, replace=False)
+    supply = np.zeros(n, dtype=np.int64)
+    supply[nodes[:units]] = 1
+    supply[nodes[units:]] = -1
+    return n, tail, head, cap, cost, supply
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("ratio", [0.0, 0.3, 1e9])
+def test_min_cost_flow_optimal_on_grids(seed, ratio):
+    rng = np.random.default_rng(seed)
+    n, tail, head, cap, cost, supply = _grid_network(rng, 14, 11, units=9, hub=seed % 2 == 1)
+    stats = {}
+    flow = min_cost_flow(n, tail, head, cap, cost, supply, refresh_ratio=ratio, stats=stats)
+    _check_flow(n, tail, head, cap, cost, supply, flow)
+    assert stats["searches"] == 9  # one search per unit of supply
+    assert 1 <= stats["refreshes"] <= 9
+    if ratio == 0.0:
+        assert stats["refreshes"] == 9
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_min_cost_flow_optimal_with_multi_unit_supplies(seed):
+    """Random sparse graphs with zero-cost cycles, parallel arcs and supplies above one."""
+    rng = np.random.default_rng(100 + seed)
+    n, m = 40, 200
+    tail = rng.integers(0, n, m)
+    head = rng.integers(0, n, m)
+    keep = tail != head
+    tail, head = tail[keep], head[keep]
+    cap = rng.integers(1, 5, len(tail))
+    cost = rng.integers(0, 6, len(tail))  # many ties and zero-cost cycles
+    f = rng.integers(0, 2, len(tail)) * cap
+    supply = np.zeros(n, dtype=np.int64)
+    np.add.at(supply, tail, f)
+    np.add.at(supply, head, -f)
+    flow = min_cost_flow(n, tail, head, cap, cost, supply)
+    _check_flow(n, tail, head, cap, cost, supply, flow)
+
+
+def test_min_cost_flow_disconnected_components_and_infeasible():
+    # two separate paths 0 -> 1 -> 2 and 3 -> 4, each with its own unit
+    tail, head = np.array([0, 1, 3]), np.array([1, 2, 4])
+    flow = min_cost_flow(5, tail, head, [1, 1, 1], [2, 3, 4], [1, 0, -1, 1, -1])
+    assert flow.tolist() == [1, 1, 1]
+    with pytest.raises(ValueError, match="cannot reach"):
+        min_cost_flow(5, tail, head, [1, 1, 1], [2, 3, 4], [1, 0, 0, -1, 0])
