@@ -3,10 +3,12 @@
 After the pure-quad split every vertex of valence != 4 and every face of size != 4 of the
 extracted (coarse) polygon mesh becomes a singular vertex. Position-field dislocations show up
 as adjacent pairs of opposite defects (a triangle next to a valence-5 vertex, a valence-3 vertex
-next to a pentagon, a valence-2 vertex). Three local operations cancel such pairs:
+next to a pentagon, a valence-2 vertex). Four local operations cancel such pairs:
 
 - edge collapse (the two ends merge at the midpoint; triangles on the edge vanish),
 - edge removal (the two faces of an edge merge),
+- edge rotation (an edge turned by one corner inside its two faces: the face sizes stay, one
+  valence moves from each end to the new ends),
 - face split (a diagonal cuts a polygon of six or more sides into a quad and the rest).
 
 The defect ``D = sum_v |valence_v - 4| + sum_f |size_f - 4|`` is the objective; rounds apply
@@ -191,6 +193,21 @@ def _remove_edge(mesh: _Mesh, a: int, b: int):
     return [f0, f1], [merged], set(), {}
 
 
+def _rotate_edge(mesh: _Mesh, a: int, b: int, step: int):
+    """Edge ``a b`` turned by ``step`` (+-1) corners inside the union of its two faces; the face
+    sizes stay, the valences move (``a``, ``b`` lose one, the new ends gain one)."""
+    built = _remove_edge(mesh, a, b)
+    if built is None:
+        return None
+    removed, (merged,), _, _ = built
+    n = len(merged)
+    size = len(mesh.faces[removed[0]])  # merged = (b, .., a, ..): a at index size - 1
+    i, j = step % n, (size - 1 + step) % n
+    r = merged[i:] + merged[:i]  # starts at the new end i; the other end at j - i
+    k = (j - i) % n
+    return removed, [tuple(r[: k + 1]), tuple([*r[k:], r[0]])], set(), {}
+
+
 def _split_face(mesh: _Mesh, fid: int, k: int):
     """Polygon ``fid`` cut by the diagonal from its corner ``k`` to corner ``k + 3``."""
     f = mesh.faces[fid]
@@ -230,6 +247,8 @@ def _candidates(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None = Non
             continue
         out.append(("collapse", a, b))
         out.append(("remove", a, b))
+        out.append(("rotate", a, b, 1))
+        out.append(("rotate", a, b, -1))
     return out
 
 
@@ -325,6 +344,8 @@ def _build(mesh: _Mesh, op):
     a, b = op[1], op[2]
     if (a, b) not in mesh.he and (b, a) not in mesh.he:
         return None
+    if kind == "rotate":
+        return _rotate_edge(mesh, a, b, op[3])
     return _collapse(mesh, a, b) if kind == "collapse" else _remove_edge(mesh, a, b)
 
 
@@ -365,6 +386,7 @@ def reduce_irregular(
     protected: np.ndarray,
     max_rounds: int = 12,
     pairs: bool = True,
+    pair_rounds: int = 3,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """Cancel adjacent defects of a closed polygon mesh by local operations.
 
@@ -381,6 +403,8 @@ def reduce_irregular(
     pairs : bool
         When no single operation helps, also try defect-neutral operations followed by a
         defect-reducing one next to them.
+    pair_rounds : int
+        How many times (with ``pairs``).
 
     Returns
     -------
@@ -392,7 +416,7 @@ def reduce_irregular(
     if protected.shape != (len(P),):
         raise ValueError("protected must be one flag per vertex")
     mesh = _Mesh(faces, P)
-    pair_rounds = 1 if pairs else 0
+    pair_rounds = pair_rounds if pairs else 0
     dirty: set[int] | None = None  # where operations may have become possible; None: anywhere
     since_pairs: set[int] | None = None
     for _ in range(max_rounds):

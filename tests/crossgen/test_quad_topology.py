@@ -90,3 +90,22 @@ def test_quad_mesh_has_fewer_singular_vertices_with_the_cleanup(seed):
     assert on["singular_vertices"] < 0.85 * off["singular_vertices"]
     assert on["quad_share"] == 1.0 and on["orientation_consistency"] == 1.0
     assert on["non_manifold_edges"] == 0 and on["open_edges"] == 0
+
+
+def test_rotated_edge_is_turned_back():
+    """An edge turned inside its two quads leaves two valence-3 and two valence-5 vertices;
+    turning it back is the only single operation that removes all four."""
+    faces, P = torus_grid()
+    nv, i, j = 12, 5, 3
+    v00, v01 = i * nv + j, i * nv + j + 1
+    v10, v11 = (i + 1) * nv + j, (i + 1) * nv + j + 1
+    v20, v21 = (i + 2) * nv + j, (i + 2) * nv + j + 1
+    assert tuple(faces[i * nv + j]) == (v00, v10, v11, v01)
+    assert tuple(faces[(i + 1) * nv + j]) == (v10, v20, v21, v11)
+    faces = list(faces)
+    faces[i * nv + j] = np.array([v01, v00, v10, v20])
+    faces[(i + 1) * nv + j] = np.array([v20, v21, v11, v01])
+    assert defects(faces) == (4, 0, 0)
+    out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert defects(out) == (0, 0, 0) and len(out) == len(faces)
+    assert np.array_equal(P2, P)  # a rotation moves no vertex
