@@ -17,11 +17,74 @@ torus with its principal field this gives ``exp(phi)`` proportional to the dista
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from crossgen import mesh
+
+
+@numba.njit(cache=True)
+def _fit_rates(nf, f, g, d, delta, n, reg):
+    """Per face, ``W`` minimising ``sum (d . W - delta)^2 + reg (|W|^2 + 1e3 (n . W)^2)`` over
+    its inner edges, ``d`` projected into the face plane (a 3x3 solve per face).
+
+    Parameters
+    ----------
+    nf : int
+    f, g : (k,) int64
+        The two faces of each inner edge; ``d (k, 3)`` runs from the centroid of ``f`` to that
+        of ``g`` and ``delta (k,)`` is the field's rotation from ``f`` to ``g``.
+    n : (nf, 3) float64
+        Unit face normals.
+
+    Returns
+    -------
+    W : (nf, 3) float64
+    """
+    M = np.zeros((nf, 3, 3))
+    b = np.zeros((nf, 3))
+    for side in range(2):
+        sgn = 1.0 if side == 0 else -1.0
+        for k in range(len(f)):
+            face = f[k] if side == 0 else g[k]
+            dn = d[k, 0] * n[face, 0] + d[k, 1] * n[face, 1] + d[k, 2] * n[face, 2]
+            dp0 = sgn * (d[k, 0] - n[face, 0] * dn)
+            dp1 = sgn * (d[k, 1] - n[face, 1] * dn)
+            dp2 = sgn * (d[k, 2] - n[face, 2] * dn)
+            dl = sgn * delta[k]
+            M[face, 0, 0] += dp0 * dp0
+            M[face, 0, 1] += dp0 * dp1
+            M[face, 0, 2] += dp0 * dp2
+            M[face, 1, 1] += dp1 * dp1
+            M[face, 1, 2] += dp1 * dp2
+            M[face, 2, 2] += dp2 * dp2
+            b[face, 0] += dp0 * dl
+            b[face, 1] += dp1 * dl
+            b[face, 2] += dp2 * dl
+    W = np.zeros((nf, 3))
+    for t in range(nf):
+        # symmetric positive definite: Cholesky
+        a00 = M[t, 0, 0] + reg * (1.0 + 1e3 * n[t, 0] * n[t, 0])
+        a01 = M[t, 0, 1] + reg * 1e3 * n[t, 0] * n[t, 1]
+        a02 = M[t, 0, 2] + reg * 1e3 * n[t, 0] * n[t, 2]
+        a11 = M[t, 1, 1] + reg * (1.0 + 1e3 * n[t, 1] * n[t, 1])
+        a12 = M[t, 1, 2] + reg * 1e3 * n[t, 1] * n[t, 2]
+        a22 = M[t, 2, 2] + reg * (1.0 + 1e3 * n[t, 2] * n[t, 2])
+        l00 = np.sqrt(a00)
+        l10 = a01 / l00
+        l20 = a02 / l00
+        l11 = np.sqrt(a11 - l10 * l10)
+        l21 = (a12 - l20 * l10) / l11
+        l22 = np.sqrt(a22 - l20 * l20 - l21 * l21)
+        y0 = b[t, 0] / l00
+        y1 = (b[t, 1] - l10 * y0) / l11
+        y2 = (b[t, 2] - l20 * y0 - l21 * y1) / l22
+        W[t, 2] = y2 / l22
+        W[t, 1] = (y1 - l21 * W[t, 2]) / l11
+        W[t, 0] = (y0 - l10 * W[t, 1] - l20 * W[t, 2]) / l00
+    return W
 
 
 def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -41,16 +104,8 @@ def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -
     delta = (delta + 0.5 * quarter) % quarter - 0.5 * quarter  # (-45, 45] degrees
     c = V[F].mean(axis=1)
     d = c[g] - c[f]
-    # normal equations per face: sum d d^T W = sum d delta, d in the face plane
-    M = np.zeros((len(F), 3, 3))
-    b = np.zeros((len(F), 3))
-    for face, dd, dl in ((f, d, delta), (g, -d, -delta)):
-        dp = dd - n[face] * np.einsum("ij,ij->i", dd, n[face])[:, None]
-        np.add.at(M, face, dp[:, :, None] * dp[:, None, :])
-        np.add.at(b, face, dp * dl[:, None])
     reg = 1e-3 * float(np.mean(np.einsum("ij,ij->i", d, d))) if len(d) else 1.0
-    M += reg * (np.eye(3)[None] + 1e3 * n[:, :, None] * n[:, None, :])  # no normal component
-    return np.linalg.solve(M, b[:, :, None])[:, :, 0]
+    return _fit_rates(len(F), f, g, d, delta, n, reg)
 
 
 def gradient_matrix(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
@@ -96,6 +151,13 @@ def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 
     vert_area = np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(V))
     eps = 1e-6 * float(L.diagonal().mean()) / max(float(vert_area.mean()), 1e-30)
     rhs = D.T @ (A3 @ G.reshape(-1))
-    phi = spla.spsolve((L + eps * sp.diags(vert_area)).tocsc(), rhs)
+    # symmetric positive definite: a symmetric fill-reducing order without row pivoting
+    lu = spla.splu(
+        (L + eps * sp.diags(vert_area)).tocsc(),
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+    phi = lu.solve(rhs)
     phi -= np.sum(phi * vert_area) / max(vert_area.sum(), 1e-30)
     return np.clip(phi, -clamp, clamp)

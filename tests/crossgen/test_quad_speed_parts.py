@@ -94,3 +94,65 @@ def test_min_cost_flow_disconnected_components_and_infeasible():
     assert flow.tolist() == [1, 1, 1]
     with pytest.raises(ValueError, match="cannot reach"):
         min_cost_flow(5, tail, head, [1, 1, 1], [2, 3, 4], [1, 0, 0, -1, 0])
+
+
+def _blob_field():
+    from crossgen import analytic, field
+    from crossgen.quad import _tangent_field, prepare
+
+    shape = analytic.make_shape("blobs", faces=3000, seed=1)
+    V, F, _ = prepare.weld(shape.V, shape.F)
+    return V, F, _tangent_field(V, F, field.classical_cross_field(V, F))
+
+
+def test_rotation_rate_fit_matches_dense_least_squares():
+    from crossgen import mesh
+    from crossgen.quad import scale
+
+    V, F, u = _blob_field()
+    n = mesh.face_normals(V, F)
+    W = scale._rotation_rate(V, F, u, n)
+    # reference: per face, the regularised normal equations of its inner edges, np.linalg.solve
+    E, ef, count = mesh.edge_faces(F)
+    inner = np.flatnonzero(count == 2)
+    f, g = ef[inner, 0], ef[inner, 1]
+    e = V[E[inner, 1]] - V[E[inner, 0]]
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    c = V[F].mean(axis=1)
+    d_all = c[g] - c[f]
+    reg = 1e-3 * float(np.mean(np.einsum("ij,ij->i", d_all, d_all)))
+    rng = np.random.default_rng(0)
+    for face in rng.choice(len(F), 40, replace=False):
+        rows, rhs = [], []
+        for k in np.flatnonzero((f == face) | (g == face)):
+            sgn = 1.0 if f[k] == face else -1.0
+            a_f, a_g = (np.arctan2(u[t] @ np.cross(n[t], e[k]), u[t] @ e[k]) for t in (f[k], g[k]))
+            delta = (a_g - a_f + np.pi / 4) % (np.pi / 2) - np.pi / 4
+            rows.append(sgn * (d_all[k] - n[face] * (d_all[k] @ n[face])))
+            rhs.append(sgn * delta)
+        A = np.array(rows)
+        M = A.T @ A + reg * (np.eye(3) + 1e3 * np.outer(n[face], n[face]))
+        ref = np.linalg.solve(M, A.T @ np.array(rhs))
+        assert np.allclose(W[face], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+def test_conformal_scale_solves_the_poisson_system():
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from crossgen import mesh
+    from crossgen.quad import scale
+
+    V, F, u = _blob_field()
+    phi = scale.conformal_scale(V, F, u, clamp=10.0)
+    n = mesh.face_normals(V, F)
+    G = -np.cross(n, scale._rotation_rate(V, F, u, n))
+    D, area = scale.gradient_matrix(V, F)
+    A3 = sp.diags(np.repeat(area, 3))
+    L = (D.T @ A3 @ D).tocsc()
+    va = np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(V))
+    eps = 1e-6 * float(L.diagonal().mean()) / float(va.mean())
+    ref = spla.spsolve((L + eps * sp.diags(va)).tocsc(), D.T @ (A3 @ G.reshape(-1)))
+    ref -= np.sum(ref * va) / va.sum()
+    assert np.ptp(ref) > 0.1  # a field that does need a scale
+    assert np.abs(phi - ref).max() < 1e-9
