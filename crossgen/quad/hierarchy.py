@@ -66,7 +66,7 @@ def csr_from_edges(
     src = np.concatenate([E[:, 0], E[:, 1]])
     dst = np.concatenate([E[:, 1], E[:, 0]])
     ww = np.concatenate([w, w])
-    order = np.lexsort((dst, src))
+    order = np.argsort(src * max(n, 1) + dst, kind="stable")  # by source, then destination
     src, dst, ww = src[order], dst[order], ww[order]
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(src, minlength=n), out=ptr[1:])
@@ -146,10 +146,11 @@ def downsample(level: Level, rng: np.random.Generator) -> tuple[Level, np.ndarra
     # coarse links: fine links mapped through to_lower, self-links dropped, duplicates summed
     cs, cd = to_lower[src], to_lower[dst]
     keep = cs != cd
-    pairs = np.sort(np.stack([cs[keep], cd[keep]], 1), axis=1)
-    E, inv = np.unique(pairs, axis=0, return_inverse=True)
-    w = np.bincount(inv.reshape(-1), weights=level.w[np.flatnonzero(once)[keep]], minlength=len(E))
     m = len(to_upper)
+    lo, hi = np.minimum(cs[keep], cd[keep]), np.maximum(cs[keep], cd[keep])
+    key, inv = np.unique(lo * m + hi, return_inverse=True)  # pairs in (lo, hi) order
+    E = np.stack([key // m, key % m], axis=1)
+    w = np.bincount(inv.reshape(-1), weights=level.w[np.flatnonzero(once)[keep]], minlength=len(E))
     ptr, idx, ww = csr_from_edges(E, m, w)
     phase_ptr, phase_idx = colour_phases(ptr, idx, rng)
     Q = _merge_orientations(level.Q, level.N, to_upper, A, level.A, N)

@@ -156,3 +156,47 @@ def test_conformal_scale_solves_the_poisson_system():
     ref -= np.sum(ref * va) / va.sum()
     assert np.ptp(ref) > 0.1  # a field that does need a scale
     assert np.abs(phi - ref).max() < 1e-9
+
+
+def test_csr_from_edges_sorted_like_lexsort_with_duplicates():
+    from crossgen.quad.hierarchy import csr_from_edges
+
+    rng = np.random.default_rng(3)
+    E = rng.integers(0, 50, (300, 2))
+    E = E[E[:, 0] != E[:, 1]]
+    w = rng.random(len(E))
+    ptr, idx, ww = csr_from_edges(E, 50, w)
+    src = np.concatenate([E[:, 0], E[:, 1]])
+    dst = np.concatenate([E[:, 1], E[:, 0]])
+    order = np.lexsort((dst, src))
+    assert np.array_equal(idx, dst[order])
+    assert np.array_equal(ww, np.concatenate([w, w])[order])
+    assert np.array_equal(ptr, np.concatenate([[0], np.cumsum(np.bincount(src, minlength=50))]))
+
+
+def test_downsample_links_are_the_merged_unique_pairs():
+    from crossgen.mesh import unique_edges
+    from crossgen.quad import hierarchy, prepare
+
+    V, F, u = _blob_field()
+    N = np.tile([0.0, 0.0, 1.0], (len(V), 1))
+    E, _ = unique_edges(F)
+    ptr, idx, w = hierarchy.csr_from_edges(E, len(V))
+    rng = np.random.default_rng(0)
+    pp, pi = hierarchy.colour_phases(ptr, idx, rng)
+    Q = prepare.face_field_to_vertices(V, F, N, u)
+    zero = np.zeros_like(V)
+    base = hierarchy.Level(
+        V, N, prepare.vertex_areas(V, F), ptr, idx, w, pp, pi, np.zeros((0, 2), np.int64), Q,
+        zero, zero, np.zeros(len(V)), np.ones(len(V)),
+    )  # fmt: skip
+    coarse, to_lower = hierarchy.downsample(base, rng)
+    cs, cd = to_lower[E[:, 0]], to_lower[E[:, 1]]
+    keep = cs != cd
+    pairs = np.sort(np.stack([cs[keep], cd[keep]], 1), axis=1)
+    pairs, inv = np.unique(pairs, axis=0, return_inverse=True)
+    ref = hierarchy.csr_from_edges(pairs, len(coarse.V), np.bincount(inv.ravel()))
+    ref_ptr, ref_idx, ref_w = ref
+    assert len(coarse.V) < 0.7 * len(V)
+    assert np.array_equal(coarse.ptr, ref_ptr) and np.array_equal(coarse.idx, ref_idx)
+    assert np.array_equal(coarse.w, ref_w)
