@@ -8,8 +8,11 @@ extraction turns into a pair of irregular vertices. Corrections of the offsets m
 between the two faces of an edge, so cancelling them all at the least cost is a min-cost flow on
 the dual graph (Huang et al. 2018, QuadriFlow, "consistency"):
 
-- nodes: the two axes of every triangle, plus one free node standing for the orientation-singular
-  triangles and the open boundary (their sums are not constrained);
+- nodes: the two axes of every triangle, one node per orientation-singular triangle (its sum is
+  not constrained: one node for both axes) and one free node for the open boundary; a singular
+  triangle passes charge to the free node, one unit cheaply (its lattice node may sit half a cell
+  off), every further unit at two squared lattice units (it would move the singularity by a
+  cell, which the extraction turns into a cluster of irregular vertices around it);
 - arcs: one per edge, axis and direction, where the change of the offset adds +1 to one node and
   -1 to the other (an edge across a seam of the combed field may add the same sign to both: it
   keeps its offset); the cost of a unit change is the growth of the squared distance between
@@ -35,6 +38,7 @@ from crossgen.quad.position import compat_position_extrinsic_index_4
 
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
+_SINGULAR_COST = 2000  # price of each unit a singular face absorbs beyond the first
 
 
 @numba.njit(cache=True, inline="always")
@@ -218,7 +222,7 @@ def face_charges(F, FE, E, r, t):
     return charge, free, sign, turn
 
 
-def _slot_nodes(f, comp, sign, turn, free, super_node):
+def _slot_nodes(f, comp, sign, turn, free):
     """Node and sign that offset component ``comp`` of a slot (face, sign, turn) touches."""
     # R^p e_x = +x, +y, -x, -y and R^p e_y = +y, -x, -y, +x for p = 0..3
     axis_x = np.array([0, 1, 0, 1])
@@ -227,7 +231,7 @@ def _slot_nodes(f, comp, sign, turn, free, super_node):
     sgn_y = np.array([1, -1, -1, 1])
     axis = (axis_x if comp == 0 else axis_y)[turn]
     sg = (sgn_x if comp == 0 else sgn_y)[turn] * sign
-    node = np.where(free[f], super_node, 2 * f + axis)
+    node = np.where(free[f], 2 * f, 2 * f + axis)  # a free face: one node for both axes
     return node, sg
 
 
@@ -269,19 +273,20 @@ def consistent_offsets(
     for comp in range(2):
         # interior edges: the two slots of the edge; boundary edges: the slot and the free node
         sa = first[two]
-        na, ga = _slot_nodes(slot_face[sa], comp, slot_sign[sa], slot_turn[sa], free, super_node)
-        nb, gb = _slot_nodes(
-            slot_face[sa + 1], comp, slot_sign[sa + 1], slot_turn[sa + 1], free, super_node
-        )
+        na, ga = _slot_nodes(slot_face[sa], comp, slot_sign[sa], slot_turn[sa], free)
+        nb, gb = _slot_nodes(slot_face[sa + 1], comp, slot_sign[sa + 1], slot_turn[sa + 1], free)
         sb = first[one]
-        nc, gc = _slot_nodes(slot_face[sb], comp, slot_sign[sb], slot_turn[sb], free, super_node)
+        nc, gc = _slot_nodes(slot_face[sb], comp, slot_sign[sb], slot_turn[sb], free)
+        fb = free[slot_face[sa + 1]]
+        free_a = np.concatenate([free[slot_face[sa]], free[slot_face[sb]]])
+        free_b = np.concatenate([fb, np.ones(len(one), dtype=bool)])  # the boundary: free
         node_a = np.concatenate([na, nc])
         sign_a = np.concatenate([ga, gc])
         node_b = np.concatenate([nb, np.full(len(one), super_node)])
-        sign_b = np.concatenate([np.where(nb == super_node, -ga, gb), -gc])
-        sign_a = np.where(node_a == super_node, -sign_b, sign_a)
+        sign_b = np.concatenate([np.where(fb, -ga, gb), -gc])
+        sign_a = np.where(free_a, -sign_b, sign_a)
         edge = np.concatenate([two, one])
-        ok = (sign_a == -sign_b) & ~((node_a == super_node) & (node_b == super_node))
+        ok = (sign_a == -sign_b) & ~(free_a & free_b)
         node_a, sign_a, node_b, edge = node_a[ok], sign_a[ok], node_b[ok], edge[ok]
         plus = np.where(sign_a > 0, node_a, node_b)
         minus = np.where(sign_a > 0, node_b, node_a)
@@ -310,6 +315,18 @@ def consistent_offsets(
         caps.append(np.abs(supply[nodes]))
         var.append(np.full(len(nodes), -1))
         delta.append(np.zeros(len(nodes), dtype=np.int64))
+    # a free (orientation-singular) face absorbs one unit cheaply: its lattice node may sit half
+    # a cell off; every further unit would move the singularity a cell, at a price
+    fnodes = 2 * np.flatnonzero(free)
+    big = int(np.abs(supply[: 2 * nf]).sum()) + 1
+    for cap, price in ((1, 1), (big, _SINGULAR_COST)):
+        tails += [fnodes, np.full(len(fnodes), super_node)]
+        heads += [np.full(len(fnodes), super_node), fnodes]
+        for _ in range(2):
+            costs.append(np.full(len(fnodes), price, dtype=np.int64))
+            caps.append(np.full(len(fnodes), cap, dtype=np.int64))
+            var.append(np.full(len(fnodes), -1))
+            delta.append(np.zeros(len(fnodes), dtype=np.int64))
     charged = int((charge[~free] != 0).any(axis=1).sum())
     t = t.copy()
     if charged == 0:
