@@ -26,6 +26,18 @@ _HUB_DEGREE = 64  # breadth-first renumbering does not expand through nodes of h
 
 
 @numba.njit(cache=True)
+def _offsets(n, tail, head):
+    """CSR offsets ``(n + 1,)`` of the arcs and their reverses, grouped by node."""
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for k in range(len(tail)):
+        ptr[tail[k] + 1] += 1
+        ptr[head[k] + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    return ptr
+
+
+@numba.njit(cache=True)
 def _residual(n, tail, head, capacity, cost):
     """Residual graph in CSR form: arc ``k`` and its reverse, grouped by their tails.
 
@@ -33,12 +45,7 @@ def _residual(n, tail, head, capacity, cost):
     each input arc (its reverse is ``rev[fwd]``).
     """
     m = len(tail)
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    for k in range(m):
-        ptr[tail[k] + 1] += 1
-        ptr[head[k] + 1] += 1
-    for v in range(n):
-        ptr[v + 1] += ptr[v]
+    ptr = _offsets(n, tail, head)
     fill = ptr[:-1].copy()
     to = np.zeros(2 * m, dtype=np.int32)
     cap = np.zeros(2 * m, dtype=np.int64)
@@ -60,6 +67,20 @@ def _residual(n, tail, head, capacity, cost):
         rev[b] = a
         fwd[k] = a
     return ptr, to, cap, cst, rev, fwd
+
+
+@numba.njit(cache=True)
+def _adjacency(n, tail, head):
+    """Undirected CSR adjacency ``ptr (n + 1,), to (2 m,)`` of the arcs."""
+    ptr = _offsets(n, tail, head)
+    fill = ptr[:-1].copy()
+    to = np.zeros(ptr[n], dtype=np.int32)
+    for k in range(len(tail)):
+        to[fill[tail[k]]] = head[k]
+        fill[tail[k]] += 1
+        to[fill[head[k]]] = tail[k]
+        fill[head[k]] += 1
+    return ptr, to
 
 
 @numba.njit(cache=True)
@@ -344,8 +365,7 @@ def min_cost_flow(
         raise ValueError("capacities and costs must be non-negative")
     if 2 * len(tail) >= 2**31:
         raise ValueError("too many arcs")
-    ptr, to, _, _, _, _ = _residual(n, tail, head, capacity, cost)
-    rank = _bfs_rank(ptr, to)
+    rank = _bfs_rank(*_adjacency(n, tail, head))
     ptr, to, cap, cst, rev, fwd = _residual(n, rank[tail], rank[head], capacity, cost)
     order = np.zeros(n, dtype=np.int64)
     order[rank] = np.arange(n)
