@@ -213,7 +213,7 @@ def _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos, t
             u = to[b]
             if done[u]:
                 continue
-            nd = base + cst[a] + pot[u]
+            nd = base - cst[b] + pot[u]  # cst[a] = -cst[b]
             if nd < dist[u]:
                 if dist[u] == _INF:
                     touched[nt] = u
