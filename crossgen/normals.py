@@ -1,7 +1,10 @@
 """normals.py: normals of a point cloud, estimated by local PCA and consistently oriented.
 
 1. Unoriented normals: the eigenvector of the smallest eigenvalue of the covariance
-   of each point's ``k`` nearest neighbours (one batched ``eigh``).
+   of each point's ``k`` nearest neighbours (one batched ``eigh``). On a noisy cloud the
+   noise fills a small neighbourhood (1 % noise, 150k points, k = 16: 23 % of the normals
+   within 25 degrees), so the PCA neighbourhood doubles until its median surface variation
+   is that of a surface (:func:`pca_size`).
 2. Orientation (Hoppe et al. 1992): a minimum spanning tree of the symmetric kNN
    graph, edge cost ``1 - |n_i . n_j| + (|n_i . e| + |n_j . e|) / 2`` with ``e`` the
    unit edge direction, so the tree follows smooth sheets and avoids edges that jump
@@ -33,8 +36,9 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from scipy.sparse import csr_matrix
+from scipy.sparse import csr_matrix, diags, identity
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
+from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 
 from crossgen.validate import validate_points
@@ -50,6 +54,17 @@ THIN_K = 24
 #: Re-weighting passes of the thin-sheet PCA and the width of its weight (share of the
 #: distance to the farthest neighbour).
 THIN_PASSES, THIN_WIDTH = 5, 0.2
+#: Noise adaptation of the PCA neighbourhood: while the median surface variation (smallest
+#: covariance eigenvalue over the trace) of :data:`SCALE_PROBES` sample points exceeds
+#: :data:`NOISE_VARIATION`, noise rather than the surface fills the neighbourhood, and its size
+#: doubles, up to :data:`MAX_PCA_K` (measured in docs/BENCHMARKS.md, "Noisy clouds": clean
+#: surfaces stay at 0.0006-0.002 with k = 16, noisy ones reach 0.09-0.18).
+NOISE_VARIATION, MAX_PCA_K, SCALE_PROBES = 0.08, 256, 2000
+#: A cloud whose median variation among its ``LOCAL_K`` nearest points stays at most
+#: ``LOCAL_VARIATION`` is clean (measured: paper-thin sheets 0-0.007, 0.25 % noise 0.028-0.066).
+LOCAL_K, LOCAL_VARIATION = 6, 0.02
+#: Centres whose covariances a point averages when the PCA neighbourhood has grown.
+COARSE_BLEND = 4
 #: Larger inputs first compare both estimates on a patch of this many points around an
 #: inconsistent one (the whole thin-sheet estimate costs about 3x the first one).
 PROBE_POINTS = 20_000
@@ -95,7 +110,7 @@ def _covariances(points, neighbors):
     return cov
 
 
-def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
+def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> np.ndarray:
     """Consistently oriented, outward-pointing unit normals of a point cloud.
 
     Parameters
@@ -104,6 +119,9 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
         At least 3 finite points.
     k : int
         Neighbours per point (the point itself included), 3 <= k.
+    adaptive : bool
+        Grow the PCA neighbourhood beyond ``k`` on noisy clouds (:func:`pca_size`); the
+        orientation graph keeps ``k`` neighbours.
 
     Returns
     -------
@@ -117,8 +135,22 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
         raise ValueError(f"normals: need at least 3 points, got {len(p)}")
     k = int(min(k, len(p)))
     tree = cKDTree(p)
+    k_pca = pca_size(p, tree, k) if adaptive else k
     dist, idx = tree.query(p, k=k, workers=-1)
-    normals = pca_normals(p, idx)
+    if k_pca == k:
+        return _oriented(p, tree, dist, idx, pca_normals(p, idx))
+    # noise fills k neighbours (step 1): spectral signs at the centres' scale, or the
+    # spanning tree and thin-sheet check (walls as thin as the spacing look noisy too)
+    wide, _, _ = _noisy_normals(p, tree, k_pca, k)
+    tree_signs = _oriented(p, tree, dist, idx, wide.copy())
+    return min((wide, tree_signs), key=lambda e: inconsistent_share(p, e, idx))
+
+
+def _oriented(
+    p: np.ndarray, tree: cKDTree, dist: np.ndarray, idx: np.ndarray, normals: np.ndarray
+) -> np.ndarray:
+    """Steps 2-4 on unoriented ``normals (n, 3)`` over the kNN ``dist, idx (n, k)``."""
+    k = idx.shape[1]
     signs, labels = _orient(p, normals, _graph(p, normals, idx))
     normals *= signs[:, None]
     area = np.maximum(dist[:, -1], 1e-12) ** 2  # local area ~ squared kNN radius
@@ -138,6 +170,128 @@ def estimate_normals(points: np.ndarray, k: int = 16) -> np.ndarray:
             return normals
     thin = _thin_sheet_normals(p, tree)
     return thin if inconsistent_share(p, thin, idx) < share else normals
+
+
+def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
+    """Neighbours per point for the PCA of a cloud whose noise is unknown.
+
+    Median surface variations ``l0 / (l0 + l1 + l2)`` (covariance eigenvalues, ascending)
+    over :data:`SCALE_PROBES` random points decide. A clean cloud is planar among its
+    :data:`LOCAL_K` nearest points (variation at most :data:`LOCAL_VARIATION`; paper-thin
+    sheets too, whose ``k`` neighbours may span both sides) and keeps ``k``. Otherwise the
+    size starts at ``k`` and doubles while the variation stays above :data:`NOISE_VARIATION`,
+    up to :data:`MAX_PCA_K`.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    tree : ``cKDTree`` of ``points``
+    k : int
+        Smallest size, >= 3.
+
+    Returns
+    -------
+    int
+        Between ``min(k, n)`` and ``min(max(k, MAX_PCA_K), n)``.
+    """
+    n = len(points)
+    probes = points[np.random.default_rng(0).choice(n, min(n, SCALE_PROBES), replace=False)]
+
+    def variation(size: int) -> float:
+        _, idx = tree.query(probes, k=size, workers=-1)
+        w = np.linalg.eigvalsh(_covariances(points, idx.reshape(len(probes), -1)))
+        return float(np.median(w[:, 0] / np.maximum(w.sum(1), 1e-300)))
+
+    size = min(k, n)
+    if n <= LOCAL_K or variation(LOCAL_K) <= LOCAL_VARIATION:
+        return size
+    while size < min(MAX_PCA_K, n) and variation(size) > NOISE_VARIATION:
+        size = min(2 * size, MAX_PCA_K, n)
+    return size
+
+
+def _noisy_normals(
+    p: np.ndarray, tree: cKDTree, k: int, k_base: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours.
+
+    Also returns the centres ``(m,)`` (indices into ``p``) and their ``k_base``-nearest
+    centres ``(m, k_base)`` (indices into the centres).
+
+    A wide neighbourhood hardly changes between nearby points, so the covariance is taken
+    at a random ``k_base / k`` share of the points, the centres (each over its ``k`` nearest
+    points of the whole cloud: a ``k = 256`` query of every point cost 20 s at 150k points),
+    and every point averages the covariances of its :data:`COARSE_BLEND` nearest centres.
+    The centres' signs come from :func:`spectral_signs` on their ``k_base``-nearest graph (a
+    spanning tree flips whole branches on one wrong edge, and noise makes many), then the
+    vote of step 3; each point takes the sign of its nearest centre.
+    """
+    n = len(p)
+    m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
+    centres = np.sort(np.random.default_rng(0).choice(n, m, replace=False))
+    c = p[centres]
+    _, idx = tree.query(c, k=k, workers=-1)
+    cov = _covariances(p, idx)
+    c_normals = np.ascontiguousarray(np.linalg.eigh(cov)[1][:, :, 0])
+    c_tree = cKDTree(c)
+    c_dist, c_idx = c_tree.query(c, k=min(k_base, m), workers=-1)
+    signs, labels = spectral_signs(c, c_normals, c_idx)
+    c_normals = _vote(c, c_normals * signs[:, None], np.maximum(c_dist[:, -1], 1e-12) ** 2, labels)
+    _, near = c_tree.query(p, k=min(COARSE_BLEND, m), workers=-1)
+    near = near.reshape(n, -1)
+    normals = np.ascontiguousarray(np.linalg.eigh(cov[near].mean(axis=1))[1][:, :, 0])
+    flip = np.einsum("ij,ij->i", normals, c_normals[near[:, 0]]) < 0
+    normals[flip] *= -1
+    return normals, centres, c_idx
+
+
+def spectral_signs(
+    p: np.ndarray, normals: np.ndarray, neighbors: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Signs making unoriented normals consistent, from one global eigenproblem.
+
+    Each kNN edge ``(i, j)`` wants ``s_i s_j = sign(n_i . n_j)`` with weight
+    ``w_ij = (n_i . n_j) max(0, 1 - |n_i . e| - |n_j . e|)`` (``e`` the unit chord: edges
+    along the normals, between two close sheets, count for nothing). The signs are those of
+    the eigenvector of the smallest eigenvalue of the signed Laplacian ``diag(sum_j |w_ij|) - W``
+    per connected component, which minimises ``sum_ij |w_ij| (s_i - sign(w_ij) s_j)^2``
+    relaxed to real ``s``: one wrong edge costs its weight, not a flipped branch.
+
+    Parameters
+    ----------
+    p : (n, 3) float64
+    normals : (n, 3) float64
+        Unit normals, signs arbitrary.
+    neighbors : (n, k) int64
+        Each point's nearest neighbours, itself first.
+
+    Returns
+    -------
+    signs : (n,) float64 of +-1
+    labels : (n,) int64
+        Connected component of each point in the weighted graph.
+    """
+    n, k = neighbors.shape
+    rows, cols = np.repeat(np.arange(n), k - 1), neighbors[:, 1:].ravel()
+    e = p[cols] - p[rows]
+    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-12)
+    nn = np.einsum("ij,ij->i", normals[rows], normals[cols])
+    ne = np.abs(np.einsum("ij,ij->i", normals[rows], e))
+    ne += np.abs(np.einsum("ij,ij->i", normals[cols], e))
+    W = csr_matrix((nn * np.clip(1.0 - ne, 0.0, None), (rows, cols)), shape=(n, n))
+    W = (W + W.T) * 0.5
+    W.eliminate_zeros()
+    _, labels = connected_components(W, directed=False)
+    laplacian = diags(np.asarray(abs(W).sum(axis=1)).ravel()) - W
+    signs = np.ones(n)
+    for c in np.unique(labels):
+        members = np.flatnonzero(labels == c)
+        if len(members) < 3:
+            continue
+        block = laplacian[members][:, members] + 1e-8 * identity(len(members))
+        _, vec = eigsh(block, k=1, sigma=0, which="LM")
+        signs[members] = np.where(vec[:, 0] >= 0, 1.0, -1.0)
+    return signs, labels.astype(np.int64)
 
 
 def inconsistent_share(points: np.ndarray, normals: np.ndarray, neighbors: np.ndarray) -> float:

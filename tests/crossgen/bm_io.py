@@ -4,11 +4,15 @@ Not collected by pytest (a benchmark, not a test). Run from the repository root:
 
     python tests/crossgen/bm_io.py [--grid 1000] [--repeats 3]
     python tests/crossgen/bm_io.py --sweep
+    python tests/crossgen/bm_io.py --noise
 
 Prints one Markdown table row per measurement (median seconds of ``--repeats``).
 ``--sweep`` instead prints, for every watertight single-component shared mesh, the
 share of estimated normals (20k samples) that agree in sign with the outward normals,
 and the "thin share": samples with an opposite-facing sample among their 16 neighbours.
+``--noise`` prints, on Gaussian-noisy samples of a few shared meshes (unit cube), the sign
+agreement, the share within 25 degrees and the time of ``estimate_normals`` with and without
+the noise-adaptive PCA neighbourhood, interleaved.
 """
 
 from __future__ import annotations
@@ -92,9 +96,13 @@ def main() -> None:
     ap.add_argument("--grid", type=int, default=1000, help="torus grid side (n^2 vertices)")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sweep", action="store_true", help="normal sign agreement per mesh")
+    ap.add_argument("--noise", action="store_true", help="normals of noisy clouds")
     args = ap.parse_args()
     if args.sweep:
         sweep()
+        return
+    if args.noise:
+        noise_table()
         return
     rows = []
     V, F = torus(args.grid)
@@ -185,6 +193,43 @@ def sweep() -> None:
         print(f"| {r['file']} | {share:.4f} | {thin:.3f} |")
     ok = sum(s >= 0.95 for s in shares)
     print(f"\n{ok} of {len(shares)} meshes at >= 0.95; median {statistics.median(shares):.4f}")
+
+
+NOISE_MESHES = (
+    "organic/pmp-data__bunny.off",
+    "organic/libigl-tutorial-data__armadillo.obj",
+    "cad/ForgeScan__abc1.stl",
+    "3dprint/final_thesis__partitioning__logo.stl",
+)
+
+
+def noise_table() -> None:
+    warm = np.random.default_rng(0).normal(size=(2000, 3))
+    normals.estimate_normals(warm / np.linalg.norm(warm, axis=1, keepdims=True))  # compile
+    print("| mesh | points | noise | adaptive | agreement | within 25 deg | wall s | k |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in NOISE_MESHES:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            shape = io.load(SHARED / name)
+        V = shape.vertices - shape.vertices.min(0)
+        V = V / V.max() - 0.5
+        F = shape.faces
+        volume = np.einsum("ij,ij->i", V[F[:, 0]], np.cross(V[F[:, 1]], V[F[:, 2]])).sum()
+        for count in (30_000, 150_000):
+            pts, ref, _ = sample.sample_surface(V, F, count, seed=0)
+            ref *= np.sign(volume)
+            for sigma in (0.0, 0.005, 0.01, 0.02):
+                p = pts + np.random.default_rng(1).normal(scale=sigma, size=pts.shape)
+                k = normals.pca_size(p, cKDTree(p), 16)
+                for adaptive in (False, True):
+                    t = time.perf_counter()
+                    est = normals.estimate_normals(p, adaptive=adaptive)
+                    wall = time.perf_counter() - t
+                    d = np.einsum("ij,ij->i", est, ref)
+                    print(f"| {name} | {count} | {sigma} | {adaptive} | {np.mean(d > 0):.4f} "
+                          f"| {np.mean(d > np.cos(np.radians(25))):.3f} | {wall:.2f} "
+                          f"| {k if adaptive else 16} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -158,3 +158,22 @@ def test_pca_normals_are_perpendicular_to_a_tilted_plane():
 def test_bad_input_is_rejected(points, k, match):
     with pytest.raises(ValueError, match=match):
         normals.estimate_normals(points, k=k)
+
+
+def test_noisy_clouds_get_a_wider_pca_neighbourhood(meshes_dir):
+    """1 % noise in the unit cube: k = 16 is filled by noise; the adaptive size is not."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        shape = io.load(meshes_dir / "organic/pmp-data__bunny.off")
+    V = shape.vertices - shape.vertices.min(0)
+    V = V / V.max() - 0.5
+    points, ref, _ = sample.sample_surface(V, shape.faces, 30_000, seed=0)
+    ref *= np.sign(signed_volume(V, shape.faces))
+    noisy = points + np.random.default_rng(0).normal(scale=0.01, size=points.shape)
+    assert normals.pca_size(points, cKDTree(points), 16) == 16  # clean: unchanged
+    assert normals.pca_size(noisy, cKDTree(noisy), 16) > 16
+    near = np.cos(np.radians(25))
+    fixed = np.einsum("ij,ij->i", normals.estimate_normals(noisy, adaptive=False), ref)
+    grown = np.einsum("ij,ij->i", normals.estimate_normals(noisy), ref)
+    assert np.mean(grown > 0) >= 0.95
+    assert np.mean(grown > near) >= 0.8 > np.mean(fixed > near)
