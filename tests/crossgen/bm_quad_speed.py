@@ -27,6 +27,7 @@ import numpy as np
 _CHILD = """
 import json, sys, time
 import numpy as np
+import crossgen
 from crossgen.quad import quad_mesh
 d = np.load(sys.argv[1])
 V, F, u = d["V"], d["F"], d["u"]
@@ -39,7 +40,8 @@ for _ in range(int(sys.argv[2])):
     QV, Q = quad_mesh(V, F, u, target_faces=10_000, seed=0)
     times.append(time.perf_counter() - t)
     cpu.append(time.process_time() - c)
-print(json.dumps({"warm": warm, "times": times, "cpu": cpu, "quads": len(Q)}))
+r = {"warm": warm, "times": times, "cpu": cpu, "quads": len(Q), "src": crossgen.__file__}
+print(json.dumps(r))
 """
 
 
@@ -78,9 +80,11 @@ def main() -> None:
                 env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
                 out = subprocess.run(
                     [sys.executable, "-c", _CHILD, str(path), str(args.repeats)],
-                    env=env, capture_output=True, text=True, check=True,
+                    env=env, capture_output=True, text=True, check=True, cwd=tmp,
                 )  # fmt: skip
                 r = json.loads(out.stdout.strip().splitlines()[-1])
+                if not Path(r["src"]).resolve().is_relative_to(tree.resolve()):
+                    raise RuntimeError(f"{tree}: imported crossgen from {r['src']}")
                 t = np.array(r["times"])
                 c = np.median(r["cpu"])
                 cells.append(
