@@ -188,12 +188,10 @@ def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 45.0) -> np.n
 
     Returns ``(k, 2) int64`` vertex pairs.
     """
-    from crossgen.field import feature_edges as sharp_edges
-
-    E, _, count = mesh.edge_faces(F)
-    sharp = np.zeros(len(E), dtype=bool)
-    sharp[sharp_edges(V, F, angle_deg)] = True
-    return E[sharp | (count != 2)]
+    if not 0.0 < angle_deg < 180.0:
+        raise ValueError(f"feature angle must be in (0, 180) degrees, got {angle_deg}")
+    E, dihedral = mesh.dihedral_angles(V, F)  # nan on open and non-manifold edges
+    return E[np.isnan(dihedral) | (dihedral > np.deg2rad(angle_deg))]
 
 
 def feature_constraints(

@@ -200,3 +200,23 @@ def test_downsample_links_are_the_merged_unique_pairs():
     assert len(coarse.V) < 0.7 * len(V)
     assert np.array_equal(coarse.ptr, ref_ptr) and np.array_equal(coarse.idx, ref_idx)
     assert np.array_equal(coarse.w, ref_w)
+
+
+def test_feature_edges_are_sharp_plus_open_and_non_manifold_edges():
+    from crossgen import field, io, mesh
+    from crossgen.bench.quad import MESHES
+    from crossgen.quad import prepare
+
+    names = ("cad/common-3d-test-models__fandisk.obj", "organic/libigl-tests-data__camelhead.off")
+    for name in names:  # sharp edges; an open boundary
+        s = io.load(MESHES / name)
+        V, F = s.vertices, s.faces
+        E, _, count = mesh.edge_faces(F)
+        expected = np.zeros(len(E), dtype=bool)
+        expected[field.feature_edges(V, F, 45.0)] = True
+        expected |= count != 2
+        got = prepare.feature_edges(V, F, 45.0)
+        assert expected.sum() > 100
+        assert np.array_equal(got, E[expected])
+    with pytest.raises(ValueError, match="feature angle"):
+        prepare.feature_edges(V, F, 0.0)
