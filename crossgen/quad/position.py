@@ -48,7 +48,7 @@ def _vec(x, i):
     return (x[i, 0], x[i, 1], x[i, 2])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def middle_point(p0, n0, p1, n1):
     """The point x minimising |x - p0|^2 + |x - p1|^2 with n0.(x - p0) = n1.(x - p1) = 0.
 
@@ -85,7 +85,7 @@ def compat_orientation_extrinsic_4(q0, n0, q1, n1):
     return ra, rb
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def position_round_4(o, q, n, p, s):
     """The lattice point of (o, q, n, s) nearest p."""
     t = _cross(n, q)
@@ -95,7 +95,7 @@ def position_round_4(o, q, n, p, s):
     return _add(_add(o, _mul(q, a)), _mul(t, b))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
     """Closest pair of lattice points of the two lattices near the middle point.
 
@@ -135,7 +135,7 @@ def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def compat_position_extrinsic_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
     """The closest pair of lattice points (c0, c1) of the two lattices near their middle point."""
     t0 = _cross(n0, q0)
