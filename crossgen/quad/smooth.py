@@ -199,7 +199,11 @@ def relax_tangential(
         M = sp.bmat(blocks).tocsc() + damping * sp.identity(2 * len(fi), format="csc")
         g = (L @ P)[fi]  # energy gradient per free vertex
         b = -np.concatenate([np.einsum("ij,ij->i", g, t) for t in T])
-        x = spla.spsolve(M, b)
+        # symmetric positive definite: a symmetric ordering fills in far less
+        lu = spla.splu(
+            M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+        )
+        x = lu.solve(b)
         d = x[: len(fi), None] * t1 + x[len(fi) :, None] * t2
         length = np.linalg.norm(d, axis=1)
         d *= np.minimum(1.0, reach * longest[fi] / np.maximum(length, 1e-300))[:, None]
