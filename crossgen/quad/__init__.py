@@ -13,7 +13,9 @@ Pipeline (one module per step):
 - ``topology``: adjacent irregular vertices and faces cancelled by local collapses, edge removals
   and splits (the mesh stays closed, edge-manifold and oriented);
 - ``cleanup``: holes at input boundaries dropped, large polygons cut, one split to pure quads;
-- ``smooth``: tangential smoothing with reprojection onto the surface and feature curves.
+- ``smooth``: tangential smoothing with reprojection onto the surface and feature curves, a
+  tangential harmonic relaxation (sparse solves), and interior vertices moved off the surface by
+  part of the chord sag so that the quads straddle it.
 
 The lattice spacing is twice the final edge length, because the last split halves every edge;
 for ``target_faces`` quads it is ``2 sqrt(area / target_faces)``.
