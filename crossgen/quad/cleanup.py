@@ -108,8 +108,10 @@ def split_to_quads(
     pos = np.arange(len(flat)) - start
     nxt = flat[start + (pos + 1) % np.repeat(sizes, sizes)]
     face_id = np.repeat(np.arange(len(faces)), sizes)
-    pairs = np.sort(np.stack([flat, nxt], 1), axis=1)
-    edge_ends, mid = np.unique(pairs, axis=0, return_inverse=True)
+    n = int(flat.max()) + 1
+    # integer keys: the lexicographic order of np.unique(axis=0), by a plain 1-d sort
+    key, mid = np.unique(np.minimum(flat, nxt) * n + np.maximum(flat, nxt), return_inverse=True)
+    edge_ends = np.stack([key // n, key % n], axis=1).astype(np.int64)
     mid = mid.reshape(-1)
     m, ne = len(P), len(edge_ends)
     prev_mid = mid[start + (pos - 1) % np.repeat(sizes, sizes)]

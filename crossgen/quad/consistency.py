@@ -351,22 +351,26 @@ def consistent_offsets(
 
 
 @numba.njit(cache=True)
-def _relax_kernel(ptr, dst, D, O, X, anchor, iterations):
-    n = len(O)
+def _relax_kernel(ptr, dst, C, w, X, iterations):
+    """Gauss-Seidel sweeps ``X_i = w_i (C_i + sum_{j in N(i)} X_j)`` in vertex order.
+
+    ``C (n, 3)`` holds the constant part of each update (anchor term minus the summed edge
+    targets) and ``w (n,)`` the inverse diagonal, so a sweep reads only ``X`` and the adjacency.
+    """
+    n = len(X)
     for _ in range(iterations):
         for i in range(n):
-            acc0 = anchor[i] * O[i, 0]
-            acc1 = anchor[i] * O[i, 1]
-            acc2 = anchor[i] * O[i, 2]
+            acc0 = C[i, 0]
+            acc1 = C[i, 1]
+            acc2 = C[i, 2]
             for k in range(ptr[i], ptr[i + 1]):
                 j = dst[k]
-                acc0 += X[j, 0] - D[k, 0]
-                acc1 += X[j, 1] - D[k, 1]
-                acc2 += X[j, 2] - D[k, 2]
-            w = 1.0 / (anchor[i] + ptr[i + 1] - ptr[i])
-            X[i, 0] = acc0 * w
-            X[i, 1] = acc1 * w
-            X[i, 2] = acc2 * w
+                acc0 += X[j, 0]
+                acc1 += X[j, 1]
+                acc2 += X[j, 2]
+            X[i, 0] = acc0 * w[i]
+            X[i, 1] = acc1 * w[i]
+            X[i, 2] = acc2 * w[i]
     return X
 
 
@@ -417,4 +421,8 @@ def relax_lattice_points(
     anchor = np.asarray(anchor, dtype=np.float64)
     if anchor.shape != (len(O),) or (anchor < 0).any():
         raise ValueError("anchor must be (n,) and non-negative")
-    return _relax_kernel(ptr, dst[order], DD[order], O, O.copy(), anchor, iterations)
+    degree = np.diff(ptr)
+    C = anchor[:, None] * O
+    np.subtract.at(C, src, DD)
+    w = 1.0 / (anchor + degree)
+    return _relax_kernel(ptr, dst[order].astype(np.int32), C, w, O.copy(), iterations)

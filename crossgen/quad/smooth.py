@@ -19,54 +19,79 @@ from scipy.spatial import cKDTree
 from crossgen.quad.prepare import tangent_frames
 
 
+@numba.njit(cache=True, inline="always")
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@numba.njit(cache=True, inline="always")
+def _sub(a, b):
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _axpy(a, s, d):
+    """``a + s d`` for 3-tuples."""
+    return (a[0] + s * d[0], a[1] + s * d[1], a[2] + s * d[2])
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _closest_on_triangle(p, a, b, c):
-    """Closest point to p on triangle abc (Voronoi-region case analysis)."""
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
+    """Closest point to p on triangle abc (Voronoi-region case analysis), all 3-tuples."""
+    ab = _sub(b, a)
+    ac = _sub(c, a)
+    ap = _sub(p, a)
+    d1 = _dot(ab, ap)
+    d2 = _dot(ac, ap)
     if d1 <= 0.0 and d2 <= 0.0:
         return a
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
+    bp = _sub(p, b)
+    d3 = _dot(ab, bp)
+    d4 = _dot(ac, bp)
     if d3 >= 0.0 and d4 <= d3:
         return b
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        return a + ab * (d1 / (d1 - d3))
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
+        return _axpy(a, d1 / (d1 - d3), ab)
+    cp = _sub(p, c)
+    d5 = _dot(ab, cp)
+    d6 = _dot(ac, cp)
     if d6 >= 0.0 and d5 <= d6:
         return c
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        return a + ac * (d2 / (d2 - d6))
+        return _axpy(a, d2 / (d2 - d6), ac)
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        return b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))
+        return _axpy(b, (d4 - d3) / ((d4 - d3) + (d5 - d6)), _sub(c, b))
     total = va + vb + vc
     if total <= 1e-300:  # degenerate triangle
         return a
     denom = 1.0 / total
-    return a + ab * (vb * denom) + ac * (vc * denom)
+    return _axpy(_axpy(a, vb * denom, ab), vc * denom, ac)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _project_triangles(points, cand, V, F):
+    """Closest point of ``points (p, 3)`` on their candidate triangles ``cand (p, k)``."""
     out = np.zeros_like(points)
     for i in range(len(points)):
+        p = (points[i, 0], points[i, 1], points[i, 2])
         best = np.inf
-        out[i] = V[F[cand[i, 0], 0]]
+        for r in range(3):
+            out[i, r] = V[F[cand[i, 0], 0], r]
         for t in cand[i]:
-            q = _closest_on_triangle(points[i], V[F[t, 0]], V[F[t, 1]], V[F[t, 2]])
-            d = np.sum((q - points[i]) ** 2)
+            a = (V[F[t, 0], 0], V[F[t, 0], 1], V[F[t, 0], 2])
+            b = (V[F[t, 1], 0], V[F[t, 1], 1], V[F[t, 1], 2])
+            c = (V[F[t, 2], 0], V[F[t, 2], 1], V[F[t, 2], 2])
+            q = _closest_on_triangle(p, a, b, c)
+            e = _sub(q, p)
+            d = _dot(e, e)
             if d < best:
                 best = d
-                out[i] = q
+                out[i, 0] = q[0]
+                out[i, 1] = q[1]
+                out[i, 2] = q[2]
     return out
 
 
@@ -129,8 +154,12 @@ def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts."""
-    key = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1)
-    return np.unique(key, axis=0, return_counts=True)
+    a = Q.ravel()
+    b = np.roll(Q, -1, axis=1).ravel()
+    n = int(Q.max()) + 1 if Q.size else 1
+    # integer keys, lexicographic like np.unique(axis=0) but a plain 1-d sort
+    key, count = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
+    return np.stack([key // n, key % n], axis=1).astype(np.int64), count
 
 
 def relax_tangential(
@@ -141,6 +170,7 @@ def relax_tangential(
     rounds: int = 3,
     damping: float = 0.01,
     reach: float = 2.0,
+    cg_rtol: float = 1e-10,
 ) -> np.ndarray:
     """Free vertices moved to the harmonic equilibrium in their tangent planes, then reprojected.
 
@@ -163,6 +193,10 @@ def relax_tangential(
     reach : float
         Largest move per round, in units of the vertex's longest edge (the equilibrium can be
         more than an edge away: the grid slides).
+    cg_rtol : float
+        Relative residual at which the rounds after the first stop: they run conjugate gradients
+        preconditioned by the first round's sparse factorisation (the matrix changes only with
+        the tangent planes), falling back to a fresh factorisation if they do not converge.
 
     Returns
     -------
@@ -177,12 +211,24 @@ def relax_tangential(
     P = P.copy()
     longest = np.zeros(m)  # longest edge at each vertex
     np.maximum.at(longest, E.ravel(), np.repeat(np.linalg.norm(P[E[:, 1]] - P[E[:, 0]], axis=1), 2))
+    lu, lu_free, t1_prev = None, None, np.zeros((0, 3))
     for _ in range(rounds):
         N = quad_vertex_normals(P, Q)
         fi = np.flatnonzero(free & (np.linalg.norm(N, axis=1) > 0.5))
         if len(fi) == 0:
             break
+        warm = lu is not None and np.array_equal(fi, lu_free)
         t1, t2 = tangent_frames(N[fi])
+        if warm:
+            # carry the previous frames into the new tangent planes (fresh frames can flip by a
+            # quarter turn where the helper axis switches), so the matrix changes only slightly
+            n1 = N[fi]
+            c1 = t1_prev - n1 * np.einsum("ij,ij->i", t1_prev, n1)[:, None]
+            size = np.linalg.norm(c1, axis=1, keepdims=True)
+            ok = size[:, 0] > 0.5
+            t1 = np.where(ok[:, None], c1 / np.maximum(size, 1e-300), t1)
+            t2 = np.cross(n1, t1)
+        t1_prev = t1
         Lff = L[fi][:, fi].tocoo()
         T = (t1, t2)
         blocks = [
@@ -199,11 +245,24 @@ def relax_tangential(
         M = sp.bmat(blocks).tocsc() + damping * sp.identity(2 * len(fi), format="csc")
         g = (L @ P)[fi]  # energy gradient per free vertex
         b = -np.concatenate([np.einsum("ij,ij->i", g, t) for t in T])
-        # symmetric positive definite: a symmetric ordering fills in far less
-        lu = spla.splu(
-            M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
-        )
-        x = lu.solve(b)
+        x = None
+        if warm:
+            # the tangent planes moved little: conjugate gradients preconditioned by the first
+            # round's factorisation converge in a few steps
+            pre = spla.LinearOperator(M.shape, matvec=lu.solve, dtype=np.float64)
+            x, info = spla.cg(M, b, rtol=cg_rtol, atol=0.0, maxiter=50, M=pre)
+            if info != 0:
+                x = None
+        if x is None:
+            # symmetric positive definite: a symmetric ordering fills in far less
+            lu = spla.splu(
+                M,
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options={"SymmetricMode": True},
+            )
+            lu_free = fi
+            x = lu.solve(b)
         d = x[: len(fi), None] * t1 + x[len(fi) :, None] * t2
         length = np.linalg.norm(d, axis=1)
         d *= np.minimum(1.0, reach * longest[fi] / np.maximum(length, 1e-300))[:, None]

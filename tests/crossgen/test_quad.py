@@ -242,3 +242,42 @@ def test_relax_tangential_restores_a_perturbed_grid():
     assert perturbed > 3 * regular and after < regular + 0.2 * (perturbed - regular)
     assert np.array_equal(relaxed[:5], noisy[:5])
     assert np.linalg.norm(proj.to_surface(relaxed) - relaxed, axis=1).max() < 1e-9
+
+
+def test_relax_tangential_later_rounds_match_fresh_factorisations(monkeypatch):
+    """The preconditioned conjugate gradients of rounds 2-3 give the direct solves' result."""
+    import scipy.sparse.linalg as spla
+
+    V, F, proj, Q, P = _grid_on_torus()
+    noisy = proj.to_surface(P + np.random.default_rng(3).normal(0.0, 0.02, P.shape))
+    free = np.ones(len(P), bool)
+    calls = []
+    splu = spla.splu
+    monkeypatch.setattr(spla, "splu", lambda *a, **k: calls.append(1) or splu(*a, **k))
+    warm = relax_tangential(noisy, Q, proj, free, rounds=3)
+    assert len(calls) == 1  # one factorisation, reused
+    # a zero tolerance never converges, so every round falls back to its own factorisation
+    fresh = relax_tangential(noisy, Q, proj, free, rounds=3, cg_rtol=0.0)
+    assert len(calls) == 4
+    one = relax_tangential(noisy, Q, proj, free, rounds=1)
+    edge = np.linalg.norm(P[Q[:, 1]] - P[Q[:, 0]], axis=1).min()
+    assert np.abs(warm - fresh).max() < 1e-8 * edge
+    assert np.abs(warm - one).max() > 1e-4 * edge  # the later rounds do move the vertices
+
+
+def test_quad_edges_match_lexicographic_unique():
+    from crossgen.quad.cleanup import split_to_quads
+    from crossgen.quad.smooth import _edges
+
+    _, _, _, Q, P = _grid_on_torus()
+    Q = Q[np.random.default_rng(4).permutation(len(Q))]
+    E, count = _edges(Q)
+    key = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1)
+    want, want_count = np.unique(key, axis=0, return_counts=True)
+    assert np.array_equal(E, want) and np.array_equal(count, want_count)
+    assert (count == 2).all()  # a closed grid
+    QV, Q2, ends, _ = split_to_quads(list(Q[:50]), P)
+    assert np.array_equal(ends, np.unique(np.sort(ends, axis=1), axis=0))
+    mids = QV[len(P) : len(P) + len(ends)]
+    assert np.allclose(mids, 0.5 * (P[ends[:, 0]] + P[ends[:, 1]]))
+    assert len(Q2) == 200

@@ -115,6 +115,37 @@ def test_relaxed_points_follow_the_offsets():
         consistency.relax_lattice_points(E, N, Qc, O, S, t, np.zeros(3))
 
 
+def test_relaxed_points_converge_to_the_quadratic_minimiser():
+    """Enough sweeps reach the minimiser of the relaxation energy (a sparse direct solve)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    rng = np.random.default_rng(2)
+    V, F, N, Q, O, S = _plane_lattice(rng, nx=8, ny=7)
+    E, _ = unique_edges(F)
+    ptr, idx, _ = csr_from_edges(E, len(V))
+    Qc = consistency.comb(ptr, idx, N, Q)
+    _, t, _ = consistency.edge_offsets(E, V, N, Qc, O, S)
+    t[len(t) // 2, 0] += 1  # a dislocation to spread
+    noisy = O + rng.normal(0.0, 0.02, O.shape)
+    anchor = rng.uniform(0.05, 2.0, len(V))
+    i, j = E[:, 0], E[:, 1]
+    s = 0.5 * (S[i] + S[j])
+    D = s[:, None] * (t[:, :1] * Qc[i] + t[:, 1:] * np.cross(N[i], Qc[i]))
+    n = len(V)
+    A = sp.coo_matrix((np.ones(len(E)), (i, j)), shape=(n, n)).tocsr()
+    A = A + A.T
+    M = sp.diags(np.asarray(A.sum(axis=1)).ravel() + anchor) - A
+    rhs = anchor[:, None] * noisy
+    np.add.at(rhs, i, -D)
+    np.add.at(rhs, j, D)
+    exact = spla.spsolve(M.tocsc(), rhs)
+    X = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=3000)
+    assert np.abs(X - exact).max() < 1e-9
+    few = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=2)
+    assert np.abs(few - exact).max() > 1e-4  # two sweeps are not there yet
+
+
 @pytest.mark.parametrize("name", ["torus", "ellipsoid"])
 def test_consistent_offsets_remove_dislocation_singularities(name):
     """Analytic shapes at 1000 quads: the torus becomes a regular grid, the ellipsoid keeps
