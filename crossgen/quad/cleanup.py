@@ -52,12 +52,19 @@ def _corner_cost(pts: np.ndarray) -> np.ndarray:
 
 def cut_large_polygons(faces: list[np.ndarray], P: np.ndarray) -> list[np.ndarray]:
     """Cut 4-runs off polygons of 6+ sides while the new diagonal edge does not exist yet."""
-    edges = set()
-    for f in faces:
-        for a, b in zip(f, np.roll(f, -1), strict=True):
-            edges.add((min(a, b), max(a, b)))
+    if not any(len(f) >= 6 for f in faces):
+        return [np.asarray(f, dtype=np.int64) for f in faces]
+    sizes = np.array([len(f) for f in faces], dtype=np.int64)
+    flat = np.concatenate(faces).astype(np.int64)
+    start = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    nxt = flat[start + (np.arange(len(flat)) - start + 1) % np.repeat(sizes, sizes)]
+    lo, hi = np.minimum(flat, nxt), np.maximum(flat, nxt)
+    edges = set(zip(lo.tolist(), hi.tolist(), strict=True))
     out = []
     for f in faces:
+        if len(f) < 6:
+            out.append(np.asarray(f, dtype=np.int64))
+            continue
         f = list(f)
         while len(f) >= 6:
             best, best_cost = -1, np.inf

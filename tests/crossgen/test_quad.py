@@ -281,3 +281,26 @@ def test_quad_edges_match_lexicographic_unique():
     mids = QV[len(P) : len(P) + len(ends)]
     assert np.allclose(mids, 0.5 * (P[ends[:, 0]] + P[ends[:, 1]]))
     assert len(Q2) == 200
+
+
+def test_cut_large_polygons_leaves_quads_and_cuts_an_octagon():
+    from crossgen.quad.cleanup import cut_large_polygons
+
+    ang = np.arange(8) * np.pi / 4
+    P = np.stack([np.cos(ang), np.sin(ang), np.zeros(8)], axis=1)
+    P = np.vstack([P, [[2.0, 0.0, 0.0], [2.0, 1.0, 0.0]]])
+    quad = np.array([0, 8, 9, 1])
+    out = cut_large_polygons([np.arange(8), quad], P)
+    assert [len(f) for f in out] == [4, 4, 4, 4] and all(f.dtype == np.int64 for f in out)
+    assert np.array_equal(out[-1], quad)
+
+    def edges(faces):
+        pairs = (zip(f, np.roll(f, -1), strict=True) for f in faces)
+        return {tuple(sorted((int(a), int(b)))) for pair in pairs for a, b in pair}
+
+    ring = edges([np.arange(8)])
+    cut = edges(out[:3])
+    assert ring <= cut and len(cut - ring) == 2  # two new diagonals inside the octagon
+    # nothing to cut: the faces come back as they are
+    again = cut_large_polygons([quad, np.array([1, 9, 2])], P)
+    assert [f.tolist() for f in again] == [quad.tolist(), [1, 9, 2]]
