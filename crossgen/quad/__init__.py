@@ -27,6 +27,7 @@ import logging
 
 import numpy as np
 from scipy.spatial import cKDTree
+from threadpoolctl import threadpool_limits
 
 from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
 from crossgen.quad import (
@@ -106,6 +107,10 @@ def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray
     )
 
 
+# The BLAS calls of the pipeline (SuperLU's kernels in the scale and relaxation solves, vector
+# norms and dots in the conjugate gradients) are small: OpenBLAS's threads cost more in hand-offs
+# than they gain, most on a busy machine (docs/BENCHMARKS.md, quad speed), so one thread.
+@threadpool_limits.wrap(limits=1, user_api="blas")
 def quad_mesh(
     V: np.ndarray,
     F: np.ndarray,

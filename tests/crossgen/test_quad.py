@@ -304,3 +304,28 @@ def test_cut_large_polygons_leaves_quads_and_cuts_an_octagon():
     # nothing to cut: the faces come back as they are
     again = cut_large_polygons([quad, np.array([1, 9, 2])], P)
     assert [f.tolist() for f in again] == [quad.tolist(), [1, 9, 2]]
+
+
+def test_quad_mesh_runs_blas_on_one_thread_and_restores_it(monkeypatch):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from crossgen.quad import smooth
+
+    def blas_threads():
+        return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    seen = []
+    relax = smooth.relax_tangential
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return relax(*args, **kwargs)
+
+    monkeypatch.setattr(smooth, "relax_tangential", spy)
+    V, F, u = torus(nu=90, nv=36)
+    with threadpool_limits(limits=2, user_api="blas"):
+        before = blas_threads()
+        QV, Q = quad_mesh(V, F, u, target_faces=500, seed=3)
+        after = blas_threads()
+    assert seen == [1] and before == after == 2
+    assert len(Q) > 300
