@@ -142,13 +142,23 @@ class SurfaceProjector:
         return _project_segments(points, cand, self.V, self.S)
 
 
+def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """``out[index[r]] += values[r]`` in row order, ``values (r, 3)`` -> ``(n, 3)``.
+
+    The sums of ``np.add.at`` on zeros, in the same order, by one ``np.bincount`` per column.
+    """
+    return np.stack([np.bincount(index, weights=values[:, c], minlength=n) for c in range(3)], 1)
+
+
 def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """Unit vertex normals of a quad mesh from the corner cross products, ``(m, 3)``."""
-    N = np.zeros_like(QV)
-    for k in range(4):
-        a = QV[Q[:, (k + 1) % 4]] - QV[Q[:, k]]
-        b = QV[Q[:, (k + 3) % 4]] - QV[Q[:, k]]
-        np.add.at(N, Q[:, k], np.cross(a, b))
+    corner = np.concatenate(
+        [
+            np.cross(QV[Q[:, (k + 1) % 4]] - QV[Q[:, k]], QV[Q[:, (k + 3) % 4]] - QV[Q[:, k]])
+            for k in range(4)
+        ]
+    )
+    N = _scatter_add(Q.T.ravel(), corner, len(QV))
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
 
 
@@ -306,13 +316,13 @@ def chord_offset(
     centre = P[Q].mean(axis=1)
     sag = projector.to_surface(centre) - centre  # (q, 3)
     N = quad_vertex_normals(P, Q)
-    acc = np.zeros_like(P)
-    np.add.at(acc, Q.ravel(), np.repeat(sag, 4, axis=0))
+    acc = _scatter_add(Q.ravel(), np.repeat(sag, 4, axis=0), len(P))
     cnt = np.bincount(Q.ravel(), minlength=len(P)).astype(np.float64)
     along = np.einsum("ij,ij->i", acc, N) / np.maximum(cnt, 1.0)  # (m,)
     L = np.linalg.norm(P[Q] - P[np.roll(Q, -1, axis=1)], axis=2)  # (q, 4) edge k: corner k->k+1
-    elen = np.zeros(len(P))
-    np.add.at(elen, Q.ravel(), (0.5 * (L + np.roll(L, 1, axis=1))).ravel())
+    elen = np.bincount(
+        Q.ravel(), weights=(0.5 * (L + np.roll(L, 1, axis=1))).ravel(), minlength=len(P)
+    )
     elen /= np.maximum(cnt, 1.0)
     along = np.clip(fraction * along, -cap * elen, cap * elen)
     E, count = _edges(Q)
@@ -353,17 +363,13 @@ def smooth_and_project(
     Ec = E[curve_edge]
     free = ~on_curve & ~fixed
     slide = on_curve & ~fixed
+    ends, others = np.concatenate([E[:, 0], E[:, 1]]), np.concatenate([E[:, 1], E[:, 0]])
+    ends_c, others_c = np.concatenate([Ec[:, 0], Ec[:, 1]]), np.concatenate([Ec[:, 1], Ec[:, 0]])
+    cnt = np.bincount(E.ravel(), minlength=m).astype(np.float64)
+    cntc = np.bincount(Ec.ravel(), minlength=m).astype(np.float64)
     for _ in range(iterations):
-        acc = np.zeros_like(P)
-        cnt = np.zeros(m)
-        np.add.at(acc, E[:, 0], P[E[:, 1]])
-        np.add.at(acc, E[:, 1], P[E[:, 0]])
-        np.add.at(cnt, E.ravel(), 1.0)
-        accc = np.zeros_like(P)
-        cntc = np.zeros(m)
-        np.add.at(accc, Ec[:, 0], P[Ec[:, 1]])
-        np.add.at(accc, Ec[:, 1], P[Ec[:, 0]])
-        np.add.at(cntc, Ec.ravel(), 1.0)
+        acc = _scatter_add(ends, P[others], m)
+        accc = _scatter_add(ends_c, P[others_c], m)
         N = quad_vertex_normals(P, Q)
         target = acc / np.maximum(cnt, 1.0)[:, None]
         d = target - P
