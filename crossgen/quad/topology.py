@@ -62,10 +62,6 @@ class _Mesh:
         return out
 
 
-def _valence_term(n: int) -> int:
-    return abs(n - 4)
-
-
 @numba.njit(cache=True)
 def _corner_ok(pts: np.ndarray) -> bool:
     """Every corner of the polygon ``(k, 3)`` turns the same way as the polygon and has an angle
@@ -98,80 +94,93 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
     """Change of the defect when faces ``removed`` are replaced by ``added`` (vertices ``gone``
     disappear, ``pos`` moves vertices); ``None`` when the result is not a valid closed manifold
     or the change exceeds ``limit`` (checked first, as it is the cheap part)."""
-    delta = 0.0
+    faces, vf, he = mesh.faces, mesh.vf, mesh.he
+    delta = 0  # an integer sum, returned as float (exact, so the order of terms is free)
     count: dict[int, int] = {}
+    get = count.get
     for fid in removed:
-        f = mesh.faces[fid]
-        delta -= _valence_term(len(f))
+        f = faces[fid]
+        delta -= abs(len(f) - 4)
         for v in f:
-            count[v] = count.get(v, 0) - 1
+            count[v] = get(v, 0) - 1
     for f in added:
-        if len(f) < 3 or len(set(f)) != len(f):
+        n = len(f)
+        if n < 3 or len(set(f)) != n:
             return None
-        delta += _valence_term(len(f))
+        delta += abs(n - 4)
         for v in f:
-            count[v] = count.get(v, 0) + 1
+            count[v] = get(v, 0) + 1
     for v, c in count.items():
-        before = len(mesh.vf[v])  # closed and edge-manifold: as many faces as edges
-        delta -= _valence_term(before)
+        before = len(vf[v])  # closed and edge-manifold: as many faces as edges
         if v in gone:
+            delta -= abs(before - 4)
             continue
         after = before + c
         if after < 3:
             return None
-        delta += _valence_term(after)
+        if c:
+            delta += abs(after - 4) - abs(before - 4)
     if delta > limit:
         return None
     removed_set = set(removed)
     # directed edges: new ones must not exist elsewhere, and every edge must keep its reverse
-    new_he = {}
+    new_he: set[tuple[int, int]] = set()
     for f in added:
-        for k, a in enumerate(f):
-            e = (a, f[(k + 1) % len(f)])
+        n = len(f)
+        for k in range(n):
+            e = (f[k], f[(k + 1) % n])
             if e in new_he:
                 return None
-            owner = mesh.he.get(e)
+            owner = he.get(e)
             if owner is not None and owner not in removed_set:
                 return None
-            new_he[e] = True
+            new_he.add(e)
     for a, b in new_he:
-        owner = mesh.he.get((b, a))
-        if (b, a) not in new_he and (owner is None or owner in removed_set):
-            return None
+        if (b, a) not in new_he:
+            owner = he.get((b, a))
+            if owner is None or owner in removed_set:
+                return None
     # an old edge whose partner face is replaced must come back in the new faces
     for fid in removed:
-        f = mesh.faces[fid]
-        for k, a in enumerate(f):
-            b = f[(k + 1) % len(f)]
-            owner = mesh.he.get((b, a))
+        f = faces[fid]
+        n = len(f)
+        for k in range(n):
+            a, b = f[k], f[(k + 1) % n]
+            owner = he.get((b, a))
             if owner is not None and owner not in removed_set and (a, b) not in new_he:
                 return None
+    P = mesh.P
     for f in added:
-        pts = np.array([pos[x] if x in pos else mesh.P[x] for x in f])
+        if pos and not pos.keys().isdisjoint(f):
+            pts = np.array([pos[x] if x in pos else P[x] for x in f])
+        else:
+            pts = P[list(f)]
         if not _corner_ok(pts):
             return None
-    return delta
+    return float(delta)
 
 
 def _collapse(mesh: _Mesh, a: int, b: int, diagonal_of: int = -1):
     """Faces replaced when ``b`` merges into ``a`` at the midpoint (``a, b`` an edge, or the
     opposite corners of quad ``diagonal_of``, which then vanishes)."""
+    faces = mesh.faces
     removed = sorted(mesh.vf[a] | mesh.vf[b])
     added = []
     for fid in removed:
-        f = list(mesh.faces[fid])
         if fid == diagonal_of:
             continue
-        if a in f and b in f:
+        f = faces[fid]
+        if b not in f:
+            added.append(f)  # only ``a``: unchanged
+        elif a in f:
+            n = len(f)
             ka, kb = f.index(a), f.index(b)
-            if (ka - kb) % len(f) not in (1, len(f) - 1):
+            if (ka - kb) % n not in (1, n - 1):
                 return None  # the face would be pinched
-            f.pop(kb)
-            if len(f) < 3:
-                continue  # a triangle on the edge vanishes
+            if n > 3:  # a triangle on the edge vanishes
+                added.append(f[:kb] + f[kb + 1 :])
         else:
-            f = [a if x == b else x for x in f]
-        added.append(tuple(f))
+            added.append(tuple([a if x == b else x for x in f]))
     return removed, added, {b}, {a: 0.5 * (mesh.P[a] + mesh.P[b])}
 
 
@@ -216,7 +225,7 @@ def _split_face(mesh: _Mesh, fid: int, k: int):
     return [fid], [tuple(r[:4]), tuple([r[3], *r[4:], r[0]])], set(), {}
 
 
-def _candidates(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None = None):
+def _candidates(mesh: _Mesh, protected: list[bool], verts: set[int] | None = None):
     """Operations around irregular vertices and faces (all, or those near ``verts``)."""
     if verts is None:
         fids = list(mesh.faces)
@@ -252,15 +261,17 @@ def _candidates(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None = Non
     return out
 
 
-def _try(mesh: _Mesh, op, protected: np.ndarray, limit: float = np.inf):
+def _try(mesh: _Mesh, op, protected: list[bool], limit: float = np.inf):
     """``(defect change, built operation)`` of a valid operation changing the defect by at most
     ``limit``, else ``None``."""
     built = _build(mesh, op)
     if built is None:
         return None
-    removed = built[0]
-    if any(protected[v] for fid in removed for v in mesh.faces[fid]):
-        return None
+    faces = mesh.faces
+    for fid in built[0]:
+        for v in faces[fid]:
+            if protected[v]:
+                return None
     delta = _evaluate(mesh, *built, limit=limit)
     return None if delta is None else (delta, built)
 
@@ -295,7 +306,7 @@ def _irregular_count(mesh: _Mesh, verts: set[int]) -> int:
     return count + sum(len(mesh.faces[g]) != 4 for g in around)
 
 
-def _pair_moves(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> set[int]:
+def _pair_moves(mesh: _Mesh, protected: list[bool], verts: set[int] | None) -> set[int]:
     """Defect-neutral operations near ``verts`` kept only when they enable a defect-reducing one
     next to them (two defects one step apart are brought together and cancelled); returns the
     vertices of the new faces."""
@@ -356,7 +367,7 @@ def _grow(mesh: _Mesh, verts: set[int] | None) -> set[int] | None:
     return {x for v in verts for g in mesh.vf.get(v, ()) for x in mesh.faces[g]}
 
 
-def _greedy_round(mesh: _Mesh, protected: np.ndarray, verts: set[int] | None) -> set[int]:
+def _greedy_round(mesh: _Mesh, protected: list[bool], verts: set[int] | None) -> set[int]:
     """Apply the defect-reducing operations near ``verts`` (all when ``None``), best first and
     non-overlapping; returns the vertices of the new faces."""
     scored = []
@@ -415,6 +426,7 @@ def reduce_irregular(
     protected = np.asarray(protected, dtype=bool)
     if protected.shape != (len(P),):
         raise ValueError("protected must be one flag per vertex")
+    protected = protected.tolist()  # plain bools: indexing a list is much cheaper per lookup
     mesh = _Mesh(faces, P)
     pair_rounds = pair_rounds if pairs else 0
     dirty: set[int] | None = None  # where operations may have become possible; None: anywhere
