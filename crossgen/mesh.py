@@ -72,12 +72,37 @@ def unique_edges(F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """
     F = _check_faces(F)
     he = F[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # (3f, 2) half-edges k -> k+1
-    lo, hi = he.min(axis=1), he.max(axis=1)
-    n = int(F.max()) + 1 if len(F) else 0
-    key = lo * n + hi
-    uniq, inverse = np.unique(key, return_inverse=True)
-    edges = np.stack([uniq // max(n, 1), uniq % max(n, 1)], axis=1).astype(np.int64)
-    return edges, inverse.reshape(-1, 3).astype(np.int64)
+    edges, inverse, _ = undirected_edges(he[:, 0], he[:, 1])
+    return edges, inverse.reshape(-1, 3)
+
+
+def undirected_edges(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unique undirected edges of the half-edges ``a -> b``.
+
+    Integer keys ``min * n + max`` sorted in one 1-d ``np.unique``: the lexicographic order of
+    ``np.unique(np.sort(pairs, axis=1), axis=0)`` at a fraction of its cost.
+
+    Parameters
+    ----------
+    a, b : (h,) int
+        Vertex indices (>= 0) of each half-edge's ends.
+
+    Returns
+    -------
+    edges : (e, 2) int64
+        Each edge once, ``edges[:, 0] <= edges[:, 1]``, sorted lexicographically.
+    inverse : (h,) int64
+        Edge of each half-edge.
+    count : (e,) int64
+        Half-edges per edge.
+    """
+    a, b = np.asarray(a, dtype=np.int64).ravel(), np.asarray(b, dtype=np.int64).ravel()
+    n = max(int(a.max()), int(b.max())) + 1 if a.size else 1
+    key, inverse, count = np.unique(
+        np.minimum(a, b) * n + np.maximum(a, b), return_inverse=True, return_counts=True
+    )
+    edges = np.stack([key // n, key % n], axis=1).astype(np.int64)
+    return edges, inverse.reshape(-1).astype(np.int64), count.astype(np.int64)
 
 
 def edge_faces(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

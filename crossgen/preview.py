@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from crossgen.mesh import face_normals, vertex_normals
+from crossgen.mesh import face_normals, undirected_edges, vertex_normals
 
 # (azimuth, elevation) in degrees of the default views: front-left, front-right, from above-behind
 DEFAULT_VIEWS: tuple[tuple[float, float], ...] = ((-35.0, 20.0), (55.0, 15.0), (150.0, 55.0))
@@ -442,7 +442,7 @@ def quad_edges(Q: np.ndarray) -> np.ndarray:
     Q = np.asarray(Q, dtype=np.int64)
     pairs = np.stack([Q, np.roll(Q, -1, axis=1)], axis=-1).reshape(-1, 2)
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # repeated corners (triangles stored as quads)
-    return np.unique(np.sort(pairs, axis=1), axis=0)
+    return undirected_edges(pairs[:, 0], pairs[:, 1])[0]
 
 
 def irregular_vertices(QV: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from crossgen.mesh import undirected_edges
+
 
 def drop_hole_faces(
     faces: list[np.ndarray], P: np.ndarray, PN: np.ndarray, boundary: np.ndarray
@@ -50,15 +52,35 @@ def _corner_cost(pts: np.ndarray) -> np.ndarray:
     return cost
 
 
+def _corner_ring(
+    faces: list[np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The polygons' corners in one array, each with its neighbours in its polygon.
+
+    Returns
+    -------
+    flat : (c,) int64
+        Vertex of each corner, polygon after polygon.
+    succ, pred : (c,) int64
+        Index into ``flat`` of the next and the previous corner of the same polygon.
+    face_id : (c,) int64
+        Polygon of each corner.
+    """
+    sizes = np.array([len(f) for f in faces], dtype=np.int64)
+    flat = np.concatenate(faces).astype(np.int64)
+    start = np.repeat(np.cumsum(sizes) - sizes, sizes)
+    ring = np.repeat(sizes, sizes)
+    pos = np.arange(len(flat)) - start
+    face_id = np.repeat(np.arange(len(faces)), sizes)
+    return flat, start + (pos + 1) % ring, start + (pos - 1) % ring, face_id
+
+
 def cut_large_polygons(faces: list[np.ndarray], P: np.ndarray) -> list[np.ndarray]:
     """Cut 4-runs off polygons of 6+ sides while the new diagonal edge does not exist yet."""
     if not any(len(f) >= 6 for f in faces):
         return [np.asarray(f, dtype=np.int64) for f in faces]
-    sizes = np.array([len(f) for f in faces], dtype=np.int64)
-    flat = np.concatenate(faces).astype(np.int64)
-    start = np.repeat(np.cumsum(sizes) - sizes, sizes)
-    nxt = flat[start + (np.arange(len(flat)) - start + 1) % np.repeat(sizes, sizes)]
-    lo, hi = np.minimum(flat, nxt), np.maximum(flat, nxt)
+    flat, succ, _, _ = _corner_ring(faces)
+    lo, hi = np.minimum(flat, flat[succ]), np.maximum(flat, flat[succ])
     edges = set(zip(lo.tolist(), hi.tolist(), strict=True))
     out = []
     for f in faces:
@@ -109,22 +131,13 @@ def split_to_quads(
     n_old : (1,) int64
         Number of old vertices (``m``), as an array for symmetry.
     """
-    sizes = np.array([len(f) for f in faces], dtype=np.int64)
-    flat = np.concatenate(faces).astype(np.int64)
-    start = np.repeat(np.cumsum(sizes) - sizes, sizes)
-    pos = np.arange(len(flat)) - start
-    nxt = flat[start + (pos + 1) % np.repeat(sizes, sizes)]
-    face_id = np.repeat(np.arange(len(faces)), sizes)
-    n = int(flat.max()) + 1
-    # integer keys: the lexicographic order of np.unique(axis=0), by a plain 1-d sort
-    key, mid = np.unique(np.minimum(flat, nxt) * n + np.maximum(flat, nxt), return_inverse=True)
-    edge_ends = np.stack([key // n, key % n], axis=1).astype(np.int64)
-    mid = mid.reshape(-1)
+    flat, succ, pred, face_id = _corner_ring(faces)
+    edge_ends, mid, _ = undirected_edges(flat, flat[succ])
     m, ne = len(P), len(edge_ends)
-    prev_mid = mid[start + (pos - 1) % np.repeat(sizes, sizes)]
+    prev_mid = mid[pred]
     centroid = np.zeros((len(faces), 3))
     np.add.at(centroid, face_id, P[flat])
-    centroid /= sizes[:, None]
+    centroid /= np.bincount(face_id, minlength=len(faces))[:, None]
     QV = np.vstack([P, 0.5 * (P[edge_ends[:, 0]] + P[edge_ends[:, 1]]), centroid])
     Q = np.stack([flat, m + mid, m + ne + face_id, m + prev_mid], axis=1)
     return QV, Q.astype(np.int64), edge_ends, np.array([m])

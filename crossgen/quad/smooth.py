@@ -16,6 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
+from crossgen.mesh import undirected_edges
 from crossgen.quad.prepare import tangent_frames
 
 
@@ -164,12 +165,8 @@ def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts."""
-    a = Q.ravel()
-    b = np.roll(Q, -1, axis=1).ravel()
-    n = int(Q.max()) + 1 if Q.size else 1
-    # integer keys, lexicographic like np.unique(axis=0) but a plain 1-d sort
-    key, count = np.unique(np.minimum(a, b) * n + np.maximum(a, b), return_counts=True)
-    return np.stack([key // n, key % n], axis=1).astype(np.int64), count
+    edges, _, count = undirected_edges(Q, np.roll(Q, -1, axis=1))
+    return edges, count
 
 
 def relax_tangential(
