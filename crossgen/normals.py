@@ -57,8 +57,9 @@ THIN_PASSES, THIN_WIDTH = 5, 0.2
 #: Noise adaptation of the PCA neighbourhood: while the median surface variation (smallest
 #: covariance eigenvalue over the trace) of :data:`SCALE_PROBES` sample points exceeds
 #: :data:`NOISE_VARIATION`, noise rather than the surface fills the neighbourhood, and its size
-#: doubles, up to :data:`MAX_PCA_K` (measured in docs/BENCHMARKS.md, "Noisy clouds": clean
-#: surfaces stay at 0.0006-0.002 with k = 16, noisy ones reach 0.09-0.18).
+#: doubles, up to :data:`MAX_PCA_K` (measured by a one-off script on bunny samples: clean
+#: surfaces 0.0006-0.002 at k = 16, 0.5-2 % noise 0.09-0.18; outcome in docs/BENCHMARKS.md,
+#: "Noisy clouds").
 NOISE_VARIATION, MAX_PCA_K, SCALE_PROBES = 0.08, 256, 2000
 #: A cloud whose median variation among its ``LOCAL_K`` nearest points stays at most
 #: ``LOCAL_VARIATION`` is clean (measured: paper-thin sheets 0-0.007, 0.25 % noise 0.028-0.066).
@@ -84,9 +85,12 @@ def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
     (n, 3) float64
         Eigenvector of the smallest covariance eigenvalue per point, sign arbitrary.
     """
-    cov = _covariances(points, neighbors)  # (n, 3, 3)
-    _, vecs = np.linalg.eigh(cov)
-    return np.ascontiguousarray(vecs[:, :, 0])
+    return _smallest_eigenvectors(_covariances(points, neighbors))
+
+
+def _smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
+    """Unit eigenvector ``(n, 3)`` of the smallest eigenvalue of each ``cov (n, 3, 3)``."""
+    return np.ascontiguousarray(np.linalg.eigh(cov)[1][:, :, 0])
 
 
 @numba.njit(cache=True)
@@ -141,7 +145,7 @@ def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> 
         return _oriented(p, tree, dist, idx, pca_normals(p, idx))
     # noise fills k neighbours (step 1): spectral signs at the centres' scale, or the
     # spanning tree and thin-sheet check (walls as thin as the spacing look noisy too)
-    wide, _, _ = _noisy_normals(p, tree, k_pca, k)
+    wide = _noisy_normals(p, tree, k_pca, k)
     tree_signs = _oriented(p, tree, dist, idx, wide.copy())
     return min((wide, tree_signs), key=lambda e: inconsistent_share(p, e, idx))
 
@@ -210,13 +214,8 @@ def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
     return size
 
 
-def _noisy_normals(
-    p: np.ndarray, tree: cKDTree, k: int, k_base: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndarray:
     """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours.
-
-    Also returns the centres ``(m,)`` (indices into ``p``) and their ``k_base``-nearest
-    centres ``(m, k_base)`` (indices into the centres).
 
     A wide neighbourhood hardly changes between nearby points, so the covariance is taken
     at a random ``k_base / k`` share of the points, the centres (each over its ``k`` nearest
@@ -228,21 +227,20 @@ def _noisy_normals(
     """
     n = len(p)
     m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
-    centres = np.sort(np.random.default_rng(0).choice(n, m, replace=False))
-    c = p[centres]
+    c = p[np.sort(np.random.default_rng(0).choice(n, m, replace=False))]
     _, idx = tree.query(c, k=k, workers=-1)
     cov = _covariances(p, idx)
-    c_normals = np.ascontiguousarray(np.linalg.eigh(cov)[1][:, :, 0])
+    c_normals = _smallest_eigenvectors(cov)
     c_tree = cKDTree(c)
     c_dist, c_idx = c_tree.query(c, k=min(k_base, m), workers=-1)
     signs, labels = spectral_signs(c, c_normals, c_idx)
     c_normals = _vote(c, c_normals * signs[:, None], np.maximum(c_dist[:, -1], 1e-12) ** 2, labels)
     _, near = c_tree.query(p, k=min(COARSE_BLEND, m), workers=-1)
     near = near.reshape(n, -1)
-    normals = np.ascontiguousarray(np.linalg.eigh(cov[near].mean(axis=1))[1][:, :, 0])
+    normals = _smallest_eigenvectors(cov[near].mean(axis=1))
     flip = np.einsum("ij,ij->i", normals, c_normals[near[:, 0]]) < 0
     normals[flip] *= -1
-    return normals, centres, c_idx
+    return normals
 
 
 def spectral_signs(
