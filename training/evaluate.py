@@ -22,6 +22,7 @@ import numpy as np
 
 from crossgen import metrics, sparse
 from crossgen.runtime import tangent_unit
+from training import occupancy
 
 
 def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -74,8 +75,7 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
         sdf_err.append(np.abs(out["sdf"][ok] - item["sdf"][ok]))
         sdf_miss.append(out["sdf_missing"])
         pred = sparse.keys(out["coords"].astype(np.int64))
-        inter = np.isin(pred, item["gt_keys"]).sum()
-        ious.append(inter / max(len(pred) + len(item["gt_keys"]) - inter, 1))
+        ious.append(occupancy.iou(pred, item["gt_keys"]))
     if was_training:
         model.train()
     ae_t, ae_pd, aniso = np.concatenate(ae_t), np.concatenate(ae_pd), np.concatenate(aniso)
