@@ -17,6 +17,16 @@ onto the teacher cross combed to the principal direction
 0 when aligned. Unlike the angle losses it has no saddle at a random start (their
 gradient averages to zero over a random initial orientation, because both the cross and
 its quarter turn are minima); docs/MODEL.md has the measurements.
+
+``"rosy4"`` (tensor head only, a fine-tuning loss) needs no combing. In the tangent frame
+``(e1, e2)`` the traceless part ``A`` of the head's tensor is the complex number
+``z = (e1.A.e1 - e2.A.e2) + 2 i e2.A.e1 = r exp(2 i phi)`` (``phi`` its major axis) and the
+teacher cross at angle ``theta`` is ``q = 2 exp(4 i theta)``, the same for all four of its
+directions. The loss is ``|z^2 / |z| - q|^2 / 4 = (r^2 + 4 - 4 r cos 4(phi - theta)) / 4``,
+against ``"tensor"``'s ``(r^2 + 4 - 4 r cos 2(phi - theta)) / 4`` when the combing picks the
+arm at ``theta``: 1 for a zero output, 0 when the major axis is either arm with the combed
+target's size ``r = 2``, four times the weight on a small angle error, and one target
+where the surface is nearly umbilic and the combing flips between the arms.
 """
 
 from __future__ import annotations
@@ -25,9 +35,9 @@ import torch
 from torch import Tensor
 from torch.nn import functional as Fn
 
-from training.cross_output import combed_target, direction, tangent_traceless
+from training.cross_output import combed_target, direction, tangent_frame, tangent_traceless
 
-CF_LOSSES = ("paper", "cos4", "tensor")
+CF_LOSSES = ("paper", "cos4", "tensor", "rosy4")
 
 
 def cross_field_loss(
@@ -48,6 +58,10 @@ def cross_field_loss(
             raise ValueError("the 'tensor' cross-field loss needs the tensor head and d1")
         diff = tangent_traceless(m, n) - combed_target(u, n, d1)
         return _masked_mean(0.5 * (diff**2).sum((1, 2)), mask)
+    if kind == "rosy4":
+        if m.shape[1] != 6:
+            raise ValueError("the 'rosy4' cross-field loss needs the tensor head")
+        return _masked_mean(_rosy4_residual(m, n, u), mask)
     a = direction(m, n)
     v = torch.cross(n, u, dim=1)
     c, s = (a * u).sum(1), (a * v).sum(1)
@@ -58,6 +72,23 @@ def cross_field_loss(
     else:
         raise ValueError(f"cross-field loss must be one of {CF_LOSSES}, not {kind!r}")
     return _masked_mean(per, mask)
+
+
+def _rosy4_residual(m: Tensor, n: Tensor, u: Tensor, eps: float = 1e-6) -> Tensor:
+    """Per-point ``|z^2 / |z| - 2 exp(4 i theta)|^2 / 4`` of the ``"rosy4"`` loss, ``(n,)``."""
+    e1, e2 = tangent_frame(n)
+    A = tangent_traceless(m, n)
+    ae1, ae2 = (A @ e1.unsqueeze(2)).squeeze(2), (A @ e2.unsqueeze(2)).squeeze(2)
+    x = (e1 * ae1).sum(1) - (e2 * ae2).sum(1)
+    y = 2.0 * (e2 * ae1).sum(1)
+    r = torch.sqrt(x * x + y * y + eps * eps)
+    qx, qy = (x * x - y * y) / r, 2.0 * x * y / r  # z^2 / |z|
+    c, s = (u * e1).sum(1), (u * e2).sum(1)  # the teacher's angle, unnormalised
+    t = torch.sqrt(c * c + s * s + eps * eps)
+    c, s = c / t, s / t
+    c2, s2 = c * c - s * s, 2.0 * c * s
+    tx, ty = 2.0 * (c2 * c2 - s2 * s2), 4.0 * c2 * s2  # 2 exp(4 i theta)
+    return 0.25 * ((qx - tx) ** 2 + (qy - ty) ** 2)
 
 
 def occupancy_loss(logits: list[Tensor], targets: list[Tensor]) -> Tensor:

@@ -99,3 +99,31 @@ def test_combed_target_and_tensor_loss() -> None:
     assert cross_field_loss(t, n, u, "paper") < 1e-9
     with pytest.raises(ValueError, match="tensor head"):
         cross_field_loss(t[:, :3], n, u, "tensor", d1=d1)
+
+
+def test_rosy4_loss_needs_no_combing_and_weighs_the_angle() -> None:
+    _, n = _random(200, 6)
+    e1, e2 = co.tangent_frame(n)
+    theta = torch.linspace(0, 6.0, 200, dtype=torch.float64)[:, None]
+    u = torch.cos(theta) * e1 + torch.sin(theta) * e2
+    v = torch.cross(n, u, dim=1)
+    S = co.combed_target(u, n, u)  # major axis u
+    t = _flat(S + 2.0 * n.unsqueeze(2) * n.unsqueeze(1))
+    # zero for either arm as the major axis and for any of the cross's four directions
+    for out, teacher in ((t, u), (-t, u), (t, v), (t, -v)):
+        assert cross_field_loss(out, n, teacher, "rosy4") < 1e-10
+    assert cross_field_loss(torch.zeros_like(t), n, u, "rosy4").item() == pytest.approx(1.0)
+    # a turn by d: (8 - 8 cos 4d) / 4, against the tensor loss's (8 - 8 cos 2d) / 4
+    d = 0.1
+    w = torch.cos(theta + d) * e1 + torch.sin(theta + d) * e2
+    tw = _flat(co.combed_target(w, n, w))
+    rosy = cross_field_loss(tw, n, u, "rosy4").item()
+    tensor = cross_field_loss(tw, n, u, "tensor", d1=u).item()
+    assert rosy == pytest.approx(2 - 2 * np.cos(4 * d), rel=1e-6)
+    assert tensor == pytest.approx(2 - 2 * np.cos(2 * d), rel=1e-6)
+    # finite gradients at a vanishing output
+    z = (1e-9 * tw).requires_grad_(True)
+    cross_field_loss(z, n, u, "rosy4").backward()
+    assert torch.isfinite(z.grad).all()
+    with pytest.raises(ValueError, match="tensor head"):
+        cross_field_loss(t[:, :3], n, u, "rosy4")
