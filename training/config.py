@@ -128,7 +128,7 @@ class TrainConfig:
     w_cf: float = 1.0  # paper: 1
     w_sdf: float = 1.0  # paper: 1, on SDF / sdf_scale (see docs/MODEL.md)
     w_kl: float = 1e-6  # paper: 1e-6
-    cf_loss: str = "tensor"  # "tensor" regression, or angle: "paper" |a.mu|+|a.nu|-1, "cos4"
+    cf_loss: str = "tensor"  # "tensor" regression, "rosy4" (uncombed), or angle: "paper", "cos4"
     n_cf: int = 8192  # cross-field supervision points per draw
     n_sdf: int = 8192  # SDF queries per draw
     val_every: int = 500
