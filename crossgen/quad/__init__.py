@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-from crossgen.mesh import face_areas, face_normals, unique_edges, vertex_normals
+from crossgen.mesh import face_areas, face_normals, vertex_normals
 from crossgen.quad import (
     cleanup,
     consistency,
@@ -40,6 +40,7 @@ from crossgen.quad import (
     smooth,
     topology,
 )
+from crossgen.quad.edges import edge_table
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["quad_mesh"]
@@ -208,13 +209,13 @@ def quad_mesh(
     N = vertex_normals(V, F)
     N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
     Qv = prepare.face_field_to_vertices(V, F, N, u)
-    E, FE = unique_edges(F)
-    feat = prepare.feature_edges(V, F, feature_angle)
+    E, FE, ef, ecount = edge_table(F)
+    feat = prepare.sharp_edges(V, F, E, ef, ecount, feature_angle)
     CO, CQ, corner = prepare.feature_constraints(V, n, feat)
     on_feature = np.zeros(n, dtype=bool)
     on_feature[feat.ravel()] = True
     boundary = np.zeros(n, dtype=bool)
-    boundary[E[np.bincount(FE.ravel(), minlength=len(E)) == 1].ravel()] = True
+    boundary[E[ecount == 1].ravel()] = True
 
     ptr, idx, w = hierarchy.csr_from_edges(E, n)
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from crossgen import mesh
-from crossgen.mesh import face_areas, unique_edges
+from crossgen.mesh import face_areas, face_normals
+from crossgen.quad.edges import edge_table
 
 
 def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
@@ -77,7 +77,7 @@ def refine_long_edges(
     data = None if vertex_data is None else np.asarray(vertex_data, np.float64).reshape(len(V), -1)
     parent = np.arange(len(F))
     while True:
-        E, FE = unique_edges(F)
+        E, FE, _, _ = edge_table(F)
         length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
         long_edge = length > np.minimum(limit[E[:, 0]], limit[E[:, 1]])
         if not long_edge.any() or len(F) * 2 > max_faces:
@@ -188,9 +188,20 @@ def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 45.0) -> np.n
 
     Returns ``(k, 2) int64`` vertex pairs.
     """
+    E, _, ef, count = edge_table(F)
+    return sharp_edges(V, F, E, ef, count, angle_deg)
+
+
+def sharp_edges(V, F, E, ef, count, angle_deg: float = 45.0) -> np.ndarray:
+    """:func:`feature_edges` from the edge table ``E, ef, count`` of :func:`edge_table`."""
     if not 0.0 < angle_deg < 180.0:
         raise ValueError(f"feature angle must be in (0, 180) degrees, got {angle_deg}")
-    E, dihedral = mesh.dihedral_angles(V, F)  # nan on open and non-manifold edges
+    # the dihedral angle of crossgen.mesh.dihedral_angles: nan on open and non-manifold edges
+    n = face_normals(np.asarray(V, dtype=np.float64), F)
+    dihedral = np.full(len(E), np.nan)
+    inner = count == 2
+    c = np.einsum("ij,ij->i", n[ef[inner, 0]], n[ef[inner, 1]])
+    dihedral[inner] = np.arccos(np.clip(c, -1.0, 1.0))
     return E[np.isnan(dihedral) | (dihedral > np.deg2rad(angle_deg))]
 
 

@@ -23,6 +23,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from crossgen import mesh
+from crossgen.quad.edges import edge_table
 
 
 @numba.njit(cache=True)
@@ -89,7 +90,7 @@ def _fit_rates(nf, f, g, d, delta, n, reg):
 
 def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -> np.ndarray:
     """Per-face rotation-rate vector ``W (f, 3)`` of the cross field (tangent to each face)."""
-    E, ef, count = mesh.edge_faces(F)
+    E, _, ef, count = edge_table(F)
     inner = np.flatnonzero(count == 2)
     f, g = ef[inner, 0], ef[inner, 1]
     e = V[E[inner, 1]] - V[E[inner, 0]]

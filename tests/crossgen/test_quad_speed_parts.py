@@ -220,3 +220,26 @@ def test_feature_edges_are_sharp_plus_open_and_non_manifold_edges():
         assert np.array_equal(got, E[expected])
     with pytest.raises(ValueError, match="feature angle"):
         prepare.feature_edges(V, F, 0.0)
+
+
+def test_edge_table_equals_unique_edges_and_edge_faces():
+    from crossgen import mesh
+    from crossgen.quad.edges import edge_table
+
+    rng = np.random.default_rng(7)
+    meshes = [_blob_field()[1]]
+    for _ in range(100):  # small random soups: open, non-manifold and repeated faces
+        n = int(rng.integers(3, 25))
+        F = rng.integers(0, n, size=(int(rng.integers(1, 50)), 3))
+        F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+        if len(F):
+            meshes.append(np.concatenate([F, F[: len(F) // 4]]))
+    non_manifold = 0
+    for F in meshes:
+        E, FE, ef, count = edge_table(F)
+        non_manifold += int((count > 2).sum())
+        E_ref, FE_ref = mesh.unique_edges(F)
+        _, ef_ref, count_ref = mesh.edge_faces(F)
+        assert np.array_equal(E, E_ref) and np.array_equal(FE, FE_ref)
+        assert np.array_equal(ef, ef_ref) and np.array_equal(count, count_ref)
+    assert non_manifold > 0  # the soups did hold non-manifold edges
