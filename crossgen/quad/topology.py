@@ -3,18 +3,25 @@
 After the pure-quad split every vertex of valence != 4 and every face of size != 4 of the
 extracted (coarse) polygon mesh becomes a singular vertex. Position-field dislocations show up
 as adjacent pairs of opposite defects (a triangle next to a valence-5 vertex, a valence-3 vertex
-next to a pentagon, a valence-2 vertex). Four local operations cancel such pairs:
+next to a pentagon, a valence-2 vertex). Five local operations cancel such pairs:
 
 - edge collapse (the two ends merge at the midpoint; triangles on the edge vanish),
 - edge removal (the two faces of an edge merge),
 - edge rotation (an edge turned by one corner inside its two faces: the face sizes stay, one
   valence moves from each end to the new ends),
-- face split (a diagonal cuts a polygon of six or more sides into a quad and the rest).
+- face split (a diagonal cuts a polygon of six or more sides into a quad and the rest),
+- vertex split (the inverse of an edge collapse: a vertex of valence 5 or more, or one next to a
+  triangle, becomes two joined by a new edge; the new vertex reuses an index without faces).
 
 The defect ``D = sum_v |valence_v - 4| + sum_f |size_f - 4|`` is the objective; rounds apply
 the best non-overlapping operations with ``D`` decreasing, each only when the result stays a
-closed, edge-manifold, consistently oriented polygon mesh with no folded or degenerate corner.
-Vertices on boundaries, feature curves and corners are never touched.
+closed, edge-manifold, consistently oriented polygon mesh with no folded or degenerate corner;
+then defect-neutral operations followed by a reducing one next to them. Vertex splits join in a
+second phase (offered from the start they block better collapses). Last, a dislocation that
+waits several cells from the defects it could cancel with is walked there: defect-neutral
+operations that lower the capped sum of the distances between nearby defects, each followed by
+the reducing and paired operations around it. Vertices on boundaries, feature curves and
+corners are never touched.
 """
 
 from __future__ import annotations
@@ -24,19 +31,27 @@ import numpy as np
 
 _MIN_ANGLE = np.radians(5.0)
 _MAX_ANGLE = np.radians(177.0)
+_GLIDE_CAP = 4.0  # defects farther apart than this many edges do not attract each other
+_GLIDE_GAIN = 0.5  # least fall of the attraction (in edges) for a defect-neutral move
 
 
 class _Mesh:
     """Polygon mesh with face and directed-edge tables (closed, manifold around free vertices)."""
 
-    def __init__(self, faces: list[np.ndarray], P: np.ndarray):
+    def __init__(self, faces: list[np.ndarray], P: np.ndarray, protected: list[bool] | None = None):
         self.P = P
+        self.protected = protected if protected is not None else [False] * len(P)
+        self.split_vertices = False  # offer vertex splits (the second phase)
         self.faces: dict[int, tuple[int, ...]] = {}
         self.vf: dict[int, set[int]] = {}
         self.he: dict[tuple[int, int], int] = {}
         self.next_id = 0
+        self.free: set[int] = set()
         for f in faces:
             self.add(tuple(int(x) for x in f))
+        # indices without faces (unused lattice points, collapsed vertices): a vertex split
+        # takes its new vertex from here, so the vertex array never grows
+        self.free = set(range(len(P))).difference(self.vf)
 
     def add(self, f: tuple[int, ...]) -> int:
         fid = self.next_id
@@ -45,6 +60,7 @@ class _Mesh:
         for k, a in enumerate(f):
             self.vf.setdefault(a, set()).add(fid)
             self.he[(a, f[(k + 1) % len(f)])] = fid
+        self.free.difference_update(f)
         return fid
 
     def remove(self, fid: int) -> None:
@@ -52,6 +68,8 @@ class _Mesh:
         for k, a in enumerate(f):
             self.vf[a].discard(fid)
             self.he.pop((a, f[(k + 1) % len(f)]), None)
+            if not self.vf[a]:
+                self.free.add(a)
 
     def neighbours(self, v: int, faces: list[tuple[int, ...]]) -> set[int]:
         out = set()
@@ -111,7 +129,12 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
         for v in f:
             count[v] = get(v, 0) + 1
     for v, c in count.items():
-        before = len(vf[v])  # closed and edge-manifold: as many faces as edges
+        before = len(vf.get(v, ()))  # closed and edge-manifold: as many faces as edges
+        if before == 0:  # a new vertex (vertex split)
+            if c < 3:
+                return None
+            delta += abs(c - 4)
+            continue
         if v in gone:
             delta -= abs(before - 4)
             continue
@@ -217,6 +240,61 @@ def _rotate_edge(mesh: _Mesh, a: int, b: int, step: int):
     return removed, [tuple(r[: k + 1]), tuple([*r[k:], r[0]])], set(), {}
 
 
+def _ring(mesh: _Mesh, v: int) -> list[tuple[int, ...]] | None:
+    """Faces around ``v`` in order, each rotated to start at ``v``: ``(v, n_{i+1}, .., n_i)``,
+    so that face ``i + 1`` starts with the edge ``v n_{i+1}`` (``None`` if not a closed fan)."""
+    fids = mesh.vf.get(v)
+    if not fids:
+        return None
+    by_last = {}
+    for fid in fids:
+        f = mesh.faces[fid]
+        k = f.index(v)
+        r = f[k:] + f[:k]
+        by_last[r[-1]] = r
+    if len(by_last) != len(fids):
+        return None
+    r = mesh.faces[min(fids)]
+    k = r.index(v)
+    ring = [r[k:] + r[:k]]
+    while len(ring) < len(fids):
+        nxt = by_last.get(ring[-1][1])
+        if nxt is None:
+            return None
+        ring.append(nxt)
+    return ring if by_last.get(ring[-1][1]) == ring[0] else None
+
+
+def _split_vertex(mesh: _Mesh, v: int, i: int, j: int, pull: float = 0.35):
+    """Inverse of an edge collapse: ``v`` splits into ``v`` and a free vertex ``w`` joined by a
+    new edge that runs through faces ``i`` and ``j`` of its ring (each gains a side); ``w``
+    takes the edges between them. A valence-5 vertex between two triangles becomes a quad
+    fan with one valence-3 vertex."""
+    ring = _ring(mesh, v)
+    if ring is None or not 2 <= j - i <= len(ring) - 2:
+        return None
+    spare = [x for x in mesh.free if not mesh.protected[x]]
+    if not spare:
+        return None
+    w = min(spare)
+    fids = [mesh.he[(f[0], f[1])] for f in ring]
+    added = []
+    for k, f in enumerate(ring):
+        if k == i:
+            added.append((v, w, *f[1:]))  # (v, n_{i+1}, ..) -> (v, w, n_{i+1}, ..)
+        elif k == j:
+            added.append((*f, w))  # (v, n_{j+1}, .., n_j) -> (v, .., n_j, w)
+        elif i < k < j:
+            added.append((w, *f[1:]))
+        else:
+            added.append(f)
+    P = mesh.P
+    moved = np.mean([P[f[1]] for f in ring[i:j]], axis=0)  # n_{i+1} .. n_j
+    kept = np.mean([P[f[1]] for f in ring[j:] + ring[:i]], axis=0)
+    p = P[v]
+    return fids, added, set(), {v: p + pull * (kept - p), w: p + pull * (moved - p)}
+
+
 def _split_face(mesh: _Mesh, fid: int, k: int):
     """Polygon ``fid`` cut by the diagonal from its corner ``k`` to corner ``k + 3``."""
     f = mesh.faces[fid]
@@ -251,6 +329,15 @@ def _candidates(mesh: _Mesh, protected: list[bool], verts: set[int] | None = Non
         if len(fs) and len(fs) != 4:
             for w in mesh.neighbours(v, [mesh.faces[g] for g in fs]):
                 edges.add((min(v, w), max(v, w)))
+    if mesh.split_vertices:  # valence 5+, or 4+ next to a triangle: split into two
+        for v in vids:
+            k = len(mesh.vf[v])
+            if protected[v] or k < 4:
+                continue
+            if k > 4 or any(len(mesh.faces[g]) < 4 for g in mesh.vf[v]):
+                out.extend(
+                    ("vsplit", v, i, j) for i in range(k) for j in range(i + 2, k - 1 + (i > 0))
+                )
     for a, b in sorted(edges):
         if protected[a] or protected[b]:
             continue
@@ -320,9 +407,10 @@ def _pair_moves(mesh: _Mesh, protected: list[bool], verts: set[int] | None) -> s
         t = _try(mesh, op, protected, limit=0)
         if t is None or t[0] != 0:
             continue
-        # a moved defect (one or two irregular elements) needs another one around to cancel with
+        # a moved defect needs another one around to cancel with (two irregular elements
+        # suffice: a valence-2 vertex beside a valence-5 one can end as one valence-3 vertex)
         near = _grow(mesh, {v for fid in t[1][0] for v in mesh.faces[fid]})
-        if _irregular_count(mesh, near) < 3:
+        if _irregular_count(mesh, near) < 2:
             continue
         record = _apply(mesh, t[1])
         region = {x for fid in record[0] for x in mesh.faces[fid]}
@@ -343,6 +431,8 @@ def _pair_moves(mesh: _Mesh, protected: list[bool], verts: set[int] | None) -> s
 
 def _build(mesh: _Mesh, op):
     kind = op[0]
+    if kind == "vsplit":
+        return _split_vertex(mesh, op[1], op[2], op[3])
     if kind == "split":
         if op[1] not in mesh.faces or op[2] >= len(mesh.faces[op[1]]):
             return None
@@ -365,6 +455,80 @@ def _grow(mesh: _Mesh, verts: set[int] | None) -> set[int] | None:
     if verts is None:
         return None
     return {x for v in verts for g in mesh.vf.get(v, ()) for x in mesh.faces[g]}
+
+
+def _defect_points(mesh: _Mesh, verts: set[int]) -> np.ndarray:
+    """Positions of the irregular vertices in ``verts`` and the centroids of the non-quad
+    faces among their faces, ``(k, 3)``."""
+    vf, faces, P = mesh.vf, mesh.faces, mesh.P
+    rows = [v for v in verts if len(vf.get(v, ())) not in (0, 4)]
+    pts = [P[v] for v in rows]
+    for g in {g for v in verts for g in vf.get(v, ())}:
+        f = faces[g]
+        if len(f) != 4:
+            pts.append(P[list(f)].mean(axis=0))
+    return np.array(pts).reshape(-1, 3)
+
+
+def _attraction(pts: np.ndarray, cap: float) -> float:
+    """Sum over pairs of defects of their distance, capped: lower when defects gather."""
+    if len(pts) < 2:
+        return 0.0
+    d = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2))
+    return float(np.minimum(d, cap).sum()) * 0.5
+
+
+def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
+    """Defect-neutral operations that bring nearby defects together (the capped sum of their
+    pairwise distances falls by at least ``h / 2``), each followed by greedy rounds there: a
+    dislocation walks to the defects it can cancel with, several steps away."""
+    cap = _GLIDE_CAP * h
+    near: set[int] | None = None  # where the last round changed the defects (None: anywhere)
+    for _ in range(rounds):
+        clustered = set()
+        for v in mesh.vf if near is None else near:
+            fs = mesh.vf.get(v, ())
+            if fs and (len(fs) != 4 or any(len(mesh.faces[g]) != 4 for g in fs)):
+                clustered.add(v)
+        if not clustered:
+            return
+        scored = []
+        for op in _candidates(mesh, protected, clustered):
+            t = _try(mesh, op, protected, limit=0)
+            if t is None or t[0] != 0:
+                continue
+            region = {v for fid in t[1][0] for v in mesh.faces[fid]}
+            hood = _grow(mesh, _grow(mesh, _grow(mesh, region)))
+            before = _attraction(_defect_points(mesh, hood), cap)
+            record = _apply(mesh, t[1])
+            after = _attraction(_defect_points(mesh, hood | set(t[1][3])), cap)
+            _undo(mesh, record)
+            if after < before - _GLIDE_GAIN * h:
+                scored.append((after - before, len(scored), op))
+        scored.sort()
+        busy: set[int] = set()
+        changed: set[int] = set()
+        for _, _, op in scored:
+            t = _try(mesh, op, protected, limit=0)
+            if t is None or t[0] != 0:
+                continue
+            region = _grow(mesh, {v for fid in t[1][0] for v in mesh.faces[fid]})
+            if region & busy:
+                continue
+            busy |= region
+            record = _apply(mesh, t[1])
+            changed.update(x for fid in record[0] for x in mesh.faces[fid])
+        if not changed:
+            return
+        dirty = near = changed
+        for _ in range(4):
+            dirty = _greedy_round(mesh, protected, _grow(mesh, dirty))
+            near |= dirty
+            if not dirty:
+                break
+        near |= _pair_moves(mesh, protected, _grow(mesh, changed))
+        for _ in range(int(np.ceil(_GLIDE_CAP))):  # the defects the moved ones attract
+            near = _grow(mesh, near)
 
 
 def _greedy_round(mesh: _Mesh, protected: list[bool], verts: set[int] | None) -> set[int]:
@@ -398,6 +562,8 @@ def reduce_irregular(
     max_rounds: int = 12,
     pairs: bool = True,
     pair_rounds: int = 3,
+    split_vertices: bool = True,
+    glide_rounds: int = 8,
 ) -> tuple[list[np.ndarray], np.ndarray]:
     """Cancel adjacent defects of a closed polygon mesh by local operations.
 
@@ -416,19 +582,37 @@ def reduce_irregular(
         defect-reducing one next to them.
     pair_rounds : int
         How many times (with ``pairs``).
+    split_vertices : bool
+        A second phase of the same rounds with vertex splits offered too (the new vertex takes
+        an index of ``P`` without faces, so ``P`` keeps its length; a split vertex moves).
+    glide_rounds : int
+        Rounds of defect-neutral moves that bring nearby defects together (0: none).
 
     Returns
     -------
     faces : list of (k,) int64
     P : (m, 3) float64
+        Same length as the input.
     """
     P = np.array(P, dtype=np.float64)
     protected = np.asarray(protected, dtype=bool)
     if protected.shape != (len(P),):
         raise ValueError("protected must be one flag per vertex")
     protected = protected.tolist()  # plain bools: indexing a list is much cheaper per lookup
-    mesh = _Mesh(faces, P)
-    pair_rounds = pair_rounds if pairs else 0
+    mesh = _Mesh(faces, P, protected)
+    _rounds(mesh, protected, max_rounds, pair_rounds if pairs else 0)
+    if split_vertices:
+        mesh.split_vertices = True
+        _rounds(mesh, protected, max_rounds, pair_rounds if pairs else 0)
+    if glide_rounds:
+        E = np.array([(f[k - 1], f[k]) for f in mesh.faces.values() for k in range(len(f))])
+        h = float(np.median(np.linalg.norm(P[E[:, 0]] - P[E[:, 1]], axis=1)))
+        _glide(mesh, protected, h, glide_rounds)
+    return [np.array(f, dtype=np.int64) for f in mesh.faces.values()], P
+
+
+def _rounds(mesh: _Mesh, protected: list[bool], max_rounds: int, pair_rounds: int) -> None:
+    """Greedy rounds until nothing helps, then up to ``pair_rounds`` rounds of pair moves."""
     dirty: set[int] | None = None  # where operations may have become possible; None: anywhere
     since_pairs: set[int] | None = None
     for _ in range(max_rounds):
@@ -445,4 +629,3 @@ def reduce_irregular(
             break
         dirty, since_pairs = changed, set(changed)
         pair_rounds -= 1
-    return [np.array(f, dtype=np.int64) for f in mesh.faces.values()], P

@@ -109,3 +109,64 @@ def test_rotated_edge_is_turned_back():
     out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
     assert defects(out) == (0, 0, 0) and len(out) == len(faces)
     assert np.array_equal(P2, P)  # a rotation moves no vertex
+
+
+def _collapsed_edge(faces, P, a, b):
+    """The grid with ``b`` merged into ``a`` (at their midpoint): the two quads on the edge
+    become triangles and ``a`` gets valence 6; ``b`` is left unused."""
+    P = P.copy()
+    P[a] = 0.5 * (P[a] + P[b])
+    out = []
+    for f in faces:
+        f = [int(x) for x in f]
+        if a in f and b in f:
+            f.remove(b)
+        out.append(np.array([a if x == b else x for x in f]))
+    return out, P
+
+
+def test_vertex_split_undoes_an_edge_collapse():
+    """A valence-6 vertex between two triangles (a collapsed grid edge) is split back into two
+    valence-4 vertices; the new vertex takes the unused index, the vertex array keeps its size."""
+    faces, P = torus_grid()
+    nv, i, j = 12, 6, 4
+    a, b = i * nv + j, (i + 1) * nv + j  # a toroidal grid edge
+    faces, P = _collapsed_edge(faces, P, a, b)
+    assert defects(faces) == (1, 2, 0)
+    kept, _ = reduce_irregular(faces, P, np.zeros(len(P), bool), split_vertices=False)
+    out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert defects(kept) != (0, 0, 0)  # the other operations alone cannot undo it
+    assert defects(out) == (0, 0, 0) and len(out) == len(torus_grid()[0])
+    assert len(P2) == len(P)
+    assert len(np.unique(np.concatenate(out))) == len(P)  # the unused index came back
+    assert np.isfinite(P2).all()
+
+
+def test_vertex_split_keeps_protected_vertices():
+    faces, P = torus_grid()
+    nv, i, j = 12, 6, 4
+    a, b = i * nv + j, (i + 1) * nv + j
+    faces, P = _collapsed_edge(faces, P, a, b)
+    protected = np.zeros(len(P), bool)
+    protected[a] = True
+    out, P2 = reduce_irregular(faces, P, protected)
+    assert np.array_equal(P2[a], P[a])
+    assert sum(len(f) for f in out if a in f) == sum(len(f) for f in faces if a in f)
+
+
+def test_glide_brings_two_dislocations_together():
+    """A strip of five sheared cells ends in two dislocations (a valence-3 and a valence-5 vertex
+    each) three cells apart: no single operation or pair of operations cancels them, the
+    defect-neutral moves that bring them together do."""
+    faces, P = torus_grid()
+    faces = list(faces)
+    sheared = [(28, 27, 39, 51), (51, 63, 40, 28), (63, 75, 52, 40), (75, 87, 64, 52),
+               (87, 88, 76, 64)]  # fmt: skip
+    for k, f in zip((27, 39, 51, 63, 75), sheared, strict=True):
+        faces[k] = np.array(f)
+    assert defects(faces) == (4, 0, 0)
+    stuck, _ = reduce_irregular(faces, P, np.zeros(len(P), bool), glide_rounds=0)
+    out, P2 = reduce_irregular(faces, P, np.zeros(len(P), bool))
+    assert defects(stuck) == (4, 0, 0)
+    assert defects(out) == (0, 0, 0) and len(out) == len(faces)
+    assert np.array_equal(P2, P)  # rotations only: no vertex moved
