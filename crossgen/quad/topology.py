@@ -31,8 +31,9 @@ import numpy as np
 
 _MIN_ANGLE = np.radians(5.0)
 _MAX_ANGLE = np.radians(177.0)
-_GLIDE_CAP = 4.0  # defects farther apart than this many edges do not attract each other
-_GLIDE_GAIN = 0.5  # least fall of the attraction (in edges) for a defect-neutral move
+_GLIDE_CAP = 8.0  # defects farther apart than this many edges do not attract each other
+_GLIDE_RINGS = 6  # rings of faces around a move within which defects count
+_GLIDE_GAIN = 0.25  # least fall of the attraction (in edges) for a defect-neutral move
 
 
 class _Mesh:
@@ -479,9 +480,11 @@ def _attraction(pts: np.ndarray, cap: float) -> float:
 
 
 def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
-    """Defect-neutral operations that bring nearby defects together (the capped sum of their
-    pairwise distances falls by at least ``h / 2``), each followed by greedy rounds there: a
-    dislocation walks to the defects it can cancel with, several steps away."""
+    """Defect-neutral operations that bring nearby defects together (the sum of the pairwise
+    distances of the defects within ``_GLIDE_RINGS`` rings, each capped at ``_GLIDE_CAP`` edges,
+    falls by at least ``_GLIDE_GAIN`` edges), each followed by greedy rounds and pair moves
+    there: a dislocation walks to the defects it can cancel with, several cells away. Later
+    rounds look only near what the last one changed."""
     cap = _GLIDE_CAP * h
     near: set[int] | None = None  # where the last round changed the defects (None: anywhere)
     for _ in range(rounds):
@@ -498,7 +501,9 @@ def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
             if t is None or t[0] != 0:
                 continue
             region = {v for fid in t[1][0] for v in mesh.faces[fid]}
-            hood = _grow(mesh, _grow(mesh, _grow(mesh, region)))
+            hood = region
+            for _ in range(_GLIDE_RINGS):
+                hood = _grow(mesh, hood)
             before = _attraction(_defect_points(mesh, hood), cap)
             record = _apply(mesh, t[1])
             after = _attraction(_defect_points(mesh, hood | set(t[1][3])), cap)
@@ -527,7 +532,7 @@ def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
             if not dirty:
                 break
         near |= _pair_moves(mesh, protected, _grow(mesh, changed))
-        for _ in range(int(np.ceil(_GLIDE_CAP))):  # the defects the moved ones attract
+        for _ in range(_GLIDE_RINGS):  # the defects the moved ones attract
             near = _grow(mesh, near)
 
 
