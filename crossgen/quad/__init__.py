@@ -67,9 +67,10 @@ def _validate(V, F, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return V, F.astype(np.int64), u
 
 
-def _tangent_field(V: np.ndarray, F: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """``u`` projected into each face plane and normalised (first edge where it vanishes)."""
-    n = face_normals(V, F)
+def _tangent_field(V: np.ndarray, F: np.ndarray, u: np.ndarray, n=None) -> np.ndarray:
+    """``u`` projected into each face plane and normalised (first edge where it vanishes);
+    ``n``: the face normals, if known."""
+    n = face_normals(V, F) if n is None else n
     t = u - n * np.einsum("ij,ij->i", u, n)[:, None]
     length = np.linalg.norm(t, axis=1)
     edge = V[F[:, 1]] - V[F[:, 0]]
@@ -187,7 +188,8 @@ def quad_mesh(
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
         raise ValueError("mesh has no non-degenerate faces")
-    u = _tangent_field(V, F, u[keep])
+    fn = face_normals(V, F)
+    u = _tangent_field(V, F, u[keep], fn)
     fa = face_areas(V, F)
     area = float(fa.sum())
     if edge_length is not None:
@@ -197,7 +199,7 @@ def quad_mesh(
         scale = 2.0 * np.sqrt(area / count)
     S = np.full(len(V), scale)
     if adaptive_scale:
-        phi = conformal_scale(V, F, u)
+        phi = conformal_scale(V, F, u, normals=fn, areas=fa)
         va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
         S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))
@@ -208,7 +210,8 @@ def quad_mesh(
     n = len(V)
     N = vertex_normals(V, F)
     N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
-    Qv = prepare.face_field_to_vertices(V, F, N, u)
+    fa = face_areas(V, F)
+    Qv = prepare.face_field_to_vertices(V, F, N, u, areas=fa)
     E, FE, ef, ecount = edge_table(F)
     feat = prepare.sharp_edges(V, F, E, ef, ecount, feature_angle)
     CO, CQ, corner = prepare.feature_constraints(V, n, feat)
@@ -221,7 +224,7 @@ def quad_mesh(
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
     COw = _constraint_weight(Qv, N, CQ, on_feature)
     base = hierarchy.Level(
-        V, N, prepare.vertex_areas(V, F), ptr, idx, w, phase_ptr, phase_idx,
+        V, N, prepare.vertex_areas(V, F, areas=fa), ptr, idx, w, phase_ptr, phase_idx,
         np.zeros((0, 2), np.int64), Qv, CO, CQ, COw, S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)

@@ -4,7 +4,8 @@ The same edges, face-edge map and edge faces as :func:`crossgen.mesh.unique_edge
 :func:`crossgen.mesh.edge_faces`, without their sorts: half-edges are bucketed by their lower
 vertex and each bucket (a vertex's few higher neighbours) is sorted in place, which gives the
 edges in the same lexicographic order. The quad pipeline builds this table several times per
-call (each refinement pass, the feature edges, the conformal scale).
+call (each refinement pass, the feature edges, the conformal scale); the hierarchy's links and
+CSR rows use the same two passes (:func:`unique_pairs`, :func:`sorted_pairs`).
 """
 
 from __future__ import annotations
@@ -14,64 +15,79 @@ import numpy as np
 
 
 @numba.njit(cache=True)
+def _bucket_order(key, n):
+    """Stable order of ``key (h,)`` (values in ``[0, n)``) and the bucket offsets ``(n + 1,)``."""
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for h in range(len(key)):
+        ptr[key[h] + 1] += 1
+    for v in range(n):
+        ptr[v + 1] += ptr[v]
+    fill = ptr[:-1].copy()
+    order = np.zeros(len(key), dtype=np.int64)
+    for h in range(len(key)):
+        order[fill[key[h]]] = h
+        fill[key[h]] += 1
+    return order, ptr
+
+
+@numba.njit(cache=True)
+def sorted_pairs(src, dst, n):
+    """The stable order of the pairs ``(src, dst)`` sorted by ``src`` then ``dst`` (``src`` in
+    ``[0, n)``): ``np.argsort(src * n + dst, kind="stable")`` for non-negative ``dst``, by a
+    bucket pass on ``src`` and an insertion sort of each bucket."""
+    order, ptr = _bucket_order(src, n)
+    for v in range(n):
+        for t in range(ptr[v] + 1, ptr[v + 1]):
+            h = order[t]
+            x = dst[h]
+            p = t
+            while p > ptr[v] and dst[order[p - 1]] > x:
+                order[p] = order[p - 1]
+                p -= 1
+            order[p] = h
+    return order
+
+
+@numba.njit(cache=True)
+def unique_pairs(lo, hi, n):
+    """Distinct pairs ``(lo, hi)`` (``lo`` in ``[0, n)``) in lexicographic order and the index of
+    each input pair among them: ``np.unique(lo * m + hi, return_inverse=True)`` for any ``m``
+    above ``hi``."""
+    order = sorted_pairs(lo, hi, n)
+    ends = np.zeros((len(lo), 2), dtype=np.int64)
+    inverse = np.zeros(len(lo), dtype=np.int64)
+    ne = -1
+    for t in range(len(order)):
+        h = order[t]
+        if ne < 0 or lo[h] != ends[ne, 0] or hi[h] != ends[ne, 1]:
+            ne += 1
+            ends[ne, 0] = lo[h]
+            ends[ne, 1] = hi[h]
+        inverse[h] = ne
+    return ends[: ne + 1].copy(), inverse
+
+
+@numba.njit(cache=True)
 def _edge_table(F, n):
     nf = len(F)
-    nh = 3 * nf
-    lo = np.zeros(nh, dtype=np.int64)
-    hi = np.zeros(nh, dtype=np.int64)
-    ptr = np.zeros(n + 1, dtype=np.int64)
+    lo = np.zeros(3 * nf, dtype=np.int64)
+    hi = np.zeros(3 * nf, dtype=np.int64)
     for f in range(nf):
         for k in range(3):
             a = F[f, k]
             b = F[f, (k + 1) % 3]
-            h = 3 * f + k
-            lo[h] = min(a, b)
-            hi[h] = max(a, b)
-            ptr[lo[h] + 1] += 1
-    for v in range(n):
-        ptr[v + 1] += ptr[v]
-    # half-edges bucketed by their lower vertex, in input order within a bucket
-    fill = ptr[:-1].copy()
-    bucket = np.zeros(nh, dtype=np.int64)
-    for h in range(nh):
-        bucket[fill[lo[h]]] = h
-        fill[lo[h]] += 1
-    eid = np.zeros(nh, dtype=np.int64)
-    ends = np.zeros((nh, 2), dtype=np.int64)
-    keys = np.zeros(nh, dtype=np.int64)  # scratch: sorted distinct higher ends of a bucket
-    ne = 0
-    for v in range(n):
-        s, e = ptr[v], ptr[v + 1]
-        m = 0
-        for t in range(s, e):
-            x = hi[bucket[t]]
-            p = m
-            while p > 0 and keys[s + p - 1] > x:
-                p -= 1
-            if p > 0 and keys[s + p - 1] == x:
-                continue
-            for r in range(m, p, -1):
-                keys[s + r] = keys[s + r - 1]
-            keys[s + p] = x
-            m += 1
-        for r in range(m):
-            ends[ne + r, 0] = v
-            ends[ne + r, 1] = keys[s + r]
-        for t in range(s, e):
-            h = bucket[t]
-            r = 0
-            while keys[s + r] != hi[h]:
-                r += 1
-            eid[h] = ne + r
-        ne += m
+            lo[3 * f + k] = min(a, b)
+            hi[3 * f + k] = max(a, b)
+    ends, eid = unique_pairs(lo, hi, n)
+    ne = len(ends)
     count = np.zeros(ne, dtype=np.int64)
-    for h in range(nh):
+    for h in range(3 * nf):
         count[eid[h]] += 1
     # faces of each edge: forward half-edges (lower -> higher) first, then by half-edge index
     ef = np.full((ne, 2), -1, dtype=np.int64)
     seen = np.zeros(ne, dtype=np.int64)
     for backward in range(2):
-        for h in range(nh):
+        for h in range(3 * nf):
             f = h // 3
             k = h - 3 * f
             if (F[f, k] > F[f, (k + 1) % 3]) != (backward == 1):
@@ -80,7 +96,7 @@ def _edge_table(F, n):
             if seen[e] < 2:
                 ef[e, seen[e]] = f
             seen[e] += 1
-    return ends[:ne].copy(), eid.reshape(nf, 3), ef, count
+    return ends, eid.reshape(nf, 3), ef, count
 
 
 def edge_table(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from crossgen.quad.edges import sorted_pairs, unique_pairs
+
 
 @dataclass
 class Level:
@@ -66,7 +68,7 @@ def csr_from_edges(
     src = np.concatenate([E[:, 0], E[:, 1]])
     dst = np.concatenate([E[:, 1], E[:, 0]])
     ww = np.concatenate([w, w])
-    order = np.argsort(src * max(n, 1) + dst, kind="stable")  # by source, then destination
+    order = sorted_pairs(src, dst, n)  # by source, then destination (stable)
     src, dst, ww = src[order], dst[order], ww[order]
     ptr = np.zeros(n + 1, dtype=np.int64)
     np.cumsum(np.bincount(src, minlength=n), out=ptr[1:])
@@ -148,9 +150,8 @@ def downsample(level: Level, rng: np.random.Generator) -> tuple[Level, np.ndarra
     keep = cs != cd
     m = len(to_upper)
     lo, hi = np.minimum(cs[keep], cd[keep]), np.maximum(cs[keep], cd[keep])
-    key, inv = np.unique(lo * m + hi, return_inverse=True)  # pairs in (lo, hi) order
-    E = np.stack([key // m, key % m], axis=1)
-    w = np.bincount(inv.reshape(-1), weights=level.w[np.flatnonzero(once)[keep]], minlength=len(E))
+    E, inv = unique_pairs(lo, hi, m)  # pairs in (lo, hi) order
+    w = np.bincount(inv, weights=level.w[np.flatnonzero(once)[keep]], minlength=len(E))
     ptr, idx, ww = csr_from_edges(E, m, w)
     phase_ptr, phase_idx = colour_phases(ptr, idx, rng)
     Q = _merge_orientations(level.Q, level.N, to_upper, A, level.A, N)

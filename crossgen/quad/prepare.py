@@ -29,8 +29,14 @@ def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, n
         Index into ``F`` of each kept face.
     """
     key = np.round(V / tol).astype(np.int64)
-    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
-    inverse = inverse.reshape(-1)
+    # np.unique(key, axis=0, return_index=True, return_inverse=True) by one lexsort
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
+    new = np.ones(len(key), dtype=bool)
+    new[1:] = (ks[1:] != ks[:-1]).any(axis=1)
+    first = order[new]
+    inverse = np.zeros(len(key), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
     F2 = inverse[F]
     ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
     keep = np.flatnonzero(ok)
@@ -131,10 +137,10 @@ def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.n
     return np.concatenate(out).astype(np.int64), np.concatenate(par)
 
 
-def vertex_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Barycentric dual area per vertex, ``(n,) float64``."""
+def vertex_areas(V: np.ndarray, F: np.ndarray, *, areas: np.ndarray | None = None) -> np.ndarray:
+    """Barycentric dual area per vertex, ``(n,) float64`` (``areas``: the face areas, if known)."""
     A = np.zeros(len(V))
-    fa = face_areas(V, F) / 3.0
+    fa = (face_areas(V, F) if areas is None else areas) / 3.0
     for k in range(3):
         np.add.at(A, F[:, k], fa)
     return A
@@ -150,7 +156,7 @@ def tangent_frames(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def face_field_to_vertices(
-    V: np.ndarray, F: np.ndarray, N: np.ndarray, u: np.ndarray
+    V: np.ndarray, F: np.ndarray, N: np.ndarray, u: np.ndarray, *, areas: np.ndarray | None = None
 ) -> np.ndarray:
     """Average a per-face cross field onto vertices by the 4th-power (RoSy) average.
 
@@ -166,6 +172,8 @@ def face_field_to_vertices(
         Unit vertex normals.
     u : (f, 3) float64
         Unit tangent representative of each face's cross.
+    areas : (f,) float64, optional
+        The face areas, when known.
 
     Returns
     -------
@@ -173,12 +181,18 @@ def face_field_to_vertices(
         Unit tangent representative per vertex.
     """
     e1, e2 = tangent_frames(N)
-    w = face_areas(V, F) + 1e-30
-    z = np.zeros(len(V), dtype=np.complex128)
+    w = (face_areas(V, F) if areas is None else areas) + 1e-30
+    terms = []
     for k in range(3):
         vi = F[:, k]
         theta = np.arctan2(np.einsum("ij,ij->i", u, e2[vi]), np.einsum("ij,ij->i", u, e1[vi]))
-        np.add.at(z, vi, w * np.exp(4j * theta))
+        terms.append(w * np.exp(4j * theta))
+    # the sums of np.add.at over corners 0, 1, 2 in turn, in its order: one bincount per part
+    c = np.concatenate(terms)
+    vi = F.T.ravel()
+    z = np.zeros(len(V), dtype=np.complex128)
+    z.real = np.bincount(vi, c.real, len(V))
+    z.imag = np.bincount(vi, c.imag, len(V))
     phi = np.angle(z) / 4.0
     return e1 * np.cos(phi)[:, None] + e2 * np.sin(phi)[:, None]
 

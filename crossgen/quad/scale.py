@@ -109,13 +109,16 @@ def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -
     return _fit_rates(len(F), f, g, d, delta, n, reg)
 
 
-def gradient_matrix(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+def gradient_matrix(
+    V: np.ndarray, F: np.ndarray, *, normals: np.ndarray | None = None, areas=None
+) -> tuple[sp.csr_matrix, np.ndarray]:
     """Per-face gradient of piecewise-linear functions: ``D (3f, n)`` and face areas ``(f,)``.
 
-    Rows ``3 t + c`` hold coordinate ``c`` of the gradient on face ``t``.
+    Rows ``3 t + c`` hold coordinate ``c`` of the gradient on face ``t``; ``normals`` and
+    ``areas``, when given, are the mesh's face normals and areas (not computed again).
     """
-    n = mesh.face_normals(V, F)
-    area = mesh.face_areas(V, F)
+    n = mesh.face_normals(V, F) if normals is None else normals
+    area = mesh.face_areas(V, F) if areas is None else areas
     rows, cols, vals = [], [], []
     for k in range(3):
         i, j, l = F[:, k], F[:, (k + 1) % 3], F[:, (k + 2) % 3]
@@ -131,7 +134,15 @@ def gradient_matrix(V: np.ndarray, F: np.ndarray) -> tuple[sp.csr_matrix, np.nda
     return D, area
 
 
-def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 0.6) -> np.ndarray:
+def conformal_scale(
+    V: np.ndarray,
+    F: np.ndarray,
+    u: np.ndarray,
+    clamp: float = 0.6,
+    *,
+    normals: np.ndarray | None = None,
+    areas: np.ndarray | None = None,
+) -> np.ndarray:
     """Log-scale ``phi (n,)`` per vertex, zero mean by area, clamped to ``[-clamp, clamp]``.
 
     Parameters
@@ -142,11 +153,13 @@ def conformal_scale(V: np.ndarray, F: np.ndarray, u: np.ndarray, clamp: float = 
         Unit tangent cross representative per face.
     clamp : float
         Largest |phi| kept (``exp(0.6)`` = 1.8 times the mean size).
+    normals, areas : (f, 3) and (f,) float64, optional
+        The face normals and areas of ``V, F`` when the caller has them.
     """
-    n = mesh.face_normals(V, F)
+    n = mesh.face_normals(V, F) if normals is None else normals
     W = _rotation_rate(V, F, u, n)
     G = -np.cross(n, W)  # target gradient of phi per face
-    D, area = gradient_matrix(V, F)
+    D, area = gradient_matrix(V, F, normals=n, areas=areas)
     A3 = sp.diags(np.repeat(area, 3))
     L = (D.T @ A3 @ D).tocsc()
     vert_area = np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(V))

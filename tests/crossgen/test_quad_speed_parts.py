@@ -243,3 +243,53 @@ def test_edge_table_equals_unique_edges_and_edge_faces():
         assert np.array_equal(E, E_ref) and np.array_equal(FE, FE_ref)
         assert np.array_equal(ef, ef_ref) and np.array_equal(count, count_ref)
     assert non_manifold > 0  # the soups did hold non-manifold edges
+
+
+def test_sorted_and_unique_pairs_equal_numpy_sorts():
+    from crossgen.quad.edges import sorted_pairs, unique_pairs
+
+    rng = np.random.default_rng(11)
+    for n in (1, 7, 60):
+        src = rng.integers(0, n, 400)
+        dst = rng.integers(0, 9, 400)  # many equal pairs: the order must be stable
+        order = sorted_pairs(src, dst, n)
+        assert np.array_equal(order, np.argsort(src * 9 + dst, kind="stable"))
+        ends, inverse = unique_pairs(src, dst, n)
+        key, inv = np.unique(src * 9 + dst, return_inverse=True)
+        assert np.array_equal(ends, np.stack([key // 9, key % 9], 1))
+        assert np.array_equal(inverse, inv.ravel())
+
+
+def test_weld_equals_unique_rows():
+    from crossgen.quad import prepare
+
+    rng = np.random.default_rng(5)
+    V = rng.integers(-3, 3, size=(200, 3)) * 1e-9  # many coincident and negative vertices
+    V[::3] += 0.3e-9  # within the tolerance: welded onto the grid point
+    F = rng.integers(0, 200, size=(300, 3))
+    V2, F2, keep = prepare.weld(V, F)
+    key = np.round(V / 1e-9).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    G = inverse.reshape(-1)[F]
+    ok = (G[:, 0] != G[:, 1]) & (G[:, 1] != G[:, 2]) & (G[:, 0] != G[:, 2])
+    used, G3 = np.unique(G[ok], return_inverse=True)
+    assert len(V2) < 150 and np.array_equal(keep, np.flatnonzero(ok))
+    assert np.array_equal(V2, V[first[used]]) and np.array_equal(F2, G3.reshape(-1, 3))
+
+
+def test_face_field_to_vertices_sums_like_add_at():
+    from crossgen import mesh
+    from crossgen.quad import prepare
+
+    V, F, u = _blob_field()
+    N = mesh.vertex_normals(V, F)
+    Q = prepare.face_field_to_vertices(V, F, N, u)
+    e1, e2 = prepare.tangent_frames(N)
+    w = mesh.face_areas(V, F) + 1e-30
+    z = np.zeros(len(V), dtype=np.complex128)
+    for k in range(3):
+        vi = F[:, k]
+        theta = np.arctan2(np.einsum("ij,ij->i", u, e2[vi]), np.einsum("ij,ij->i", u, e1[vi]))
+        np.add.at(z, vi, w * np.exp(4j * theta))
+    phi = np.angle(z) / 4.0
+    assert np.array_equal(Q, e1 * np.cos(phi)[:, None] + e2 * np.sin(phi)[:, None])
