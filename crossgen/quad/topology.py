@@ -290,8 +290,8 @@ def _split_vertex(mesh: _Mesh, v: int, i: int, j: int, pull: float = 0.35):
         else:
             added.append(f)
     P = mesh.P
-    moved = np.mean([P[f[1]] for f in ring[i:j]], axis=0)  # n_{i+1} .. n_j
-    kept = np.mean([P[f[1]] for f in ring[j:] + ring[:i]], axis=0)
+    moved = P[[f[1] for f in ring[i:j]]].mean(axis=0)  # n_{i+1} .. n_j
+    kept = P[[f[1] for f in ring[j:] + ring[:i]]].mean(axis=0)
     p = P[v]
     return fids, added, set(), {v: p + pull * (kept - p), w: p + pull * (moved - p)}
 
