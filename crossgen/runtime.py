@@ -11,7 +11,10 @@ tables, trilinear tables, occupancy pruning) happens here in numpy/numba
 3. per decoder level: spawn the 8 children of every cell, build their neighbour
    table, run the level's graph, keep children with occupancy logit > 0;
 4. heads: trilinear table of query points over the final cells, SDF head or
-   cross-field head.
+   cross-field head; the cross field is then averaged over the query points' neighbours
+   (:func:`crossgen.field_smoothing.smooth_cross_field`, weighted by the head's
+   definiteness where the graph gives it), which removes the part of the error that
+   changes from point to point.
 
 Points are in the normalised unit-cube frame (:mod:`crossgen.normalize`).
 This module never imports torch.
@@ -37,6 +40,7 @@ MAX_QUERIES = 1 << 24  # SDF queries accepted in one call (the marching-cubes gr
 CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather and ORT's arena
 # (measured on a 150k-point full pass: 131072 -> 1310 MiB peak RSS, 32768 -> 902 MiB at
 # the same CPU time; arena off: 514 MiB but 40% more CPU)
+SMOOTHING_LENGTH = 0.05  # cross-field averaging width, unit cube (docs/MODEL.md, measured)
 ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
 _DEFAULT_DIRS = (
     Path(__file__).resolve().parents[1] / "models" / "default",  # source checkout
@@ -429,17 +433,25 @@ class Predictor:
         return out
 
     def cross_field(
-        self, state: EncodedState, points: np.ndarray, normals: np.ndarray
+        self,
+        state: EncodedState,
+        points: np.ndarray,
+        normals: np.ndarray,
+        smoothing: float = SMOOTHING_LENGTH,
     ) -> np.ndarray:
         """Cross-field direction at ``points``, tangent to ``normals``.
 
-        Points with no cell of the feature grid around them use the nearest cell.
+        Points with no cell of the feature grid around them use the nearest cell. The
+        head's directions are then averaged over the points' nearest neighbours, over a
+        width of ``smoothing`` (:func:`crossgen.field_smoothing.smooth_cross_field`),
+        weighted by the square of the head's definiteness when the graph outputs it.
 
         Parameters
         ----------
         state : from :meth:`encode`
         points : (n, 3) float, unit-cube frame
         normals : (n, 3) float, surface normals at the points
+        smoothing : averaging width in the unit cube; 0 gives the head's own directions
 
         Returns
         -------
@@ -448,6 +460,7 @@ class Predictor:
         pts = _check_points(points)
         nrm = _check_normals(normals, len(pts))
         raw = np.zeros((len(pts), 3), dtype=np.float64)
+        weight = np.ones(len(pts))
         g = self._graphs["cross_field"]
         for lo in range(0, len(pts), CHUNK):
             chunk = pts[lo : lo + CHUNK]
@@ -458,8 +471,16 @@ class Predictor:
                 idx[missing], w[missing] = _nearest_cell(chunk[missing], state)
             n_chunk = nrm[lo : lo + len(chunk)].astype(np.float32)
             feeds = {"feats": state.feats, "idx": idx, "w": w, "normals": n_chunk}
-            raw[lo : lo + len(chunk)] = self._run(self._cross, g, feeds)[0]
-        return tangent_unit(raw, nrm)
+            outs = self._run(self._cross, g, feeds)
+            raw[lo : lo + len(chunk)] = outs[0]
+            if len(outs) > 1:  # models exported before 0.4 give directions only
+                weight[lo : lo + len(chunk)] = outs[1]
+        u = tangent_unit(raw, nrm)
+        if smoothing and len(pts) > 1:
+            from crossgen.field_smoothing import smooth_cross_field
+
+            u = smooth_cross_field(pts, nrm, u, weight**2, length=smoothing)
+        return u
 
     def extract_surface(
         self, state: EncodedState, factor: int = 2

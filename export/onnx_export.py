@@ -7,8 +7,9 @@ Graphs (all voxel and point counts dynamic, standard ONNX ops only):
 - ``decoder_<i>.onnx``: ``parent_feats (p, c_in), child_nbr (8p, 27) -> child_feats
   (8p, c_out), occ_logit (8p,)``
 - ``sdf_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8) -> sdf (n,)``
-- ``cross_field_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8), normals (n, 3) -> cf (n, 3)``
-  unit tangent directions (the head and :func:`training.cross_output.direction`)
+- ``cross_field_head.onnx``: ``feats (m, c), idx (n, 8), w (n, 8), normals (n, 3) -> cf (n, 3),
+  cf_weight (n,)`` unit tangent directions and their definiteness (the head,
+  :func:`training.cross_output.direction` and :func:`~training.cross_output.definiteness`)
 
 The runtime (:mod:`crossgen.runtime`) reads only ``model.json`` and the graphs.
 """
@@ -247,8 +248,9 @@ def export_model(
         )  # fmt: skip
         graphs["cross_field"] = export_graph(
             CrossFieldDirection(model.cf_head), (*ex["heads"], ex["normals"]),
-            tmp / "cross_field_head.onnx", ["feats", "idx", "w", "normals"], ["cf"],
-            {**head_axes, "normals": {0: "n"}, "cf": {0: "n"}},
+            tmp / "cross_field_head.onnx", ["feats", "idx", "w", "normals"],
+            ["cf", "cf_weight"],
+            {**head_axes, "normals": {0: "n"}, "cf": {0: "n"}, "cf_weight": {0: "n"}},
         )  # fmt: skip
     spec = {
         "format": MODEL_FORMAT,

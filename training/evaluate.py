@@ -6,6 +6,10 @@ Per shape (a fixed rotation, 30k clean input points, optional Gaussian noise):
   predicted direction against the teacher cross field ``(u, n x u)``, over anisotropic
   points (:func:`crossgen.metrics.anisotropic_mask`) and over all points
 - ``ae_pd_aniso``: the same against the principal directions ``(d1, n x d1)``
+- ``ae_teacher_aniso_head``: as ``ae_teacher_aniso`` for the head's own directions; the
+  other AE figures are of the field the runtime returns, the head's directions at the input
+  and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_cross_field`
+  (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's)
 - ``sdf_mae``: mean ``|sdf_pred - sdf|`` over shell queries with a voxel corner present
   (``sdf_missing`` is the share without one, left out of the mean)
 - ``iou``: occupancy IoU of the predicted last-level voxels against the ground truth
@@ -21,7 +25,8 @@ import json
 import numpy as np
 
 from crossgen import metrics, sparse
-from crossgen.runtime import tangent_unit
+from crossgen.field_smoothing import smooth_cross_field
+from crossgen.runtime import SMOOTHING_LENGTH, tangent_unit
 from training import occupancy
 
 
@@ -36,7 +41,23 @@ def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return tangent_unit(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
 
 
-def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0) -> dict:
+def _field(model, cloud, points, normals, at, queries, smoothing: float, device: str = "cpu"):
+    """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
+    ``normals (k, 3)``), and the runtime's field there (the directions smoothed together);
+    returns ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
+    ``queries``)."""
+    from training.model import reconstruct
+
+    out = reconstruct(model, *cloud, points, queries, device=device)
+    a, strength = direction_np(out["cf"], normals)
+    u = a if not smoothing else smooth_cross_field(points, normals, a, strength**2, smoothing)
+    return a[at], u[at], out
+
+
+def evaluate(
+    model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
+    smoothing: float = SMOOTHING_LENGTH,
+) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
     Parameters
@@ -46,28 +67,30 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
     n_shapes : shapes to use
     noise : Gaussian noise std on the input points (unit cube; 0.01 is "1 %")
     seed : seed of the rotations and point subsets
+    smoothing : width of the runtime's field averaging (0: none)
 
     Returns
     -------
     dict of floats (keys in the module docstring) plus ``shapes``
     """
-    from training.model import reconstruct
-
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
-    ae_t, ae_pd, aniso, sdf_err, sdf_miss, ious = [], [], [], [], [], []
+    ae_t, ae_h, ae_pd, aniso, sdf_err, sdf_miss, ious = [], [], [], [], [], [], []
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
-        out = reconstruct(
-            model, item["input_points"], item["input_normals"], item["cf_points"],
-            item["sdf_points"], device=str(device),
-        )  # fmt: skip
+        cloud = (item["input_points"], item["input_normals"])
+        pts = np.concatenate([cloud[0], item["cf_points"]])
+        nrm = np.concatenate([cloud[1], item["cf_normals"]]).astype(np.float64)
+        at = np.arange(len(cloud[0]), len(pts))
+        head, a, out = _field(
+            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device)
+        )
         n = item["cf_normals"].astype(np.float64)
-        a = direction_np(out["cf"], n)[0]
         u = tangent_unit(item["cf_u"].astype(np.float64), n)
         d1 = tangent_unit(item["cf_pd1"].astype(np.float64), n)
         ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
+        ae_h.append(metrics.angular_error(head, u, np.cross(n, u)))
         ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
         k = item["cf_k"].astype(np.float64)
         aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
@@ -79,10 +102,13 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
     if was_training:
         model.train()
     ae_t, ae_pd, aniso = np.concatenate(ae_t), np.concatenate(ae_pd), np.concatenate(aniso)
+    ae_h = np.concatenate(ae_h)
     return {
         "shapes": len(ious),
         "noise": noise,
+        "smoothing": smoothing,
         "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
+        "ae_teacher_aniso_head": float(ae_h[aniso].mean()) if aniso.any() else float("nan"),
         "ae_teacher_all": float(ae_t.mean()),
         "ae_pd_aniso": float(ae_pd[aniso].mean()) if aniso.any() else float("nan"),
         "sdf_mae": float(np.concatenate(sdf_err).mean()),
@@ -93,7 +119,7 @@ def evaluate(model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int =
 
 def evaluate_analytic(
     model, names=None, noise: float = 0.0, n_points: int = 30_000, n_eval: int = 4096,
-    seed: int = 0, baseline: bool = True,
+    seed: int = 0, baseline: bool = True, smoothing: float = SMOOTHING_LENGTH,
 ) -> dict:  # fmt: skip
     """AE against exact principal directions on :mod:`crossgen.analytic` shapes (never
     in the training data), side by side with libigl ``principal_curvature`` on the mesh.
@@ -106,13 +132,14 @@ def evaluate_analytic(
         (unit-cube frame); with noise the model gets normals from
         :func:`crossgen.normals.estimate_normals` of the noisy points
     n_points, n_eval : input points, and evaluated points among them
+    smoothing : width of the runtime's field averaging over the input points (0: none)
 
     Returns
     -------
-    ``{name: {"model_ae_aniso", "igl_ae_aniso"}}`` plus ``"mean"`` over shapes
+    ``{name: {"model_ae_aniso", "head_ae_aniso", "igl_ae_aniso"}}`` plus ``"mean"`` over
+    shapes (``model``: the runtime's field, ``head``: the head's own directions)
     """
     from crossgen import analytic, curvature, normalize, normals, sample
-    from training.model import reconstruct
 
     model.eval()
     rng = np.random.default_rng(seed)
@@ -124,11 +151,14 @@ def evaluate_analytic(
         p_in = norm.apply(pts) + rng.normal(scale=noise, size=pts.shape)
         n_in = normals.estimate_normals(p_in) if noise > 0 else nrm
         sel = rng.choice(n_points, n_eval, replace=False)
-        out = reconstruct(model, p_in, n_in, p_in[sel], p_in[sel[:16]])
+        n_unit = n_in / np.linalg.norm(n_in, axis=1, keepdims=True)
+        head, a, _ = _field(model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing)
         k1, k2, d1, d2 = shape.principal(pts[sel])
         mask = metrics.anisotropic_mask(k1, k2)
-        a = direction_np(out["cf"], n_in[sel])[0]
-        row = {"model_ae_aniso": float(metrics.angular_error(a, d1, d2)[mask].mean())}
+        row = {
+            "model_ae_aniso": float(metrics.angular_error(a, d1, d2)[mask].mean()),
+            "head_ae_aniso": float(metrics.angular_error(head, d1, d2)[mask].mean()),
+        }
         if baseline:
             Vn = norm.apply(shape.V) + rng.normal(scale=noise, size=shape.V.shape)
             _, _, e1, _ = curvature.igl_vertex_curvature(Vn, shape.F)
@@ -152,14 +182,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shapes", type=int, default=24)
     p.add_argument("--noise", type=float, default=0.0)
     p.add_argument("--analytic", action="store_true", help="analytic shapes, exact directions")
+    help = "width of the runtime's field averaging (0: the head's own directions)"
+    p.add_argument("--smoothing", type=float, default=SMOOTHING_LENGTH, help=help)
     args = p.parse_args(argv)
     model = load_model(args.checkpoint)
     if args.analytic:
-        print(json.dumps(evaluate_analytic(model, noise=args.noise), indent=1))
+        res = evaluate_analytic(model, noise=args.noise, smoothing=args.smoothing)
+        print(json.dumps(res, indent=1))
         return 0
     split = json.loads(data.SPLIT_FILE.read_text())
     ds = data.CrossGenDataset(args.data, split["validation"], model.cfg, aug=None)
-    print(json.dumps(evaluate(model, ds, args.shapes, args.noise), indent=1))
+    print(
+        json.dumps(evaluate(model, ds, args.shapes, args.noise, smoothing=args.smoothing), indent=1)
+    )
     return 0
 
 

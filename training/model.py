@@ -25,7 +25,7 @@ from torch import Tensor, nn
 from torch.nn import functional as Fn
 
 from training.config import ModelConfig
-from training.cross_output import direction
+from training.cross_output import definiteness, direction
 
 
 def _pad(x: Tensor) -> Tensor:
@@ -208,15 +208,20 @@ class CrossFieldHead(nn.Module):
 
 
 class CrossFieldDirection(nn.Module):
-    """The head followed by :func:`training.cross_output.direction`:
-    ``(feats, idx, w, normals (n, 3)) -> (n, 3)`` unit tangent (what the ONNX graph exports)."""
+    """The head followed by :func:`training.cross_output.direction` and
+    :func:`~training.cross_output.definiteness`: ``(feats, idx, w, normals (n, 3)) ->
+    (n, 3), (n,)`` unit tangent and how sharply the head defines it (what the ONNX graph
+    exports; the runtime weighs its field smoothing by the second)."""
 
     def __init__(self, head: CrossFieldHead) -> None:
         super().__init__()
         self.head = head
 
-    def forward(self, feats: Tensor, idx: Tensor, w: Tensor, normals: Tensor) -> Tensor:
-        return direction(self.head(feats, idx, w), normals)
+    def forward(
+        self, feats: Tensor, idx: Tensor, w: Tensor, normals: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        raw = self.head(feats, idx, w)
+        return direction(raw, normals), definiteness(raw, normals)
 
 
 class CrossGen(nn.Module):

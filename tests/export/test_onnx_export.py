@@ -17,7 +17,8 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
-from crossgen import runtime, sparse
+from crossgen import metrics, runtime, sparse
+from crossgen.field_smoothing import smooth_cross_field
 from export import onnx_export
 from export.__main__ import main as export_main
 from training.config import ModelConfig
@@ -89,11 +90,14 @@ def test_each_graph_matches_torch(tiny_export, tiny_model, points: int, seed: in
             ("sdf", tiny_model.sdf_head, ex["heads"]),
             ("cross_field", cf, (*ex["heads"], ex["normals"])),
         ):
-            want = head(*_t(args)).numpy()
+            out = head(*_t(args))
+            want = [t.numpy() for t in (out if isinstance(out, tuple) else (out,))]
             got = _session(tiny_export / spec[key]["file"]).run(
                 None, dict(zip(spec[key]["inputs"], args, strict=True))
-            )[0]
-            assert got.shape == want.shape and np.abs(got - want).max() <= ATOL
+            )
+            assert len(got) == len(want)  # the cross field: directions and their weights
+            for a, b in zip(got, want, strict=True):
+                assert a.shape == b.shape and np.abs(a - b).max() <= ATOL
 
 
 def _blob(n: int, seed: int):
@@ -118,7 +122,7 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     assert ok.mean() > 0.5  # most queries near the kept cells (a random model keeps fewer)
     assert np.abs(sdf[ok] - want["sdf"][ok]).max() <= ATOL
     assert np.isnan(sdf[~ok]).all()
-    u = pred.cross_field(state, pts, nrm)
+    u = pred.cross_field(state, pts, nrm, smoothing=0)
     u_torch, strength = direction_np(want["cf"], nrm)
     good = ~want["cf_missing"]
     assert good.mean() > 0.5
@@ -129,9 +133,15 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     assert np.abs(u[sound] - u_torch[sound]).max() <= ATOL
     assert np.abs(u[good] - u_torch[good]).max() <= 10 * ATOL
     np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
+    # by default the field is averaged, weighted by the graph's definiteness output
+    smooth = pred.cross_field(state, pts, nrm)
+    ref = smooth_cross_field(pts, nrm, u_torch, strength**2, length=runtime.SMOOTHING_LENGTH)
+    ae = metrics.angular_error(smooth, ref, np.cross(nrm, ref))
+    assert np.median(ae) < 1e-4 and ae.mean() < 1e-2
+    assert metrics.angular_error(smooth, u, np.cross(nrm, u)).mean() > 1e-3  # it did average
     # the one-shot wrapper and the cached loader give the same field
     assert runtime.load_predictor(tiny_export) is runtime.load_predictor(tiny_export)
-    np.testing.assert_array_equal(runtime.predict_cross_field(pts, nrm, tiny_export), u)
+    np.testing.assert_array_equal(runtime.predict_cross_field(pts, nrm, tiny_export), smooth)
 
 
 def test_extract_surface_runs_in_the_shell(tiny_export) -> None:

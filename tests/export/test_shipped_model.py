@@ -67,12 +67,18 @@ def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) ->
     want = reconstruct(load_model(checkpoint), pts, nrm, centroids, centroids[:8])
     u_torch, strength = direction_np(want["cf"], fn)
     assert got["u"].shape == u_torch.shape
+    # the pipeline's field is the runtime's, smoothed (crossgen.field_smoothing); the
+    # comparison with torch is of the head's own directions
+    pred = runtime.load_predictor(MODEL)
+    state = pred.encode(pts, nrm)
+    np.testing.assert_allclose(got["u"], pred.cross_field(state, centroids, fn), atol=1e-6)
+    head = pred.cross_field(state, centroids, fn, smoothing=0)
     # faces with no kept cell around them use the nearest cell in the runtime (torch: none)
     ok = ~want["cf_missing"]
     assert ok.mean() > 0.95
     # normalising amplifies float32 noise by 1 / definiteness of the raw output
     sound = ok & (strength >= 0.05)
     assert sound.mean() > 0.9
-    diff = np.abs(got["u"][sound] - u_torch[sound]).max()
+    diff = np.abs(head[sound] - u_torch[sound]).max()
     assert diff <= ATOL, f"max abs difference {diff:.2e}"
-    assert np.abs(got["u"][ok] - u_torch[ok]).max() <= 10 * ATOL
+    assert np.abs(head[ok] - u_torch[ok]).max() <= 10 * ATOL

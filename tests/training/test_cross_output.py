@@ -127,3 +127,9 @@ def test_rosy4_loss_needs_no_combing_and_weighs_the_angle() -> None:
     assert torch.isfinite(z.grad).all()
     with pytest.raises(ValueError, match="tensor head"):
         cross_field_loss(t[:, :3], n, u, "rosy4")
+
+
+def test_tensor_definiteness_is_the_frobenius_norm_of_the_tangent_part() -> None:
+    t, n = _random(300, 7)
+    ref = co.tangent_traceless(t, n).flatten(1).norm(dim=1)
+    assert torch.allclose(co.definiteness(t, n), ref, atol=1e-12)

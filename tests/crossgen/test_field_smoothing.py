@@ -1,0 +1,98 @@
+"""crossgen.field_smoothing: nearest-neighbour averaging of a cross field on points."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crossgen import metrics
+from crossgen.field_smoothing import smooth_cross_field
+
+
+def _cylinder(n: int, seed: int):
+    """Points on a cylinder about z, normals, and its principal directions (z, around)."""
+    rng = np.random.default_rng(seed)
+    t, z = rng.uniform(0, 2 * np.pi, n), rng.uniform(-1, 1, n)
+    p = np.stack([np.cos(t), np.sin(t), z], 1) * [0.3, 0.3, 1.0]
+    nrm = np.stack([np.cos(t), np.sin(t), 0 * t], 1)
+    d1 = np.tile([0.0, 0.0, 1.0], (n, 1))
+    return rng, p, nrm, d1, np.cross(nrm, d1)
+
+
+def _turned(rng, nrm, d1, d2, spread):
+    a = rng.normal(scale=spread, size=len(nrm))[:, None]
+    return np.cos(a) * d1 + np.sin(a) * d2
+
+
+def test_smoothing_removes_point_to_point_noise() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(6000, 0)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    before = metrics.angular_error(u, d1, d2).mean()
+    after = metrics.angular_error(smooth_cross_field(p, nrm, u, length=0.1), d1, d2).mean()
+    assert before > 0.2 and after < 0.3 * before
+    out = smooth_cross_field(p, nrm, u)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0, atol=1e-12)
+    assert np.abs(np.einsum("ij,ij->i", out, nrm)).max() < 1e-12
+
+
+def test_crosses_not_representatives_or_normal_signs_matter() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(3000, 1)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    ref = smooth_cross_field(p, nrm, u)
+    # a random quarter or half turn of each representative and flipped normals
+    turn = rng.integers(0, 4, len(u))
+    v = np.cross(nrm, u)
+    u2 = np.choose(turn[:, None], [u, v, -u, -v])
+    sign = np.where(rng.random(len(u)) < 0.5, -1.0, 1.0)[:, None]
+    out = smooth_cross_field(p, sign * nrm, u2)
+    assert metrics.angular_error(out, ref, np.cross(nrm, ref)).max() < 1e-9
+
+
+def test_weights_let_confident_points_win() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(4000, 2)
+    good = rng.random(len(p)) < 0.3
+    u = np.where(good[:, None], d1, _turned(rng, nrm, d1, d2, 2.0))  # 70 % random
+    w = np.where(good, 1.0, 0.01)
+    plain = metrics.angular_error(smooth_cross_field(p, nrm, u), d1, d2).mean()
+    weighted = metrics.angular_error(smooth_cross_field(p, nrm, u, w), d1, d2).mean()
+    assert weighted < 0.02 and weighted < 0.5 * plain
+
+
+def test_zero_rounds_and_bad_input() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(100, 3)
+    u = d1 + 0.5 * nrm  # projected and normalised
+    np.testing.assert_allclose(smooth_cross_field(p, nrm, u, length=0), d1, atol=1e-12)
+    with pytest.raises(ValueError, match="one length"):
+        smooth_cross_field(p, nrm[:50], u)
+    with pytest.raises(ValueError, match="length"):
+        smooth_cross_field(p, nrm, u, length=np.nan)
+    with pytest.raises(ValueError, match="weights"):
+        smooth_cross_field(p, nrm, u, weights=-np.ones(len(p)))
+
+
+def test_subset_smoothing_of_a_dense_cloud_matches_the_full_one() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(12000, 4)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    full = smooth_cross_field(p, nrm, u, length=0.15)
+    sub = smooth_cross_field(p, nrm, u, length=0.15, max_points=3000)
+    err = lambda a: metrics.angular_error(a, d1, d2).mean()  # noqa: E731
+    assert err(u) > 0.2 and err(full) < 0.04 and err(sub) < 0.06  # a quarter of the points
+    assert metrics.angular_error(sub, full, np.cross(nrm, full)).mean() < 0.06
+
+
+def test_all_zero_weights_keep_the_nearest_direction() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(500, 5)
+    out = smooth_cross_field(p, nrm, d1, weights=np.zeros(len(p)))
+    assert metrics.angular_error(out, d1, d2).max() < 1e-9
+
+
+def test_zero_normals_are_left_out() -> None:
+    rng, p, nrm, d1, d2 = _cylinder(2000, 6)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    nrm0 = nrm.copy()
+    nrm0[:10] = 0.0
+    out = smooth_cross_field(p, nrm0, u)
+    assert np.isfinite(out).all()
+    np.testing.assert_allclose(out[:10], u[:10] / np.linalg.norm(u[:10], axis=1, keepdims=True))
+    ref = smooth_cross_field(p[10:], nrm[10:], u[10:])
+    assert metrics.angular_error(out[10:], ref, np.cross(nrm[10:], ref)).max() < 1e-9
