@@ -496,15 +496,18 @@ def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
         if not clustered:
             return
         scored = []
+        hoods: dict[frozenset, tuple[set[int], float]] = {}  # ops on one edge share faces
         for op in _candidates(mesh, protected, clustered):
             t = _try(mesh, op, protected, limit=0)
             if t is None or t[0] != 0:
                 continue
-            region = {v for fid in t[1][0] for v in mesh.faces[fid]}
-            hood = region
-            for _ in range(_GLIDE_RINGS):
-                hood = _grow(mesh, hood)
-            before = _attraction(_defect_points(mesh, hood), cap)
+            key = frozenset(t[1][0])
+            if key not in hoods:
+                hood = {v for fid in key for v in mesh.faces[fid]}
+                for _ in range(_GLIDE_RINGS):
+                    hood = _grow(mesh, hood)
+                hoods[key] = hood, _attraction(_defect_points(mesh, hood), cap)
+            hood, before = hoods[key]
             record = _apply(mesh, t[1])
             after = _attraction(_defect_points(mesh, hood | set(t[1][3])), cap)
             _undo(mesh, record)
@@ -531,7 +534,7 @@ def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
             near |= dirty
             if not dirty:
                 break
-        near |= _pair_moves(mesh, protected, _grow(mesh, changed))
+        near |= _pair_moves(mesh, protected, changed)
         for _ in range(_GLIDE_RINGS):  # the defects the moved ones attract
             near = _grow(mesh, near)
 
