@@ -175,7 +175,7 @@ def _push(hk, hv, hpos, size, v, key):
 
 
 @numba.njit(cache=True)
-def _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos, touched):
+def _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos, touched):
     """Lower ``pot`` by each node's reduced distance to the nearest node with unmet demand.
 
     Backward Dijkstra from every node with ``remaining < 0``, stopped once every node with
@@ -207,8 +207,7 @@ def _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos, t
             pending -= 1
         base = dist[v] - pot[v]
         for b in range(ptr[v], ptr[v + 1]):
-            a = rev[b]  # the arc u -> v
-            if cap[a] <= 0:
+            if rcap[b] <= 0:  # the capacity of the arc u -> v, the reverse of b
                 continue
             u = to[b]
             if done[u]:
@@ -251,6 +250,7 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
     hv = np.zeros(n, dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int64)
     remaining = supply.copy()
+    rcap = cap[rev]  # rcap[b] = cap[rev[b]], kept in step with cap
     searches = 0
     refreshes = 0
     settled_total = 0
@@ -258,7 +258,7 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
     for s in range(n):
         while remaining[s] > 0:
             if budget < 0:
-                work = _refresh(ptr, to, cap, cst, rev, pot, remaining, dist, done, hk, hv, hpos,
+                work = _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos,
                                 touched)  # fmt: skip
                 settled_total += work
                 refreshes += 1
@@ -302,6 +302,8 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
                 a = via[v]
                 cap[a] -= 1
                 cap[rev[a]] += 1
+                rcap[rev[a]] -= 1
+                rcap[a] += 1
                 v = to[rev[a]]
             remaining[s] -= 1
             remaining[sink] += 1
