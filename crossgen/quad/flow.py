@@ -111,71 +111,71 @@ def _bfs_rank(ptr, to):
     return rank
 
 
-@numba.njit(cache=True, inline="always")
-def _less(k1, v1, k2, v2):
-    return k1 < k2 or (k1 == k2 and v1 < v2)
-
-
-@numba.njit(cache=True, inline="always")
-def _place(hk, hv, hpos, i, k, v):
-    """Heap slot ``i`` holds node ``v`` with key ``k``."""
-    hk[i] = k
-    hv[i] = v
-    hpos[v] = i
+# Heap entries pack (key, node) into one int64, key << _NODE_BITS | node: one comparison orders
+# by key, then by node, and the node needs no array of its own.
+_NODE_BITS = 24
+_NODE_MASK = (1 << _NODE_BITS) - 1
+_KEY_LIMIT = 1 << (63 - _NODE_BITS)
 
 
 @numba.njit(cache=True)
-def _sift_up(hk, hv, hpos, i):
-    k = hk[i]
-    v = hv[i]
+def _sift_up(hk, hpos, i):
+    x = hk[i]
     while i > 0:
         p = (i - 1) >> 1
-        if not _less(k, v, hk[p], hv[p]):
+        y = hk[p]
+        if x >= y:
             break
-        _place(hk, hv, hpos, i, hk[p], hv[p])
+        hk[i] = y
+        hpos[y & _NODE_MASK] = i
         i = p
-    _place(hk, hv, hpos, i, k, v)
+    hk[i] = x
+    hpos[x & _NODE_MASK] = i
 
 
 @numba.njit(cache=True)
-def _pop(hk, hv, hpos, size):
+def _pop(hk, hpos, size):
     """Remove the node of least (key, node) from the binary heap; returns it and the new size."""
-    top = hv[0]
+    top = hk[0] & _NODE_MASK
     hpos[top] = -1
     size -= 1
     if size > 0:
-        k = hk[size]
-        v = hv[size]
+        x = hk[size]
         i = 0
         while True:
             c = 2 * i + 1
             if c >= size:
                 break
-            if c + 1 < size and _less(hk[c + 1], hv[c + 1], hk[c], hv[c]):
+            y = hk[c]
+            if c + 1 < size and hk[c + 1] < y:
                 c += 1
-            if not _less(hk[c], hv[c], k, v):
+                y = hk[c]
+            if y >= x:
                 break
-            _place(hk, hv, hpos, i, hk[c], hv[c])
+            hk[i] = y
+            hpos[y & _NODE_MASK] = i
             i = c
-        _place(hk, hv, hpos, i, k, v)
+        hk[i] = x
+        hpos[x & _NODE_MASK] = i
     return top, size
 
 
 @numba.njit(cache=True, inline="always")
-def _push(hk, hv, hpos, size, v, key):
+def _push(hk, hpos, size, v, key):
     """Insert ``v`` with ``key`` or lower its key; returns the new heap size."""
+    if key >= _KEY_LIMIT:
+        raise OverflowError("min-cost flow: a distance beyond the heap's key range")
     i = hpos[v]
     if i < 0:
         i = size
         size += 1
-    hk[i] = key
-    hv[i] = v
-    _sift_up(hk, hv, hpos, i)
+    hk[i] = (key << _NODE_BITS) | v
+    _sift_up(hk, hpos, i)
     return size
 
 
 @numba.njit(cache=True)
-def _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos, touched):
+def _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hpos, touched):
     """Lower ``pot`` by each node's reduced distance to the nearest node with unmet demand.
 
     Backward Dijkstra from every node with ``remaining < 0``, stopped once every node with
@@ -195,11 +195,11 @@ def _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos, touch
             dist[v] = 0
             touched[nt] = v
             nt += 1
-            size = _push(hk, hv, hpos, size, v, np.int64(0))
+            size = _push(hk, hpos, size, v, np.int64(0))
     last = np.int64(0)
     settled = 0
-    while size > 0 and (pending > 0 or hk[0] == last):
-        v, size = _pop(hk, hv, hpos, size)
+    while size > 0 and (pending > 0 or (hk[0] >> _NODE_BITS) == last):
+        v, size = _pop(hk, hpos, size)
         done[v] = True
         settled += 1
         last = dist[v]
@@ -218,10 +218,10 @@ def _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos, touch
                     touched[nt] = u
                     nt += 1
                 dist[u] = nd
-                size = _push(hk, hv, hpos, size, u, nd)
-    bound = hk[0] if size > 0 else last + 1
+                size = _push(hk, hpos, size, u, nd)
+    bound = (hk[0] >> _NODE_BITS) if size > 0 else last + 1
     for k in range(size):
-        hpos[hv[k]] = -1
+        hpos[hk[k] & _NODE_MASK] = -1
     for v in range(n):
         pot[v] -= bound
     for k in range(nt):
@@ -247,7 +247,6 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
     done = np.zeros(n, dtype=np.bool_)
     touched = np.zeros(n, dtype=np.int64)
     hk = np.zeros(n, dtype=np.int64)
-    hv = np.zeros(n, dtype=np.int64)
     hpos = np.full(n, -1, dtype=np.int64)
     remaining = supply.copy()
     rcap = cap[rev]  # rcap[b] = cap[rev[b]], kept in step with cap
@@ -258,8 +257,7 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
     for s in range(n):
         while remaining[s] > 0:
             if budget < 0:
-                work = _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hv, hpos,
-                                touched)  # fmt: skip
+                work = _refresh(ptr, to, rcap, cst, pot, remaining, dist, done, hk, hpos, touched)
                 settled_total += work
                 refreshes += 1
                 budget = max(int(refresh_ratio * work), 1)
@@ -267,11 +265,11 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
             nt = 1
             dist[s] = 0
             touched[0] = s
-            size = _push(hk, hv, hpos, 0, s, np.int64(0))
+            size = _push(hk, hpos, 0, s, np.int64(0))
             sink = -1
             settled = 0
             while size > 0:
-                u, size = _pop(hk, hv, hpos, size)
+                u, size = _pop(hk, hpos, size)
                 done[u] = True
                 settled += 1
                 if remaining[u] < 0:
@@ -291,10 +289,10 @@ def _ssp(ptr, to, cap, cst, rev, supply, refresh_ratio):
                             nt += 1
                         dist[v] = nd
                         via[v] = a
-                        size = _push(hk, hv, hpos, size, v, nd)
+                        size = _push(hk, hpos, size, v, nd)
             settled_total += settled
             for k in range(size):
-                hpos[hv[k]] = -1
+                hpos[hk[k] & _NODE_MASK] = -1
             if sink < 0:
                 return False, searches, refreshes, settled_total
             v = sink
@@ -367,6 +365,8 @@ def min_cost_flow(
         raise ValueError("capacities and costs must be non-negative")
     if 2 * len(tail) >= 2**31:
         raise ValueError("too many arcs")
+    if n > _NODE_MASK or int(cost.sum()) >= _KEY_LIMIT // 4:
+        raise ValueError(f"at most {_NODE_MASK} nodes and a cost sum below {_KEY_LIMIT // 4}")
     rank = _bfs_rank(*_adjacency(n, tail, head))
     ptr, to, cap, cst, rev, fwd = _residual(n, rank[tail], rank[head], capacity, cost)
     order = np.zeros(n, dtype=np.int64)

@@ -293,3 +293,13 @@ def test_face_field_to_vertices_sums_like_add_at():
         np.add.at(z, vi, w * np.exp(4j * theta))
     phi = np.angle(z) / 4.0
     assert np.array_equal(Q, e1 * np.cos(phi)[:, None] + e2 * np.sin(phi)[:, None])
+
+
+def test_min_cost_flow_refuses_costs_beyond_its_heap_keys():
+    from crossgen.quad.flow import _KEY_LIMIT
+
+    tail, head = np.array([0, 1]), np.array([1, 2])
+    flow = min_cost_flow(3, tail, head, [1, 1], [5, _KEY_LIMIT // 16], [1, 0, -1])
+    assert flow.tolist() == [1, 1]
+    with pytest.raises(ValueError, match="cost sum"):
+        min_cost_flow(3, tail, head, [1, 1], [5, _KEY_LIMIT // 4], [1, 0, -1])
