@@ -6,43 +6,42 @@ neighbours remove that part while keeping the field's large-scale layout.
 
 Averaging crosses: a cross ``{u, n x u, -u, -n x u}`` in the tangent frame ``(e1, e2)`` of
 a point is the unit complex number ``exp(4 i alpha)`` (``alpha`` the angle of ``u``), the
-same for all four directions. A neighbour's cross is carried into the point's tangent
-plane by the smallest rotation that takes its normal to the point's, with the normal's
-sign matched first, so any of its four directions gives the same result and neighbours
-whose normals point the other way (the two sides of a thin sheet, estimated normals with
-flipped signs) count alike. Each round
+same for all four directions; a weighted cross is ``w = m exp(4 i alpha)``. A neighbour's
+cross is carried into the point's tangent plane by the smallest rotation that takes its
+normal to the point's, with the normal's sign matched first, so neighbours whose normals
+point the other way (the two sides of a thin sheet, estimated normals with flipped signs)
+count alike. If that rotation takes the neighbour's ``e1`` to the angle ``rho`` of the
+point's frame, the carried cross is ``exp(4 i rho) w`` when the normals agree in sign and
+``exp(4 i rho) conj(w)`` when they do not (the frame is mirrored). Each round is then the
+linear map
 
-    z_i <- sum_{j in N(i)} m_j exp(4 i alpha_ij),        m_i <- |z_i| / k
+    w_i <- (1 / k) sum_{j in N(i)} carried(w_j)
 
-with ``alpha_ij`` the angle of ``u_j`` in frame ``i`` and ``m`` starting at the given
-weights (e.g. how sharply the model's tensor defines the direction), so confident points
-carry more and a point whose neighbours disagree carries less in the next round. After
-``r`` rounds the field has been averaged over about ``sqrt(r k)`` point spacings.
+(a sparse product, over the real and imaginary parts), starting from the given weights
+(e.g. how sharply the model's tensor defines the direction): confident points carry more,
+and a point whose neighbours disagree carries less in the next round. The direction is
+``arg(w) / 4``.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from crossgen.runtime import tangent_unit
 
 
 @numba.njit(parallel=True, cache=True)
-def _round(nbr, u, m, n_src, n_dst, e1, e2, out_u, out_m):  # pragma: no cover - compiled
-    """One averaging round: destination point ``i`` sums the crosses of source points
-    ``nbr[i]`` (directions ``u``, weights ``m``, normals ``n_src``) in its frame ``e1, e2``
-    (normal ``n_dst``); writes its direction and new weight (``|sum| / k``)."""
+def _carry(nbr, n_src, e1_src, n_dst, e1_dst, e2_dst, cos4, sin4, mirror):  # pragma: no cover
+    """Per edge ``(i, nbr[i, t])``: ``exp(4 i rho)`` as ``cos4, sin4`` and whether the
+    normals disagree in sign (``mirror``), for source frames ``(n_src, e1_src)`` carried
+    into destination frames ``(n_dst, e1_dst, e2_dst)``."""
     n, k = nbr.shape
     for i in numba.prange(n):
-        zx = 0.0
-        zy = 0.0
-        fx = 1.0  # fallback: the nearest source's direction, when all weights are 0
-        fy = 0.0
         for t in range(k):
             j = nbr[i, t]
-            # turn u_j by the smallest rotation taking n_j (sign matched) to n_i:
             # R x = x + w x x + w x (w x x) / (1 + c), w = n_j x n_i, c = n_j . n_i
             c = n_src[j, 0] * n_dst[i, 0] + n_src[j, 1] * n_dst[i, 1] + n_src[j, 2] * n_dst[i, 2]
             sg = 1.0 if c >= 0.0 else -1.0
@@ -50,30 +49,44 @@ def _round(nbr, u, m, n_src, n_dst, e1, e2, out_u, out_m):  # pragma: no cover -
             wx = sg * (n_src[j, 1] * n_dst[i, 2] - n_src[j, 2] * n_dst[i, 1])
             wy = sg * (n_src[j, 2] * n_dst[i, 0] - n_src[j, 0] * n_dst[i, 2])
             wz = sg * (n_src[j, 0] * n_dst[i, 1] - n_src[j, 1] * n_dst[i, 0])
-            ax = wy * u[j, 2] - wz * u[j, 1]
-            ay = wz * u[j, 0] - wx * u[j, 2]
-            az = wx * u[j, 1] - wy * u[j, 0]
+            ux, uy, uz = e1_src[j, 0], e1_src[j, 1], e1_src[j, 2]
+            ax = wy * uz - wz * uy
+            ay = wz * ux - wx * uz
+            az = wx * uy - wy * ux
             f = 1.0 / (1.0 + c)
-            rx = u[j, 0] + ax + f * (wy * az - wz * ay)
-            ry = u[j, 1] + ay + f * (wz * ax - wx * az)
-            rz = u[j, 2] + az + f * (wx * ay - wy * ax)
-            x = rx * e1[i, 0] + ry * e1[i, 1] + rz * e1[i, 2]
-            y = rx * e2[i, 0] + ry * e2[i, 1] + rz * e2[i, 2]
+            rx = ux + ax + f * (wy * az - wz * ay)
+            ry = uy + ay + f * (wz * ax - wx * az)
+            rz = uz + az + f * (wx * ay - wy * ax)
+            x = rx * e1_dst[i, 0] + ry * e1_dst[i, 1] + rz * e1_dst[i, 2]
+            y = rx * e2_dst[i, 0] + ry * e2_dst[i, 1] + rz * e2_dst[i, 2]
             r2 = x * x + y * y
-            if r2 < 1e-24:
-                continue
-            if t == 0:
-                fx, fy = x, y
-            c2 = (x * x - y * y) / r2  # cos 2a, sin 2a
+            if r2 < 1e-24:  # cannot happen for unit normals with c >= 0; be safe
+                x, y, r2 = 1.0, 0.0, 1.0
+            c2 = (x * x - y * y) / r2
             s2 = 2.0 * x * y / r2
-            zx += m[j] * (c2 * c2 - s2 * s2)  # cos 4a, sin 4a
-            zy += m[j] * (2.0 * c2 * s2)
-        r = np.sqrt(zx * zx + zy * zy)
-        out_m[i] = r / k
-        a = np.arctan2(zy, zx) / 4.0 if r > 1e-300 else np.arctan2(fy, fx)
-        ca, sa = np.cos(a), np.sin(a)
-        for q in range(3):
-            out_u[i, q] = ca * e1[i, q] + sa * e2[i, q]
+            cos4[i, t] = c2 * c2 - s2 * s2
+            sin4[i, t] = 2.0 * c2 * s2
+            mirror[i, t] = sg < 0.0
+
+
+def _operator(nbr, n_src, e1_src, n_dst, e1_dst, e2_dst) -> sp.csr_matrix:
+    """The averaging map as a real sparse matrix ``(2 n_dst, 2 n_src)`` over interleaved
+    ``(re, im)`` of the weighted crosses (built row by row, no sort)."""
+    n, k = nbr.shape
+    c, s = np.zeros((n, k)), np.zeros((n, k))
+    mirror = np.zeros((n, k), dtype=np.bool_)
+    _carry(nbr, n_src, e1_src, n_dst, e1_dst, e2_dst, c, s, mirror)
+    c, s = c / k, s / k
+    f = np.where(mirror, -1.0, 1.0)
+    # e^{4i rho} w: [[c, -s], [s, c]]; e^{4i rho} conj(w): [[c, s], [s, -c]]
+    data = np.zeros((n, 2, k, 2))
+    data[:, 0, :, 0], data[:, 0, :, 1] = c, -s * f
+    data[:, 1, :, 0], data[:, 1, :, 1] = s, c * f
+    cols = np.zeros((n, 2, k, 2), dtype=np.int64)
+    cols[:, :, :, 0] = 2 * nbr[:, None, :]
+    cols[:, :, :, 1] = 2 * nbr[:, None, :] + 1
+    indptr = np.arange(0, 4 * n * k + 1, 2 * k, dtype=np.int64)
+    return sp.csr_matrix((data.ravel(), cols.ravel(), indptr), shape=(2 * n, 2 * len(n_src)))
 
 
 def smooth_cross_field(
@@ -101,7 +114,8 @@ def smooth_cross_field(
     normals : (n, 3) float, normals there (their signs do not matter; rows of zeros are
         left out and keep their ``u``)
     u : (n, 3) float, one direction of the cross per point
-    weights : (n,) float >= 0, confidence of each direction (default all 1)
+    weights : (n,) float >= 0, confidence of each direction (default all 1); a point whose
+        neighbourhood carries no weight at all keeps its own direction
     length : width of the averaging, in the units of ``points``; 0 returns ``u`` projected
         and normalised
     neighbours : k of the graph
@@ -139,23 +153,22 @@ def smooth_cross_field(
     from crossgen.quad.prepare import tangent_frames  # any frame: the result does not depend on it
 
     e1, e2 = tangent_frames(nrm)
+    alpha = 4.0 * np.arctan2(np.einsum("ij,ij->i", cur, e2), np.einsum("ij,ij->i", cur, e1))
     sub = np.arange(len(p))
     if len(p) > max_points:
         sub = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
-    dist, nbr = cKDTree(p[sub]).query(p[sub], k, workers=-1)
+    tree = cKDTree(p[sub])
+    dist, nbr = tree.query(p[sub], k, workers=-1)
     rounds = int(np.clip(np.rint(length**2 / max(float(np.mean(dist**2)), 1e-30)), 1, max_rounds))
-    nbr = nbr.astype(np.int64)
-    cu, cm = cur[sub], m[sub]
-    out_u, out_m = np.empty_like(cu), np.empty_like(cm)
-    args = (nrm[sub], nrm[sub], e1[sub], e2[sub])
+    frames = (nrm[sub], e1[sub])
+    T = _operator(nbr.astype(np.int64), *frames, nrm[sub], e1[sub], e2[sub])
+    w = np.zeros(2 * len(sub))
+    w[0::2], w[1::2] = m[sub] * np.cos(alpha[sub]), m[sub] * np.sin(alpha[sub])
     for _ in range(rounds):
-        _round(nbr, cu, cm, *args, out_u, out_m)
-        cu, out_u = out_u, cu
-        cm, out_m = out_m, cm
-    if len(sub) == len(p):
-        return cu
-    # every point: one round over its nearest subset points, in its own frame
-    _, near = cKDTree(p[sub]).query(p, k, workers=-1)
-    full_u, full_m = np.empty_like(cur), np.empty_like(m)
-    _round(near.astype(np.int64), cu, cm, nrm[sub], nrm, e1, e2, full_u, full_m)
-    return full_u
+        w = T @ w
+    if len(sub) < len(p):  # every point: one round over its nearest subset points
+        _, near = tree.query(p, k, workers=-1)
+        w = _operator(near.astype(np.int64), *frames, nrm, e1, e2) @ w
+    re, im = w[0::2], w[1::2]
+    a = np.where(re * re + im * im > 1e-300, np.arctan2(im, re), alpha) / 4.0
+    return np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
