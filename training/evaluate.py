@@ -172,7 +172,8 @@ def evaluate_analytic(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01] [--analytic]``."""
+    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01] [--analytic]
+    [--smoothing L] [--split train]``."""
     from training import data
     from training.model import load_model
 
@@ -184,6 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--analytic", action="store_true", help="analytic shapes, exact directions")
     help = "width of the runtime's field averaging (0: the head's own directions)"
     p.add_argument("--smoothing", type=float, default=SMOOTHING_LENGTH, help=help)
+    help = "cached shapes (train: to tune settings away from the validation shapes)"
+    p.add_argument("--split", default="validation", choices=["validation", "train"], help=help)
     args = p.parse_args(argv)
     model = load_model(args.checkpoint)
     if args.analytic:
@@ -191,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(res, indent=1))
         return 0
     split = json.loads(data.SPLIT_FILE.read_text())
-    ds = data.CrossGenDataset(args.data, split["validation"], model.cfg, aug=None)
+    ds = data.CrossGenDataset(args.data, split[args.split], model.cfg, aug=None)
     print(
         json.dumps(evaluate(model, ds, args.shapes, args.noise, smoothing=args.smoothing), indent=1)
     )
