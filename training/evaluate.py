@@ -1,6 +1,8 @@
 """evaluate.py: validation figures of a model on cached shapes, with predicted pruning.
 
-Per shape (a fixed rotation, 30k clean input points, optional Gaussian noise):
+Per shape (a fixed rotation, 30k clean input points, optional Gaussian noise; the input
+normals are the clean ones unless ``estimate_normals``, which takes them from
+:func:`crossgen.normals.estimate_normals` of the (noisy) input points):
 
 - ``ae_teacher_aniso`` / ``ae_teacher_all``: :func:`crossgen.metrics.angular_error` of the
   predicted direction against the teacher cross field ``(u, n x u)``, over anisotropic
@@ -56,7 +58,7 @@ def _field(model, cloud, points, normals, at, queries, smoothing: float, device:
 
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
-    smoothing: float = SMOOTHING_LENGTH,
+    smoothing: float = SMOOTHING_LENGTH, estimate_normals: bool = False,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -68,6 +70,7 @@ def evaluate(
     noise : Gaussian noise std on the input points (unit cube; 0.01 is "1 %")
     seed : seed of the rotations and point subsets
     smoothing : width of the runtime's field averaging (0: none)
+    estimate_normals : input normals estimated from the input points (else the clean ones)
 
     Returns
     -------
@@ -80,6 +83,10 @@ def evaluate(
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
         cloud = (item["input_points"], item["input_normals"])
+        if estimate_normals:
+            from crossgen.normals import estimate_normals as estimate
+
+            cloud = (cloud[0], estimate(cloud[0].astype(np.float64)).astype(np.float32))
         pts = np.concatenate([cloud[0], item["cf_points"]])
         nrm = np.concatenate([cloud[1], item["cf_normals"]]).astype(np.float64)
         at = np.arange(len(cloud[0]), len(pts))
@@ -106,6 +113,7 @@ def evaluate(
     return {
         "shapes": len(ious),
         "noise": noise,
+        "estimated_normals": estimate_normals,
         "smoothing": smoothing,
         "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
         "ae_teacher_aniso_head": float(ae_h[aniso].mean()) if aniso.any() else float("nan"),
@@ -182,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default="cache/dataset")
     p.add_argument("--shapes", type=int, default=24)
     p.add_argument("--noise", type=float, default=0.0)
+    help = "validation: input normals estimated from the points (default: the clean ones)"
+    p.add_argument("--estimate-normals", action="store_true", help=help)
     p.add_argument("--analytic", action="store_true", help="analytic shapes, exact directions")
     help = "width of the runtime's field averaging (0: the head's own directions)"
     p.add_argument("--smoothing", type=float, default=SMOOTHING_LENGTH, help=help)
@@ -196,7 +206,17 @@ def main(argv: list[str] | None = None) -> int:
     split = json.loads(data.SPLIT_FILE.read_text())
     ds = data.CrossGenDataset(args.data, split[args.split], model.cfg, aug=None)
     print(
-        json.dumps(evaluate(model, ds, args.shapes, args.noise, smoothing=args.smoothing), indent=1)
+        json.dumps(
+            evaluate(
+                model,
+                ds,
+                args.shapes,
+                args.noise,
+                smoothing=args.smoothing,
+                estimate_normals=args.estimate_normals,
+            ),
+            indent=1,
+        )
     )
     return 0
 

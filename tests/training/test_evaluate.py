@@ -49,3 +49,31 @@ def test_iou_is_one_when_the_model_keeps_exactly_the_ground_truth(tmp_path, monk
     oracle.i = 0
     monkeypatch.setattr(model_mod, "reconstruct", oracle)
     assert evaluate(model, ds, n_shapes=2)["iou"] == 1.0
+
+
+def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, monkeypatch):
+    cfg = preset("tiny")
+    write_cache(tmp_path, ["organic/0"], n=8000)
+    ds = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, aug=None, n_cf=200, n_sdf=200)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    from training import model as model_mod
+
+    seen = []
+    real = model_mod.reconstruct
+
+    def spy(m, points, normals, *args, **kwargs):
+        seen.append(np.asarray(normals).copy())
+        return real(m, points, normals, *args, **kwargs)
+
+    monkeypatch.setattr(model_mod, "reconstruct", spy)
+    given = evaluate(model, ds, n_shapes=1, noise=0.01)
+    est = evaluate(model, ds, n_shapes=1, noise=0.01, estimate_normals=True)
+    clean = ds.draw(0, np.random.default_rng([0, 7, 0]), noise=0.01)["input_normals"]
+    np.testing.assert_array_equal(seen[0], clean)
+    assert np.abs(seen[1] - clean).max() > 1e-3  # estimated from the noisy points
+    assert not given["estimated_normals"] and est["estimated_normals"]
+    for v in (given, est):
+        assert v["smoothing"] > 0
+        assert 0 <= v["ae_teacher_aniso"] <= np.sqrt(2) - 1
+        assert 0 <= v["ae_teacher_aniso_head"] <= np.sqrt(2) - 1
