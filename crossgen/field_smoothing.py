@@ -31,6 +31,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from crossgen.runtime import tangent_unit
+from crossgen.sparse import keys
 
 
 @numba.njit(parallel=True, cache=True)
@@ -98,15 +99,15 @@ def smooth_cross_field(
     neighbours: int = 16,
     max_points: int = 40_000,
     max_rounds: int = 64,
-    seed: int = 0,
 ) -> np.ndarray:
     """Cross field ``u`` averaged over its points' nearest-neighbour graph.
 
     Each round averages over the ``neighbours`` nearest points (the point itself included),
     a step of mean square length ``s^2``; ``round((length / s)^2)`` rounds (at least 1, at
     most ``max_rounds``) average over a width of about ``length``, whatever the density.
-    Above ``max_points`` points a random subset of that size is smoothed and every point
-    then takes one round from its nearest subset points, so the cost stays bounded.
+    Above ``max_points`` points the crosses are first averaged into grid cells (of side
+    ``length / 6``, or coarser until at most ``max_points`` cells hold points), the cells
+    are smoothed, and every point takes its cell's cross, so the cost stays bounded.
 
     Parameters
     ----------
@@ -120,7 +121,6 @@ def smooth_cross_field(
         and normalised
     neighbours : k of the graph
     max_points, max_rounds : cost bounds (above)
-    seed : seed of the subset
 
     Returns
     -------
@@ -142,7 +142,7 @@ def smooth_cross_field(
         out = tangent_unit(u, nrm)
         if ok.any():
             out[ok] = smooth_cross_field(
-                p[ok], nrm[ok], u[ok], m[ok], length, neighbours, max_points, max_rounds, seed
+                p[ok], nrm[ok], u[ok], m[ok], length, neighbours, max_points, max_rounds
             )
         return out
     nrm = nrm / size[:, None]
@@ -154,21 +154,48 @@ def smooth_cross_field(
 
     e1, e2 = tangent_frames(nrm)
     alpha = 4.0 * np.arctan2(np.einsum("ij,ij->i", cur, e2), np.einsum("ij,ij->i", cur, e1))
-    sub = np.arange(len(p))
-    if len(p) > max_points:
-        sub = np.sort(np.random.default_rng(seed).choice(len(p), max_points, replace=False))
-    tree = cKDTree(p[sub])
-    dist, nbr = tree.query(p[sub], k, workers=-1)
-    rounds = int(np.clip(np.rint(length**2 / max(float(np.mean(dist**2)), 1e-30)), 1, max_rounds))
-    frames = (nrm[sub], e1[sub])
-    T = _operator(nbr.astype(np.int64), *frames, nrm[sub], e1[sub], e2[sub])
-    w = np.zeros(2 * len(sub))
-    w[0::2], w[1::2] = m[sub] * np.cos(alpha[sub]), m[sub] * np.sin(alpha[sub])
-    for _ in range(rounds):
-        w = T @ w
-    if len(sub) < len(p):  # every point: one round over its nearest subset points
-        _, near = tree.query(p, k, workers=-1)
-        w = _operator(near.astype(np.int64), *frames, nrm, e1, e2) @ w
-    re, im = w[0::2], w[1::2]
-    a = np.where(re * re + im * im > 1e-300, np.arctan2(im, re), alpha) / 4.0
+    w = m * np.exp(1j * alpha)  # weighted crosses, each in its own frame
+    if len(p) <= max_points:
+        w = _smooth(p, nrm, e1, e2, w, k, length, max_rounds)
+    else:  # averaged into grid cells, smoothed there, carried back to every point
+        lo = p.min(axis=0)
+        h = max(length / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
+        while True:
+            _, first, cell, count = np.unique(
+                keys(np.floor((p - lo) / h).astype(np.int64)),
+                return_index=True, return_inverse=True, return_counts=True,
+            )  # fmt: skip
+            if len(first) <= max_points:
+                break
+            h *= 1.25
+        rep = (nrm[first], e1[first], e2[first])
+        into = _transport(
+            np.arange(len(p)), (nrm, e1), (rep[0][cell], rep[1][cell], rep[2][cell]), w
+        )
+        wc = (np.bincount(cell, into.real) + 1j * np.bincount(cell, into.imag)) / count
+        wc = _smooth(p[first], *rep, wc, k, length, max_rounds)
+        w = _transport(cell, rep[:2], (nrm, e1, e2), wc)
+    a = np.where(np.abs(w) > 1e-150, np.angle(w), alpha) / 4.0
     return np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
+
+
+def _transport(idx, src, dst, w) -> np.ndarray:
+    """Crosses ``w[idx]`` (complex, in the frames ``src = (normals, e1)``) carried into
+    the frames ``dst = (normals, e1, e2)``, one per row of ``dst``."""
+    c, s = np.zeros((len(idx), 1)), np.zeros((len(idx), 1))
+    mirror = np.zeros((len(idx), 1), dtype=np.bool_)
+    _carry(idx.astype(np.int64)[:, None], src[0], src[1], *dst, c, s, mirror)
+    v = w[idx]
+    return (c[:, 0] + 1j * s[:, 0]) * np.where(mirror[:, 0], np.conj(v), v)
+
+
+def _smooth(p, nrm, e1, e2, w, k, length, max_rounds) -> np.ndarray:
+    """The rounds of :func:`smooth_cross_field` on complex crosses ``w (n,)``."""
+    dist, nbr = cKDTree(p).query(p, k, workers=-1)
+    rounds = int(np.clip(np.rint(length**2 / max(float(np.mean(dist**2)), 1e-30)), 1, max_rounds))
+    T = _operator(nbr.astype(np.int64), nrm, e1, nrm, e1, e2)
+    x = np.zeros(2 * len(w))
+    x[0::2], x[1::2] = w.real, w.imag
+    for _ in range(rounds):
+        x = T @ x
+    return x[0::2] + 1j * x[1::2]
