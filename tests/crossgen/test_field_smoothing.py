@@ -70,14 +70,14 @@ def test_zero_rounds_and_bad_input() -> None:
         smooth_cross_field(p, nrm, u, weights=-np.ones(len(p)))
 
 
-def test_subset_smoothing_of_a_dense_cloud_matches_the_full_one() -> None:
+def test_cell_smoothing_of_a_dense_cloud_matches_the_full_one() -> None:
     rng, p, nrm, d1, d2 = _cylinder(12000, 4)
     u = _turned(rng, nrm, d1, d2, 0.4)
     full = smooth_cross_field(p, nrm, u, length=0.15)
     sub = smooth_cross_field(p, nrm, u, length=0.15, max_points=3000)
     err = lambda a: metrics.angular_error(a, d1, d2).mean()  # noqa: E731
-    assert err(u) > 0.2 and err(full) < 0.04 and err(sub) < 0.06  # a quarter of the points
-    assert metrics.angular_error(sub, full, np.cross(nrm, full)).mean() < 0.06
+    assert err(u) > 0.2 and err(full) < 0.04 and err(sub) < 0.04  # at most 3,000 cells
+    assert metrics.angular_error(sub, full, np.cross(nrm, full)).mean() < 0.04
 
 
 def test_all_zero_weights_keep_the_nearest_direction() -> None:
