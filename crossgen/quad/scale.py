@@ -93,20 +93,47 @@ def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -
     E, _, ef, count = edge_table(F)
     inner = np.flatnonzero(count == 2)
     f, g = ef[inner, 0], ef[inner, 1]
-    e = V[E[inner, 1]] - V[E[inner, 0]]
-    e /= np.maximum(np.linalg.norm(e, axis=1, keepdims=True), 1e-30)
-
-    def angle(face: np.ndarray) -> np.ndarray:
-        side = np.cross(n[face], e)
-        return np.arctan2(np.einsum("ij,ij->i", u[face], side), np.einsum("ij,ij->i", u[face], e))
-
-    quarter = 0.5 * np.pi
-    delta = angle(g) - angle(f)
-    delta = (delta + 0.5 * quarter) % quarter - 0.5 * quarter  # (-45, 45] degrees
-    c = V[F].mean(axis=1)
-    d = c[g] - c[f]
-    reg = 1e-3 * float(np.mean(np.einsum("ij,ij->i", d, d))) if len(d) else 1.0
+    delta, d, dd = _edge_rotations(V, F, u, n, E[inner], f, g)
+    reg = 1e-3 * float(np.mean(dd)) if len(d) else 1.0
     return _fit_rates(len(F), f, g, d, delta, n, reg)
+
+
+@numba.njit(cache=True)
+def _edge_rotations(V, F, u, n, E, f, g):
+    """Per inner edge: the field's rotation ``delta`` from face ``f`` to ``g`` (reduced to
+    (-45, 45] degrees), the centroid step ``d`` and ``d . d``, with the products and order of
+    the numpy expressions they replace (``np.cross``, ``einsum`` on contiguous rows, which sums
+    terms 0 and 2 first, ``mean`` over the corners): identical bits, tested."""
+    k = len(E)
+    delta = np.zeros(k)
+    d = np.zeros((k, 3))
+    dd = np.zeros(k)
+    quarter = 0.5 * np.pi
+    for r in range(k):
+        e0 = V[E[r, 1], 0] - V[E[r, 0], 0]
+        e1 = V[E[r, 1], 1] - V[E[r, 0], 1]
+        e2 = V[E[r, 1], 2] - V[E[r, 0], 2]
+        length = max(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2), 1e-30)
+        e0 /= length
+        e1 /= length
+        e2 /= length
+        theta = np.zeros(2)
+        for side in range(2):
+            t = g[r] if side == 0 else f[r]
+            a0, a1, a2 = n[t, 0], n[t, 1], n[t, 2]
+            s0 = a1 * e2 - a2 * e1
+            s1 = a2 * e0 - a0 * e2
+            s2 = a0 * e1 - a1 * e0
+            y = (u[t, 0] * s0 + u[t, 2] * s2) + u[t, 1] * s1  # einsum's order: 0, 2, then 1
+            x = (u[t, 0] * e0 + u[t, 2] * e2) + u[t, 1] * e1
+            theta[side] = np.arctan2(y, x)
+        delta[r] = (theta[0] - theta[1] + 0.5 * quarter) % quarter - 0.5 * quarter
+        for c in range(3):
+            cg = (V[F[g[r], 0], c] + V[F[g[r], 1], c] + V[F[g[r], 2], c]) / 3.0
+            cf = (V[F[f[r], 0], c] + V[F[f[r], 1], c] + V[F[f[r], 2], c]) / 3.0
+            d[r, c] = cg - cf
+        dd[r] = (d[r, 0] * d[r, 0] + d[r, 2] * d[r, 2]) + d[r, 1] * d[r, 1]
+    return delta, d, dd
 
 
 def gradient_matrix(
@@ -119,7 +146,12 @@ def gradient_matrix(
     """
     n = mesh.face_normals(V, F) if normals is None else normals
     area = mesh.face_areas(V, F) if areas is None else areas
-    rows, cols, vals = [], [], []
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    shape = (3 * len(F), len(V))
+    if len(F) and (np.diff(np.sort(F, axis=1), axis=1) != 0).all():
+        data, cols = _gradient_rows(V, F, n, area)
+        return sp.csr_matrix((data, cols, np.arange(0, 9 * len(F) + 1, 3)), shape=shape), area
+    rows, cols, vals = [], [], []  # repeated corners: the COO constructor sums them
     for k in range(3):
         i, j, l = F[:, k], F[:, (k + 1) % 3], F[:, (k + 2) % 3]
         grad = np.cross(n, V[l] - V[j]) / np.maximum(2.0 * area, 1e-30)[:, None]  # (f, 3)
@@ -128,10 +160,52 @@ def gradient_matrix(
             cols.append(i)
             vals.append(grad[:, c])
     D = sp.csr_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(3 * len(F), len(V)),
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=shape
     )
     return D, area
+
+
+@numba.njit(cache=True)
+def _gradient_rows(V, F, n, area):
+    """CSR data and columns of :func:`gradient_matrix` for faces with three distinct corners.
+
+    Row ``3 t + c`` holds the three corners of face ``t`` in increasing vertex order, as the COO
+    constructor sorts them; the gradient of corner ``k`` is ``n x (V[l] - V[j]) / (2 area)``
+    with ``j, l`` the next corners, in the products and order of ``np.cross``.
+    """
+    nf = len(F)
+    data = np.zeros(9 * nf)
+    cols = np.zeros(9 * nf, dtype=np.int32)
+    for t in range(nf):
+        den = max(2.0 * area[t], 1e-30)
+        a0, a1, a2 = n[t, 0], n[t, 1], n[t, 2]
+        # corners in increasing vertex order (three distinct indices)
+        order = (0, 1, 2)
+        if F[t, 0] < F[t, 1]:
+            if F[t, 1] < F[t, 2]:
+                order = (0, 1, 2)
+            elif F[t, 0] < F[t, 2]:
+                order = (0, 2, 1)
+            else:
+                order = (2, 0, 1)
+        elif F[t, 0] < F[t, 2]:
+            order = (1, 0, 2)
+        elif F[t, 1] < F[t, 2]:
+            order = (1, 2, 0)
+        else:
+            order = (2, 1, 0)
+        for slot in range(3):
+            k = order[slot]
+            j = F[t, (k + 1) % 3]
+            l = F[t, (k + 2) % 3]  # noqa: E741
+            b0 = V[l, 0] - V[j, 0]
+            b1 = V[l, 1] - V[j, 1]
+            b2 = V[l, 2] - V[j, 2]
+            g = (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
+            for c in range(3):
+                data[9 * t + 3 * c + slot] = g[c] / den
+                cols[9 * t + 3 * c + slot] = F[t, k]
+    return data, cols
 
 
 def conformal_scale(

@@ -303,3 +303,40 @@ def test_min_cost_flow_refuses_costs_beyond_its_heap_keys():
     assert flow.tolist() == [1, 1]
     with pytest.raises(ValueError, match="cost sum"):
         min_cost_flow(3, tail, head, [1, 1], [5, _KEY_LIMIT // 4], [1, 0, -1])
+
+
+def test_gradient_matrix_and_edge_rotations_equal_the_numpy_expressions():
+    import scipy.sparse as sp
+
+    from crossgen import mesh
+    from crossgen.quad import scale
+    from crossgen.quad.edges import edge_table
+
+    V, F, u = _blob_field()
+    n = mesh.face_normals(V, F)
+    area = mesh.face_areas(V, F)
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        j, l = F[:, (k + 1) % 3], F[:, (k + 2) % 3]  # noqa: E741
+        grad = np.cross(n, V[l] - V[j]) / np.maximum(2.0 * area, 1e-30)[:, None]
+        for c in range(3):
+            rows.append(3 * np.arange(len(F)) + c)
+            cols.append(F[:, k])
+            vals.append(grad[:, c])
+    ref = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))))
+    D, _ = scale.gradient_matrix(V, F)
+    assert np.array_equal(D.indptr, ref.indptr) and np.array_equal(D.indices, ref.indices)
+    assert np.array_equal(D.data, ref.data)
+    E, _, ef, count = edge_table(F)
+    inner = np.flatnonzero(count == 2)
+    f, g = ef[inner, 0], ef[inner, 1]
+    delta, d, dd = scale._edge_rotations(V, F, u, n, E[inner], f, g)
+    e = V[E[inner, 1]] - V[E[inner, 0]]
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    dot = lambda a, b: np.einsum("ij,ij->i", a, b)  # noqa: E731
+    ang = [np.arctan2(dot(u[t], np.cross(n[t], e)), dot(u[t], e)) for t in (f, g)]
+    ref_delta = (ang[1] - ang[0] + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    c = V[F].mean(axis=1)
+    assert np.allclose(delta, ref_delta, rtol=0, atol=1e-12) and np.abs(delta).max() > 0.1
+    assert np.allclose(d, c[g] - c[f], rtol=1e-14, atol=0)
+    assert np.allclose(dd, np.einsum("ij,ij->i", d, d), rtol=1e-14, atol=0)
