@@ -179,21 +179,15 @@ def _gradient_rows(V, F, n, area):
     for t in range(nf):
         den = max(2.0 * area[t], 1e-30)
         a0, a1, a2 = n[t, 0], n[t, 1], n[t, 2]
-        # corners in increasing vertex order (three distinct indices)
-        order = (0, 1, 2)
-        if F[t, 0] < F[t, 1]:
-            if F[t, 1] < F[t, 2]:
-                order = (0, 1, 2)
-            elif F[t, 0] < F[t, 2]:
-                order = (0, 2, 1)
-            else:
-                order = (2, 0, 1)
-        elif F[t, 0] < F[t, 2]:
-            order = (1, 0, 2)
-        elif F[t, 1] < F[t, 2]:
-            order = (1, 2, 0)
-        else:
-            order = (2, 1, 0)
+        # corners in increasing vertex order (three distinct indices): a 3-element sort
+        o0, o1, o2 = 0, 1, 2
+        if F[t, o1] < F[t, o0]:
+            o0, o1 = o1, o0
+        if F[t, o2] < F[t, o1]:
+            o1, o2 = o2, o1
+        if F[t, o1] < F[t, o0]:
+            o0, o1 = o1, o0
+        order = (o0, o1, o2)
         for slot in range(3):
             k = order[slot]
             j = F[t, (k + 1) % 3]
