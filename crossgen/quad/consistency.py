@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.position import compat_position_extrinsic_index_4
@@ -39,6 +41,7 @@ from crossgen.quad.position import compat_position_extrinsic_index_4
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
 _SINGULAR_COST = 2000  # price of each unit a singular face absorbs beyond the first
+_JUNCTION_FREE_HOPS = 4  # constrain_junctions: junctions this close to a singular face stay free
 
 
 @numba.njit(cache=True, inline="always")
@@ -165,11 +168,13 @@ def _turn2(x, y, p):
 
 
 @numba.njit(cache=True)
-def face_charges(F, FE, E, r, t):
+def face_charges(F, FE, E, r, t, junction_free=True):
     """Charges and offset-to-charge maps of the triangles.
 
     Each non-singular triangle is expressed in the frame of a corner that starts a rotation-0
-    edge; singular triangles (and the rare ones with no such corner) are ``free``.
+    edge; singular triangles are ``free``. A junction (not singular, but no rotation-0 edge:
+    where two seams of the comb meet) is free too, or with ``junction_free=False`` constrained
+    in the frame of its first corner.
 
     Returns
     -------
@@ -196,6 +201,8 @@ def face_charges(F, FE, E, r, t):
             if rr[k] == 0:
                 start = k
                 break
+        if start < 0 and not junction_free:
+            start = 0
         if total % 4 != 0 or start < 0:
             free[f] = True
             continue
@@ -222,6 +229,67 @@ def face_charges(F, FE, E, r, t):
     return charge, free, sign, turn
 
 
+@numba.njit(cache=True)
+def _dual_shifts(FE, edge_first, slot_face, slot_col, sign, turn, free):
+    """Quarter turns added to the frame of each constrained face so that every edge of a
+    breadth-first spanning tree of the dual graph (free faces left out) joins two faces in the
+    same frame, where the flow keeps both of the edge's arcs."""
+    nf = len(FE)
+    shift = np.zeros(nf, dtype=np.int64)
+    seen = free.copy()
+    queue = np.zeros(nf, dtype=np.int64)
+    for root in range(nf):
+        if seen[root]:
+            continue
+        seen[root] = True
+        head = 0
+        tail = 1
+        queue[0] = root
+        while head < tail:
+            a = queue[head]
+            head += 1
+            for k in range(3):
+                e = FE[a, k]
+                if edge_first[e + 1] - edge_first[e] != 2:
+                    continue
+                for q in range(edge_first[e], edge_first[e + 1]):
+                    b = slot_face[q]
+                    if b == a or seen[b]:
+                        continue
+                    c = slot_col[q]
+                    ta = (turn[a, k] + shift[a]) % 4
+                    # opposite signs in one frame, or equal signs in frames half a turn apart
+                    tb = ta if sign[a, k] == -sign[b, c] else (ta + 2) % 4
+                    shift[b] = (tb - turn[b, c]) % 4
+                    seen[b] = True
+                    queue[tail] = b
+                    tail += 1
+    return shift
+
+
+def _dual_graph(FE, n_edges):
+    """Slots (face, corner) of each edge, sorted by edge: ``(first (e+1,), face, corner)``."""
+    slot_edge = FE.ravel()
+    order = np.argsort(slot_edge, kind="stable")
+    first = np.zeros(n_edges + 1, dtype=np.int64)
+    np.cumsum(np.bincount(slot_edge, minlength=n_edges), out=first[1:])
+    nf = len(FE)
+    return first, np.repeat(np.arange(nf), 3)[order], np.tile(np.arange(3), nf)[order]
+
+
+def _near_faces(FE, n_edges, sources, hops):
+    """Faces within ``hops`` steps of the ``sources`` (bool) over the dual graph."""
+    first, face, _ = _dual_graph(FE, n_edges)
+    two = first[:-1][np.diff(first) == 2]
+    nf = len(FE)
+    A = coo_matrix((np.ones(len(two)), (face[two], face[two + 1])), shape=(nf, nf))
+    if not sources.any():
+        return np.zeros(nf, dtype=bool)
+    dist = dijkstra(A, directed=False, indices=np.flatnonzero(sources), min_only=True,
+                    limit=hops + 0.5)  # fmt: skip
+    return np.isfinite(dist)
+
+
 def _slot_nodes(f, comp, sign, turn, free):
     """Node and sign that offset component ``comp`` of a slot (face, sign, turn) touches."""
     # R^p e_x = +x, +y, -x, -y and R^p e_y = +y, -x, -y, +x for p = 0..3
@@ -236,7 +304,13 @@ def _slot_nodes(f, comp, sign, turn, free):
 
 
 def consistent_offsets(
-    F: np.ndarray, FE: np.ndarray, E: np.ndarray, r: np.ndarray, t: np.ndarray, d: np.ndarray
+    F: np.ndarray,
+    FE: np.ndarray,
+    E: np.ndarray,
+    r: np.ndarray,
+    t: np.ndarray,
+    d: np.ndarray,
+    constrain_junctions: bool = False,
 ) -> tuple[np.ndarray, int, int]:
     """Offsets corrected by the cheapest integer changes that cancel every charge.
 
@@ -247,6 +321,14 @@ def consistent_offsets(
         Edge of corners ``k, k + 1`` of each face (:func:`crossgen.mesh.unique_edges`).
     E : (e, 2) int64
     r, t, d : as returned by :func:`edge_offsets`.
+    constrain_junctions : bool
+        Junction triangles (where two seams of the comb meet; :func:`face_charges`) farther than
+        ``_JUNCTION_FREE_HOPS`` dual steps from a singular one get their charge cancelled like any
+        other instead of being free (a free junction keeps its charge: a dislocation there), and
+        the faces' frames are turned along a dual spanning tree (:func:`_dual_shifts`) so that
+        the flow keeps both arcs of most edges across the comb's seams. Not the default: at 10k
+        quads it lowers the singular vertices over three seeds but raises the angle distortion
+        on blobs at seed 0 above 5 degrees (docs/BENCHMARKS.md).
 
     Returns
     -------
@@ -257,7 +339,19 @@ def consistent_offsets(
     remaining : int
         Constrained triangles still charged afterwards (charges absorbed by the fallback arcs).
     """
-    charge, free, sign, turn = face_charges(F, FE, E, r, t)
+    charge, free, sign, turn = face_charges(F, FE, E, r, t, not constrain_junctions)
+    if constrain_junctions:
+        junction = ~free & (np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4) != 0).all(axis=1)
+        keep_free = junction & _near_faces(FE, len(E), free, _JUNCTION_FREE_HOPS)
+        free = free | keep_free
+        charge[keep_free] = 0
+        first, sface, scol = _dual_graph(FE, len(E))
+        shift = _dual_shifts(FE, first, sface, scol, sign, turn, free)
+        turn = (turn + shift[:, None]) % 4
+        for _ in range(3):  # charge turned by the shift: R (x, y) = (-y, x), shift times
+            turned = shift > 0
+            charge[turned] = np.stack([-charge[turned, 1], charge[turned, 0]], axis=1)
+            shift = np.maximum(shift - 1, 0)
     nf = len(F)
     super_node = 2 * nf
     slot_edge = FE.ravel()
@@ -345,7 +439,7 @@ def consistent_offsets(
     change = np.zeros(2 * len(E), dtype=np.int64)
     np.add.at(change, var[used], f[used] * delta[used])
     t += change.reshape(-1, 2)
-    after, _, _, _ = face_charges(F, FE, E, r, t)
+    after, _, _, _ = face_charges(F, FE, E, r, t, not constrain_junctions)
     remaining = int((after[~free] != 0).any(axis=1).sum())
     return t, charged, remaining
 
