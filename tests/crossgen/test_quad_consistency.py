@@ -97,6 +97,42 @@ def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired():
     assert (fixed == t).all()  # the cheapest repair puts the offset back
 
 
+def test_junctions_constrained_in_aligned_frames_on_an_uncombed_plane():
+    """Without the comb the random quarter turns leave many junction triangles (no rotation-0
+    edge); constrained, they carry no charge on the exact lattice, the dual frames align every
+    interior edge of the plane (no singularity), and a cut dislocation is repaired."""
+    rng = np.random.default_rng(1)
+    V, F, N, Q, O, S = _plane_lattice(rng)
+    E, FE = unique_edges(F)
+    r, t, d = consistency.edge_offsets(E, V, N, Q, O, S)
+    rr = np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
+    junction = (rr != 0).all(axis=1)
+    assert junction.sum() > 10
+    _, free, _, _ = consistency.face_charges(F, FE, E, r, t)
+    assert (free == junction).all()  # by default a junction is free
+    charge, free, sign, turn = consistency.face_charges(F, FE, E, r, t, False)
+    assert not free.any() and (charge == 0).all()
+    first, face, col = consistency._dual_graph(FE, len(E))
+    shift = consistency._dual_shifts(FE, first, face, col, sign, turn, free)
+    turned = (turn + shift[:, None]) % 4
+    two = first[:-1][np.diff(first) == 2]
+    a, ca, b, cb = face[two], col[two], face[two + 1], col[two + 1]
+    # R^p as the complex unit i^p: the two faces see a change with opposite signs
+    za = sign[a, ca] * 1j ** turned[a, ca]
+    zb = sign[b, cb] * 1j ** turned[b, cb]
+    assert np.allclose(za, -zb)
+    assert not np.allclose(sign[a, ca] * 1j ** turn[a, ca], -sign[b, cb] * 1j ** turn[b, cb])
+    inner = np.flatnonzero(np.bincount(FE.ravel(), minlength=len(E)) == 2)
+    for k in (len(inner) // 3, len(inner) // 2):
+        bad = t.copy()
+        bad[inner[k], 1] += 1
+        fixed, charged, remaining = consistency.consistent_offsets(
+            F, FE, E, r, bad, d, constrain_junctions=True
+        )
+        assert charged == 2 and remaining == 0
+        assert (fixed == t).all()
+
+
 def test_relaxed_points_follow_the_offsets():
     rng = np.random.default_rng(1)
     V, F, N, Q, O, S = _plane_lattice(rng)
