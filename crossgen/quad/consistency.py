@@ -9,7 +9,8 @@ between the two faces of an edge, so cancelling them all at the least cost is a 
 the dual graph (Huang et al. 2018, QuadriFlow, "consistency"):
 
 - nodes: the two axes of every triangle, one node per orientation-singular triangle (its sum is
-  not constrained: one node for both axes) and one free node for the open boundary; a singular
+  not constrained: one node for both axes; also a junction of the comb's seams near one) and one
+  free node for the open boundary; a singular
   triangle passes charge to the free node, one unit cheaply (its lattice node may sit half a cell
   off), every further unit at two squared lattice units (it would move the singularity by a
   cell, which the extraction turns into a cluster of irregular vertices around it);
@@ -41,7 +42,7 @@ from crossgen.quad.position import compat_position_extrinsic_index_4
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
 _SINGULAR_COST = 2000  # price of each unit a singular face absorbs beyond the first
-_JUNCTION_FREE_HOPS = 4  # constrain_junctions: junctions this close to a singular face stay free
+_JUNCTION_FREE_HOPS = 20  # constrain_junctions: junctions this close to a singular face stay free
 
 
 @numba.njit(cache=True, inline="always")
@@ -310,7 +311,7 @@ def consistent_offsets(
     r: np.ndarray,
     t: np.ndarray,
     d: np.ndarray,
-    constrain_junctions: bool = False,
+    constrain_junctions: bool = True,
 ) -> tuple[np.ndarray, int, int]:
     """Offsets corrected by the cheapest integer changes that cancel every charge.
 
@@ -326,9 +327,9 @@ def consistent_offsets(
         ``_JUNCTION_FREE_HOPS`` dual steps from a singular one get their charge cancelled like any
         other instead of being free (a free junction keeps its charge: a dislocation there), and
         the faces' frames are turned along a dual spanning tree (:func:`_dual_shifts`) so that
-        the flow keeps both arcs of most edges across the comb's seams. Not the default: at 10k
-        quads it lowers the singular vertices over three seeds but raises the angle distortion
-        on blobs at seed 0 above 5 degrees (docs/BENCHMARKS.md).
+        the flow keeps both arcs of most edges across the comb's seams. At 10k quads fewer
+        singular vertices summed over seeds 0-2 on the analytic shapes (docs/BENCHMARKS.md);
+        ``False`` is the previous step.
 
     Returns
     -------
