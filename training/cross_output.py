@@ -51,10 +51,11 @@ def symmetric(t: Tensor) -> Tensor:
     return torch.stack(rows, 1)
 
 
-def _tangent_block(t: Tensor, n: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+def tangent_block(t: Tensor, n: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """Frame ``e1, e2 (n, 3)`` of normals ``n`` and ``x, y (n,)`` of
     ``T = symmetric(t (n, 6))``: the tangent block ``[[a, b], [b, c]]`` of ``T`` in the
-    frame as ``z = x + i y = (a - c) + 2 i b``."""
+    frame as ``z = x + i y = (a - c) + 2 i b`` (the same for ``T`` and its tangent traceless
+    part :func:`tangent_traceless`, which differ by multiples of ``P`` and ``n n^T``)."""
     e1, e2 = tangent_frame(n)
     T = symmetric(t)
     te1, te2 = (T @ e1.unsqueeze(2)).squeeze(2), (T @ e2.unsqueeze(2)).squeeze(2)
@@ -72,7 +73,7 @@ def tensor_direction(t: Tensor, n: Tensor) -> Tensor:
     tangent vectors ``(n, 3)``; where ``T``'s tangent block is isotropic the direction is
     arbitrary.
     """
-    e1, e2, x, y = _tangent_block(t, n)
+    e1, e2, x, y = tangent_block(t, n)
     r = torch.sqrt(x * x + y * y + 1e-20)
     c1 = torch.where(x >= 0, x + r, y)
     c2 = torch.where(x >= 0, y, r - x)
@@ -94,7 +95,7 @@ def definiteness(raw: Tensor, n: Tensor) -> Tensor:
     length of the vector's tangent part, or the tensor's tangent anisotropy ``|A|_F``
     (:func:`tangent_traceless`). Near zero the direction is ill-conditioned."""
     if raw.shape[1] == 6:  # |A|_F^2 = 2 (((a - c) / 2)^2 + b^2) = |z|^2 / 2
-        _, _, x, y = _tangent_block(raw, n)
+        _, _, x, y = tangent_block(raw, n)
         return torch.sqrt(0.5 * (x * x + y * y))
     return (raw - (raw * n).sum(1, keepdim=True) * n).norm(dim=1)
 

@@ -35,7 +35,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as Fn
 
-from training.cross_output import combed_target, direction, tangent_frame, tangent_traceless
+from training.cross_output import combed_target, direction, tangent_block, tangent_traceless
 
 CF_LOSSES = ("paper", "cos4", "tensor", "rosy4")
 
@@ -76,11 +76,7 @@ def cross_field_loss(
 
 def _rosy4_residual(m: Tensor, n: Tensor, u: Tensor, eps: float = 1e-6) -> Tensor:
     """Per-point ``|z^2 / |z| - 2 exp(4 i theta)|^2 / 4`` of the ``"rosy4"`` loss, ``(n,)``."""
-    e1, e2 = tangent_frame(n)
-    A = tangent_traceless(m, n)
-    ae1, ae2 = (A @ e1.unsqueeze(2)).squeeze(2), (A @ e2.unsqueeze(2)).squeeze(2)
-    x = (e1 * ae1).sum(1) - (e2 * ae2).sum(1)
-    y = 2.0 * (e2 * ae1).sum(1)
+    e1, e2, x, y = tangent_block(m, n)
     r = torch.sqrt(x * x + y * y + eps * eps)
     qx, qy = (x * x - y * y) / r, 2.0 * x * y / r  # z^2 / |z|
     c, s = (u * e1).sum(1), (u * e2).sum(1)  # the teacher's angle, unnormalised
