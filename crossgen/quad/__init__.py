@@ -35,6 +35,7 @@ from crossgen.quad import (
     consistency,
     extract,
     hierarchy,
+    lattice,
     position,
     prepare,
     smooth,
@@ -100,7 +101,7 @@ def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
     t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d)
     log.debug("offsets: %d charged triangles, %d left", charged, remaining)
-    X = consistency.relax_lattice_points(E, N, Qc, O, S, t, 1e-3 + 10.0 * pinned)
+    X = lattice.relax_lattice_points(E, N, Qc, O, S, t, 1e-3 + 10.0 * pinned)
     T = np.cross(N, Qc)
     dv = V - X
     return X + S[:, None] * (

@@ -8,7 +8,7 @@ from scipy.optimize import linprog
 
 from crossgen import field, metrics
 from crossgen.mesh import unique_edges, vertex_normals
-from crossgen.quad import consistency, quad_mesh
+from crossgen.quad import consistency, lattice, quad_mesh
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.hierarchy import csr_from_edges
 from tests.crossgen.quad_shapes import analytic_field
@@ -141,14 +141,14 @@ def test_relaxed_points_follow_the_offsets():
     Qc = consistency.comb(ptr, idx, N, Q)
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
     noisy = O + rng.normal(0.0, 0.02, O.shape) * [1, 1, 0]
-    X = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, np.full(len(V), 1e-3))
+    X = lattice.relax_lattice_points(E, N, Qc, noisy, S, t, np.full(len(V), 1e-3))
     step = X[E[:, 1]] - X[E[:, 0]]
     i = E[:, 0]
     want = S[i, None] * (t[:, :1] * Qc[i] + t[:, 1:] * np.cross(N[i], Qc[i]))
     before = np.abs(noisy[E[:, 1]] - noisy[E[:, 0]] - want).max()
     assert np.abs(step - want).max() < 0.1 * before
     with pytest.raises(ValueError, match="anchor"):
-        consistency.relax_lattice_points(E, N, Qc, O, S, t, np.zeros(3))
+        lattice.relax_lattice_points(E, N, Qc, O, S, t, np.zeros(3))
 
 
 def test_relaxed_points_converge_to_the_quadratic_minimiser():
@@ -176,9 +176,9 @@ def test_relaxed_points_converge_to_the_quadratic_minimiser():
     np.add.at(rhs, i, -D)
     np.add.at(rhs, j, D)
     exact = spla.spsolve(M.tocsc(), rhs)
-    X = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=3000)
+    X = lattice.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=3000)
     assert np.abs(X - exact).max() < 1e-9
-    few = consistency.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=2)
+    few = lattice.relax_lattice_points(E, N, Qc, noisy, S, t, anchor, iterations=2)
     assert np.abs(few - exact).max() > 1e-4  # two sweeps are not there yet
 
 
