@@ -26,7 +26,8 @@ breadth-first spanning tree with zero rotation on its edges), so almost every ed
 and its two triangles use the same frame. The corrected offsets are not used as edge classes
 directly (a cancelled dislocation leaves a strip of cells of zero width); instead the lattice
 points are relaxed to agree with them (:func:`crossgen.quad.lattice.relax_lattice_points`),
-which spreads the shift over the neighbourhood, and the extraction classifies the relaxed lattices as usual.
+which spreads the shift over the neighbourhood, and the extraction classifies the relaxed
+lattices as usual.
 """
 
 from __future__ import annotations
