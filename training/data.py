@@ -301,6 +301,11 @@ class Augment:
     p_uneven: float = 0.3  # chance of a density gradient along a random direction
     p_patches: float = 0.3  # chance of 1-3 missing patches
     max_patch_radius: float = 0.08
+    # chance that the input normals are re-estimated from the augmented points the way the
+    # runtime does for a cloud without normals (crossgen.pipeline: estimate_normals of the
+    # unit-cube points, k 16, noise-adaptive); 0 draws no extra random number, so the draws
+    # of the runs before it are unchanged
+    p_estimated_normals: float = 0.0
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -360,7 +365,9 @@ def augment_points(
     -------
     keep : (k,) int64, indices of the kept points into ``points``
     noisy_points : (k, 3) float32
-    noisy_normals : (k, 3) float32, unit
+    noisy_normals : (k, 3) float32, unit; with chance ``aug.p_estimated_normals`` those of
+        :func:`crossgen.normals.estimate_normals` of ``noisy_points`` instead of the clean
+        ones with noise
     """
     n = len(points)
     alive = np.ones(n, dtype=bool)
@@ -385,12 +392,14 @@ def augment_points(
         sigma = aug.max_noise * rng.random() ** 2
         p = p + rng.normal(scale=sigma, size=p.shape)
         nr = nr + rng.normal(scale=min(10 * sigma, 0.3), size=nr.shape)
+    p = np.clip(p, -0.5, 0.5 - 1e-6)
+    if aug.p_estimated_normals > 0 and rng.random() < aug.p_estimated_normals:
+        from crossgen.normals import estimate_normals
+
+        # the runtime's normals of a cloud uploaded without them (crossgen.pipeline._learned)
+        nr = estimate_normals(p)
     nr /= np.maximum(np.linalg.norm(nr, axis=1, keepdims=True), 1e-12)
-    return (
-        idx.astype(np.int64),
-        np.clip(p, -0.5, 0.5 - 1e-6).astype(np.float32),
-        nr.astype(np.float32),
-    )
+    return idx.astype(np.int64), p.astype(np.float32), nr.astype(np.float32)
 
 
 # ---------------------------------------------------------------- tables per draw

@@ -190,14 +190,15 @@ def train(
     if train_ids is None or val_ids is None:
         split = json.loads(data.SPLIT_FILE.read_text())
         train_ids, val_ids = split["train"], split["validation"]
-    train_ds = data.CrossGenDataset(
-        data_dir, train_ids, cfg, aug or data.Augment(), tcfg.seed, tcfg.n_cf, tcfg.n_sdf
-    )
+    aug = aug or data.Augment()
+    train_ds = data.CrossGenDataset(data_dir, train_ids, cfg, aug, tcfg.seed, tcfg.n_cf, tcfg.n_sdf)
     val_ds = None
     if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
         val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
     (out / "config.json").write_text(
-        json.dumps({"model": cfg.to_dict(), "train": asdict(tcfg)}, indent=1)
+        json.dumps(
+            {"model": cfg.to_dict(), "train": asdict(tcfg), "augment": asdict(aug)}, indent=1
+        )
     )
     stop = _Stop()
     log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
@@ -262,6 +263,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cf-loss", default=TrainConfig.cf_loss, choices=list(CF_LOSSES))
     p.add_argument("--init", help="checkpoint to warm-start a new run from (matching weights)")
     p.add_argument("--w-cf", type=float, default=TrainConfig.w_cf, help="weight of L_cf")
+    p.add_argument("--p-estimated-normals", type=float, default=data.Augment.p_estimated_normals,
+                   help="share of draws whose input normals are estimated from the augmented "
+                   "points, as the runtime does for clouds without normals")  # fmt: skip
     p.add_argument("--export-fp16", nargs=2, metavar=("CKPT", "DST"),
                    help="only write CKPT's weights as float16 to DST and exit")  # fmt: skip
     args = p.parse_args(argv)
@@ -273,9 +277,13 @@ def main(argv: list[str] | None = None) -> int:
         steps=args.steps, lr=args.lr, lr_min=args.lr_min, warmup=args.warmup, seed=args.seed,
         threads=args.threads, val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
     )  # fmt: skip
+    if not 0.0 <= args.p_estimated_normals <= 1.0:
+        p.error("--p-estimated-normals must lie in [0, 1]")
+    aug = data.Augment(p_estimated_normals=args.p_estimated_normals)
     record = train(
-        args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, init=args.init
-    )
+        args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, aug=aug,
+        init=args.init,
+    )  # fmt: skip
     sys.stdout.write(json.dumps(record) + "\n")
     return 0
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from crossgen import mesh
 from tests.training.helpers import ellipsoid_sample, write_cache
@@ -109,3 +110,44 @@ def test_build_sample_on_a_small_mesh():
     assert 0.3 < (s["sdf"] < 0).mean() < 0.7
     d = data.signed_distance(V, F, np.array([[0.0, 0.0, 0.0], [0.49, 0.49, 0.49]]))
     assert d[0] < 0 < d[1]
+
+
+def test_estimated_normals_share_and_values(tmp_path):
+    s = data.orient(ellipsoid_sample(n=8000), np.eye(3))
+    base = dict(min_points=2000, max_points=3000, p_noise=1.0, max_noise=0.01)
+
+    def draws(p: float, n: int) -> list:
+        aug = data.Augment(p_estimated_normals=p, **base)
+        return [data.augment_points(s["points"], s["normals"], aug, np.random.default_rng(i))
+                for i in range(n)]  # fmt: skip
+
+    clean = draws(0.0, 40)
+    mixed = draws(0.3, 40)
+    again = draws(0.3, 40)
+    estimated = []
+    for (k0, p0, n0), (k1, p1, n1), (_, _, n2) in zip(clean, mixed, again, strict=True):
+        # the choice is drawn last: the same points, and the same draw on a rerun
+        assert np.array_equal(k0, k1) and np.array_equal(p0, p1) and np.array_equal(n1, n2)
+        assert n1.dtype == np.float32 and n1.shape == (len(k1), 3)
+        np.testing.assert_allclose(np.linalg.norm(n1, axis=1), 1.0, atol=1e-5)
+        if not np.array_equal(n0, n1):
+            estimated.append(n1)
+            # outward like the clean normals, but not the clean normals with noise
+            true = s["normals"][k1]
+            cos = (n1 * true).sum(1)
+            assert (cos > 0.9).mean() > 0.98 and np.abs(n1 - n0).max() > 1e-3
+    assert 4 <= len(estimated) <= 20  # 0.3 of 40 draws: 12 expected
+    # p = 1 re-estimates every draw; the supervision keeps the clean normals
+    cfg, base = preset("small"), {**base, "rotate": False}
+    write_cache(tmp_path, ["organic/0"])
+    ds = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, data.Augment(p_estimated_normals=1.0,
+                              **base), n_cf=300, n_sdf=300)  # fmt: skip
+    ref = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, data.Augment(**base), n_cf=300,
+                               n_sdf=300)  # fmt: skip
+    item, plain = ds[0], ref[0]
+    assert np.array_equal(item["input_points"], plain["input_points"])
+    assert not np.array_equal(item["input_normals"], plain["input_normals"])
+    assert item["feats0"].shape == plain["feats0"].shape
+    clean_normals = data.orient(ds.load(0), np.eye(3))["normals"]
+    gap, _ = cKDTree(clean_normals).query(item["cf_normals"])
+    assert gap.max() == 0.0
