@@ -70,20 +70,69 @@ def relax_lattice_points(
     -------
     X : (n, 3) float64
     """
-    i, j = E[:, 0], E[:, 1]
-    s = 0.5 * (S[i] + S[j])
-    D = s[:, None] * (t[:, :1] * Q[i] + t[:, 1:] * np.cross(N[i], Q[i]))
-    src = np.concatenate([i, j])
-    dst = np.concatenate([j, i])
-    DD = np.concatenate([D, -D])  # X[src] ~ X[dst] - DD
-    order = np.argsort(src, kind="stable")
-    ptr = np.zeros(len(O) + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src, minlength=len(O)), out=ptr[1:])
     anchor = np.asarray(anchor, dtype=np.float64)
     if anchor.shape != (len(O),) or (anchor < 0).any():
         raise ValueError("anchor must be (n,) and non-negative")
-    degree = np.diff(ptr)
-    C = anchor[:, None] * O
-    np.subtract.at(C, src, DD)
-    w = 1.0 / (anchor + degree)
-    return _relax_kernel(ptr, dst[order].astype(np.int32), C, w, O.copy(), iterations)
+    E = np.ascontiguousarray(E, dtype=np.int64)
+    t = np.ascontiguousarray(t, dtype=np.int64)
+    ptr, dst, C, w = _system(E, N, Q, O, S, t, anchor)
+    return _relax_kernel(ptr, dst, C, w, O.copy(), iterations)
+
+
+@numba.njit(cache=True)
+def _system(E, N, Q, O, S, t, anchor):
+    """The adjacency ``(ptr, dst int32)``, constants ``C`` and inverse diagonal ``w`` of the sweeps.
+
+    The numpy expressions this replaces, with their products and summation order:
+    ``D = s (t_x q_i + t_y n_i x q_i)`` per edge (``np.cross``), ``C = anchor O`` minus
+    ``D`` at each edge's first end and plus it at its second, first ends of all edges first,
+    in edge order (``np.subtract.at`` over ``[i, j]`` with ``[D, -D]``), and the neighbours of
+    each vertex in that same order (a stable sort of the sources).
+    """
+    n = len(O)
+    m = len(E)
+    C = np.zeros((n, 3))
+    for v in range(n):
+        for c in range(3):
+            C[v, c] = anchor[v] * O[v, c]
+    D = np.zeros((m, 3))
+    for e in range(m):
+        i = E[e, 0]
+        j = E[e, 1]
+        s = 0.5 * (S[i] + S[j])
+        q0, q1, q2 = Q[i, 0], Q[i, 1], Q[i, 2]
+        n0, n1, n2 = N[i, 0], N[i, 1], N[i, 2]
+        x = np.float64(t[e, 0])
+        y = np.float64(t[e, 1])
+        D[e, 0] = s * (x * q0 + y * (n1 * q2 - n2 * q1))
+        D[e, 1] = s * (x * q1 + y * (n2 * q0 - n0 * q2))
+        D[e, 2] = s * (x * q2 + y * (n0 * q1 - n1 * q0))
+    for e in range(m):
+        i = E[e, 0]
+        for c in range(3):
+            C[i, c] -= D[e, c]
+    for e in range(m):
+        j = E[e, 1]
+        for c in range(3):
+            C[j, c] += D[e, c]
+    degree = np.zeros(n, dtype=np.int64)
+    for e in range(m):
+        degree[E[e, 0]] += 1
+        degree[E[e, 1]] += 1
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    for v in range(n):
+        ptr[v + 1] = ptr[v] + degree[v]
+    fill = ptr[:-1].copy()
+    dst = np.zeros(2 * m, dtype=np.int32)
+    for e in range(m):  # sources E[:, 0] first, then E[:, 1], each in edge order
+        i = E[e, 0]
+        dst[fill[i]] = E[e, 1]
+        fill[i] += 1
+    for e in range(m):
+        j = E[e, 1]
+        dst[fill[j]] = E[e, 0]
+        fill[j] += 1
+    w = np.zeros(n)
+    for v in range(n):
+        w[v] = 1.0 / (anchor[v] + np.float64(degree[v]))
+    return ptr, dst, C, w

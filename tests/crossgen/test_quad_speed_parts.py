@@ -340,3 +340,44 @@ def test_gradient_matrix_and_edge_rotations_equal_the_numpy_expressions():
     assert np.allclose(delta, ref_delta, rtol=0, atol=1e-12) and np.abs(delta).max() > 0.1
     assert np.allclose(d, c[g] - c[f], rtol=1e-14, atol=0)
     assert np.allclose(dd, np.einsum("ij,ij->i", d, d), rtol=1e-14, atol=0)
+
+
+def _relax_lattice_numpy(E, N, Q, O, S, t, anchor, iterations):
+    """``lattice.relax_lattice_points`` before its numba setup (numpy expressions, 217ecfe)."""
+    from crossgen.quad import lattice
+
+    i, j = E[:, 0], E[:, 1]
+    s = 0.5 * (S[i] + S[j])
+    D = s[:, None] * (t[:, :1] * Q[i] + t[:, 1:] * np.cross(N[i], Q[i]))
+    src, dst = np.concatenate([i, j]), np.concatenate([j, i])
+    order = np.argsort(src, kind="stable")
+    ptr = np.zeros(len(O) + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src, minlength=len(O)), out=ptr[1:])
+    C = anchor[:, None] * O
+    np.subtract.at(C, src, np.concatenate([D, -D]))
+    w = 1.0 / (anchor + np.diff(ptr))
+    return lattice._relax_kernel(ptr, dst[order].astype(np.int32), C, w, O.copy(), iterations)
+
+
+def test_relax_lattice_points_equals_the_numpy_setup():
+    from crossgen.quad import lattice, prepare
+    from crossgen.quad.edges import edge_table
+
+    V, F, _ = _blob_field()
+    E = edge_table(F)[0]
+    rng = np.random.default_rng(3)
+    N = rng.standard_normal(V.shape)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    Q = prepare.tangent_frames(N)[0]
+    O = V + 0.01 * rng.standard_normal(V.shape)
+    S = rng.uniform(0.02, 0.05, len(V))
+    t = rng.integers(-2, 3, (len(E), 2))
+    anchor = 1e-3 + 10.0 * (rng.random(len(V)) < 0.05)
+    E = E[rng.permutation(len(E))]  # edges in any order, both orientations
+    flip = rng.random(len(E)) < 0.5
+    E[flip] = E[flip, ::-1]
+    for iterations in (0, 1, 40):
+        ref = _relax_lattice_numpy(E, N, Q, O, S, t, anchor, iterations)
+        X = lattice.relax_lattice_points(E, N, Q, O, S, t, anchor, iterations)
+        assert np.array_equal(X, ref)
+    assert np.abs(X - O).max() > 1e-3  # the sweeps moved the points
