@@ -67,6 +67,9 @@ def export_fp16(src: str | Path, dst: str | Path, info: dict | None = None) -> d
 def _run_info(run: Path) -> dict:
     """Facts of a run folder for the shipped checkpoint: last logged losses and validation."""
     info: dict = {"recipe": "docs/MODEL.md", "split": "training/split.json"}
+    config = run / "config.json"
+    if config.is_file() and "augment" in (saved := json.loads(config.read_text())):
+        info["augment"] = saved["augment"]
     log = run / "log.jsonl"
     if log.is_file():
         rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]

@@ -11,7 +11,7 @@ from training import data
 from training.config import TrainConfig, preset
 from training.curves import loss_table, read_log
 from training.model import load_model
-from training.train import lr_at, train
+from training.train import export_fp16, lr_at, train
 
 
 def _tcfg(steps: int) -> TrainConfig:
@@ -44,6 +44,10 @@ def test_resume_continues_from_the_saved_step(tmp_path):
     assert train(cache, out, preset("tiny"), _tcfg(10), resume=True, **kw)["step"] == 10
     steps = [json.loads(x)["step"] for x in (out / "log.jsonl").read_text().splitlines()]
     assert steps == [5, 10]
+    # the augmentation is recorded with the run and in the exported weights' info
+    assert json.loads((out / "config.json").read_text())["augment"]["min_points"] == 2000
+    info = export_fp16(out / "ckpt.pt", tmp_path / "small.pt")["info"]
+    assert info["augment"]["p_estimated_normals"] == 0.0
 
 
 def test_learning_rate_warms_up_then_decays():
