@@ -2,8 +2,9 @@
 
 1. On open inputs, the face cycles that run around an input boundary loop are holes of the
    surface, not faces: they are dropped, which keeps each boundary loop closed and open.
-2. Polygons with six or more sides are cut into quads (the 4-run whose corner angles are closest
-   to 90 degrees first) while the cut edge is new.
+2. Polygons with six or more sides are cut into quads while the cut edge is new: the cut that
+   adds the fewest singular vertices first, then the 4-run whose corner angles are closest to
+   90 degrees; below eight sides only where the cut adds none.
 3. One Catmull-Clark-style split without smoothing: a quad gives 4 quads, an n-gon n quads around
    its centroid. Every face of the result is a quad; edges keep two faces (or one on a boundary).
 """
@@ -41,17 +42,6 @@ def _vector_area(pts: np.ndarray) -> np.ndarray:
     return 0.5 * np.cross(pts, np.roll(pts, -1, axis=0)).sum(axis=0)
 
 
-def _corner_cost(pts: np.ndarray) -> np.ndarray:
-    """|corner angle - 90 deg| summed over the 4 corners of a candidate quad ``(4, 3)``."""
-    cost = 0.0
-    for k in range(4):
-        a = pts[k - 1] - pts[k]
-        b = pts[(k + 1) % 4] - pts[k]
-        c = a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-30)
-        cost += abs(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))) - 90.0)
-    return cost
-
-
 def _corner_ring(
     faces: list[np.ndarray],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -75,13 +65,41 @@ def _corner_ring(
     return flat, start + (pos + 1) % ring, start + (pos - 1) % ring, face_id
 
 
+def _corner_cost(pts: np.ndarray, normal: np.ndarray) -> float:
+    """|corner angle - 90 deg| summed over the 4 corners of a candidate quad ``(4, 3)``; a corner
+    that turns against ``normal`` (the polygon's vector area) counts as reflex, 360 - angle."""
+    cost = 0.0
+    for k in range(4):
+        a = pts[k - 1] - pts[k]
+        b = pts[(k + 1) % 4] - pts[k]
+        c = a @ b / max(np.linalg.norm(a) * np.linalg.norm(b), 1e-30)
+        theta = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+        if np.cross(b, a) @ normal < 0.0:
+            theta = 360.0 - theta
+        cost += abs(theta - 90.0)
+    return cost
+
+
+_ALWAYS_CUT = 8  # polygons of this many sides are cut even where a cut adds singular vertices
+_CHANGE_COST = 1000.0  # degrees of corner cost per singular vertex a cut adds
+
+
 def cut_large_polygons(faces: list[np.ndarray], P: np.ndarray) -> list[np.ndarray]:
-    """Cut 4-runs off polygons of 6+ sides while the new diagonal edge does not exist yet."""
+    """Cut 4-runs off polygons of 6+ sides while the new diagonal edge does not exist yet.
+
+    Among the runs, the cut that adds the fewest singular vertices to the split mesh (its two
+    ends gain an edge: a valence-3 end becomes regular, a valence-4 one irregular; the
+    polygon's centre loses two sides) comes first, then the one whose corners are closest to
+    90 degrees (a reflex corner counted as such). A polygon of fewer than ``_ALWAYS_CUT`` sides
+    is only cut where that does not add singular vertices: a 6-gon left whole is one valence-6
+    centre, cut between two regular corners it would be two valence-5 corners.
+    """
     if not any(len(f) >= 6 for f in faces):
         return [np.asarray(f, dtype=np.int64) for f in faces]
     flat, succ, _, _ = _corner_ring(faces)
     lo, hi = np.minimum(flat, flat[succ]), np.maximum(flat, flat[succ])
     edges = set(zip(lo.tolist(), hi.tolist(), strict=True))
+    valence = np.bincount(flat, minlength=len(P))  # closed and manifold: faces = edges
     out = []
     for f in faces:
         if len(f) < 6:
@@ -90,18 +108,27 @@ def cut_large_polygons(faces: list[np.ndarray], P: np.ndarray) -> list[np.ndarra
         f = list(f)
         while len(f) >= 6:
             best, best_cost = -1, np.inf
+            normal = _vector_area(P[f])
             for k in range(len(f)):
                 run = [f[(k + r) % len(f)] for r in range(4)]
                 key = (min(run[0], run[3]), max(run[0], run[3]))
                 if len(set(run)) < 4 or key in edges:
                     continue
-                cost = _corner_cost(P[run])
+                # singular vertices the cut adds after the split: its two ends gain an edge,
+                # the polygon (its centre) loses two sides
+                ends = valence[[run[0], run[3]]]
+                change = int(np.sum(ends + 1 != 4) - np.sum(ends != 4))
+                change += int(len(f) - 2 != 4) - 1
+                if change > 0 and len(f) < _ALWAYS_CUT:
+                    continue
+                cost = _CHANGE_COST * change + _corner_cost(P[run], normal)
                 if cost < best_cost:
                     best, best_cost = k, cost
             if best < 0:
                 break
             run = [f[(best + r) % len(f)] for r in range(4)]
             edges.add((min(run[0], run[3]), max(run[0], run[3])))
+            valence[[run[0], run[3]]] += 1
             out.append(np.array(run, dtype=np.int64))
             rest = [f[(best + r) % len(f)] for r in range(3, len(f) + 1)]
             f = rest

@@ -306,6 +306,29 @@ def test_cut_large_polygons_leaves_quads_and_cuts_an_octagon():
     assert [f.tolist() for f in again] == [quad.tolist(), [1, 9, 2]]
 
 
+def test_cut_large_polygons_cuts_a_hexagon_only_where_no_singular_vertex_is_added():
+    from crossgen.quad.cleanup import cut_large_polygons
+
+    ang = np.arange(6) * np.pi / 3
+    P = np.vstack([np.stack([np.cos(ang), np.sin(ang), np.zeros(6)], axis=1), np.eye(3) * 5])
+    hexagon = np.arange(6)
+
+    def with_valences(valence):  # the hexagon plus triangles on far points, one per extra face
+        extra = [np.array([v, 6, 7]) for v in range(6) for _ in range(valence[v] - 1)]
+        return [hexagon, *extra]
+
+    # corners 1 and 4 of valence 3: the cut between them makes both regular
+    out = cut_large_polygons(with_valences([4, 3, 4, 4, 3, 4]), P)
+    quads = [f for f in out if len(f) == 4 and 6 not in f]
+    assert len(quads) == 2
+    cut = {frozenset(f.tolist()) for f in quads}
+    assert cut == {frozenset({1, 2, 3, 4}), frozenset({4, 5, 0, 1})}
+    # every corner regular: any cut gives two valence-5 corners, so the hexagon stays whole
+    # (one valence-6 centre after the split)
+    out = cut_large_polygons(with_valences([4] * 6), P)
+    assert [f.tolist() for f in out if 6 not in f] == [hexagon.tolist()]
+
+
 def test_quad_mesh_runs_blas_on_one_thread_and_restores_it(monkeypatch):
     from threadpoolctl import threadpool_info, threadpool_limits
 
