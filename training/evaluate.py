@@ -12,6 +12,10 @@ normals are the clean ones unless ``estimate_normals``, which takes them from
   other AE figures are of the field the runtime returns, the head's directions at the input
   and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_cross_field`
   (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's)
+- ``ae_teacher_curved``: as ``ae_teacher_aniso`` without the anisotropic points on flat
+  parts (``|k1| + |k2| <`` :data:`FLAT_CURVATURE`: there the curvature is round-off, its
+  ratio passes the anisotropy test and its directions are noise); ``flat_share``: the share
+  of the anisotropic points left out
 - ``sdf_mae``: mean ``|sdf_pred - sdf|`` over shell queries with a voxel corner present
   (``sdf_missing`` is the share without one, left out of the mean)
 - ``iou``: occupancy IoU of the predicted last-level voxels against the ground truth
@@ -30,6 +34,9 @@ from crossgen import metrics, sparse
 from crossgen.field_smoothing import smooth_cross_field
 from crossgen.runtime import SMOOTHING_LENGTH, tangent_unit
 from training import occupancy
+
+# |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
+FLAT_CURVATURE = 0.1
 
 
 def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -79,7 +86,7 @@ def evaluate(
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
-    ae_t, ae_h, ae_pd, aniso, sdf_err, sdf_miss, ious = [], [], [], [], [], [], []
+    ae_t, ae_h, ae_pd, aniso, flat, sdf_err, sdf_miss, ious = [], [], [], [], [], [], [], []
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
         cloud = (item["input_points"], item["input_normals"])
@@ -101,6 +108,7 @@ def evaluate(
         ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
         k = item["cf_k"].astype(np.float64)
         aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
+        flat.append(np.abs(k).sum(axis=1) < FLAT_CURVATURE)
         ok = ~out["sdf_missing"]
         sdf_err.append(np.abs(out["sdf"][ok] - item["sdf"][ok]))
         sdf_miss.append(out["sdf_missing"])
@@ -109,7 +117,7 @@ def evaluate(
     if was_training:
         model.train()
     ae_t, ae_pd, aniso = np.concatenate(ae_t), np.concatenate(ae_pd), np.concatenate(aniso)
-    ae_h = np.concatenate(ae_h)
+    ae_h, curved = np.concatenate(ae_h), aniso & ~np.concatenate(flat)
     return {
         "shapes": len(ious),
         "noise": noise,
@@ -119,6 +127,8 @@ def evaluate(
         "ae_teacher_aniso_head": float(ae_h[aniso].mean()) if aniso.any() else float("nan"),
         "ae_teacher_all": float(ae_t.mean()),
         "ae_pd_aniso": float(ae_pd[aniso].mean()) if aniso.any() else float("nan"),
+        "ae_teacher_curved": float(ae_t[curved].mean()) if curved.any() else float("nan"),
+        "flat_share": float(1.0 - curved.sum() / aniso.sum()) if aniso.any() else float("nan"),
         "sdf_mae": float(np.concatenate(sdf_err).mean()),
         "sdf_missing": float(np.concatenate(sdf_miss).mean()),
         "iou": float(np.mean(ious)),

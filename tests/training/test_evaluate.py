@@ -77,3 +77,26 @@ def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, m
         assert v["smoothing"] > 0
         assert 0 <= v["ae_teacher_aniso"] <= np.sqrt(2) - 1
         assert 0 <= v["ae_teacher_aniso_head"] <= np.sqrt(2) - 1
+
+
+def test_flat_points_are_left_out_of_the_curved_figure(tmp_path, monkeypatch):
+    cfg = preset("tiny")
+    write_cache(tmp_path, ["organic/0"], n=8000)
+    ds = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, aug=None, n_cf=400, n_sdf=200)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    base = evaluate(model, ds, n_shapes=1)
+    assert base["flat_share"] == 0.0  # the ellipsoid is curved everywhere
+    assert base["ae_teacher_curved"] == base["ae_teacher_aniso"]
+    real = ds.draw
+
+    def flattened(i, rng, noise=0.0):  # round-off curvature on the first quarter
+        item = real(i, rng, noise)
+        item["cf_k"][:100] *= 1e-5
+        return item
+
+    monkeypatch.setattr(ds, "draw", flattened)
+    v = evaluate(model, ds, n_shapes=1)
+    assert v["flat_share"] == 0.25  # the ratio still passes the anisotropy test there
+    assert v["ae_teacher_aniso"] == base["ae_teacher_aniso"]
+    assert v["ae_teacher_curved"] != base["ae_teacher_curved"]
