@@ -51,12 +51,17 @@ def test_iou_is_one_when_the_model_keeps_exactly_the_ground_truth(tmp_path, monk
     assert evaluate(model, ds, n_shapes=2)["iou"] == 1.0
 
 
-def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, monkeypatch):
+def _one_shape(root, n_cf: int):
+    """A clean dataset of one cached ellipsoid and a fresh ``tiny`` model."""
     cfg = preset("tiny")
-    write_cache(tmp_path, ["organic/0"], n=8000)
-    ds = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, aug=None, n_cf=200, n_sdf=200)
+    write_cache(root, ["organic/0"], n=8000)
+    ds = data.CrossGenDataset(root, ["organic/0"], cfg, aug=None, n_cf=n_cf, n_sdf=200)
     torch.manual_seed(0)
-    model = build_model(cfg)
+    return ds, build_model(cfg)
+
+
+def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, monkeypatch):
+    ds, model = _one_shape(tmp_path, 200)
     from training import model as model_mod
 
     seen = []
@@ -80,11 +85,7 @@ def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, m
 
 
 def test_flat_points_are_left_out_of_the_curved_figure(tmp_path, monkeypatch):
-    cfg = preset("tiny")
-    write_cache(tmp_path, ["organic/0"], n=8000)
-    ds = data.CrossGenDataset(tmp_path, ["organic/0"], cfg, aug=None, n_cf=400, n_sdf=200)
-    torch.manual_seed(0)
-    model = build_model(cfg)
+    ds, model = _one_shape(tmp_path, 400)
     base = evaluate(model, ds, n_shapes=1)
     assert base["flat_share"] == 0.0  # the ellipsoid is curved everywhere
     assert base["ae_teacher_curved"] == base["ae_teacher_aniso"]
