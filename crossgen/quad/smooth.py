@@ -16,7 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from crossgen.mesh import undirected_edges
+from crossgen.mesh import face_areas, undirected_edges
 from crossgen.quad.prepare import tangent_frames
 
 
@@ -113,24 +113,164 @@ def _project_segments(points, cand, V, S):
     return out
 
 
+@numba.njit(cache=True)
+def _grid_cells(P, origin, h, dims):
+    """Cell ``(n,)`` of each point in the grid of ``dims`` cells of side ``h`` from ``origin``
+    (points outside it go to the nearest cell), row-major."""
+    cell = np.zeros(len(P), dtype=np.int64)
+    for i in range(len(P)):
+        c = 0
+        for a in range(3):
+            x = int(np.floor((P[i, a] - origin[a]) / h))
+            c = c * dims[a] + min(max(x, 0), dims[a] - 1)
+        cell[i] = c
+    return cell
+
+
+@numba.njit(cache=True)
+def _grid_knn(X, k, Ps, ids, start, origin, h, dims, max_ring):
+    """Indices ``(p, k)`` of the ``k`` grid points nearest each row of ``X``, nearest first.
+
+    ``Ps`` holds the points sorted by cell, ``ids`` their indices, ``start`` each cell's first
+    row. The cells are searched in cubes of ``2 r + 1`` cells around the query's cell, ``r = 1,
+    2, ...``, until the ``k``-th squared distance is no larger than the squared distance to the
+    cube's outside (or the cube holds the whole grid): exact. Equal distances are ordered by
+    index. Queries that would need ``r > max_ring`` are left to the caller (``-1`` in column 0).
+    """
+    out = np.zeros((len(X), k), dtype=np.int64)
+    bd = np.zeros(k)
+    bi = np.zeros(k, dtype=np.int64)
+    c = np.zeros(3, dtype=np.int64)
+    lo = np.zeros(3, dtype=np.int64)
+    hi = np.zeros(3, dtype=np.int64)
+    for q in range(len(X)):
+        x0, x1, x2 = X[q, 0], X[q, 1], X[q, 2]
+        for a in range(3):
+            c[a] = min(max(int(np.floor((X[q, a] - origin[a]) / h)), 0), dims[a] - 1)
+        r = 1
+        found = False
+        while r <= max_ring:
+            cnt = 0
+            for a in range(3):
+                lo[a] = max(c[a] - r, 0)
+                hi[a] = min(c[a] + r, dims[a] - 1)
+            for i0 in range(lo[0], hi[0] + 1):
+                for i1 in range(lo[1], hi[1] + 1):
+                    row = (i0 * dims[1] + i1) * dims[2]
+                    for p in range(start[row + lo[2]], start[row + hi[2] + 1]):
+                        d0 = Ps[p, 0] - x0
+                        d1 = Ps[p, 1] - x1
+                        d2 = Ps[p, 2] - x2
+                        d = d0 * d0 + d1 * d1 + d2 * d2
+                        ip = ids[p]
+                        if cnt == k and (d > bd[k - 1] or (d == bd[k - 1] and ip > bi[k - 1])):
+                            continue
+                        m = cnt if cnt < k else k - 1
+                        while m > 0 and (bd[m - 1] > d or (bd[m - 1] == d and bi[m - 1] > ip)):
+                            bd[m] = bd[m - 1]
+                            bi[m] = bi[m - 1]
+                            m -= 1
+                        bd[m] = d
+                        bi[m] = ip
+                        if cnt < k:
+                            cnt += 1
+            whole = True
+            margin = np.inf
+            for a in range(3):
+                if lo[a] > 0:
+                    whole = False
+                    margin = min(margin, X[q, a] - (origin[a] + lo[a] * h))
+                if hi[a] < dims[a] - 1:
+                    whole = False
+                    margin = min(margin, origin[a] + (hi[a] + 1) * h - X[q, a])
+            if whole or (cnt == k and margin > 0.0 and bd[k - 1] <= margin * margin):
+                found = True
+                break
+            r += 1
+        if found:
+            for m in range(k):
+                out[q, m] = bi[m]
+        else:
+            out[q, 0] = -1
+    return out
+
+
+class PointGrid:
+    """Exact k-nearest-neighbour queries on a point set through a uniform grid of cells.
+
+    The same neighbours, in the same order, as ``cKDTree(points).query(x, k)`` (up to the order
+    of exactly equal distances, here by index), about twice as fast for points near the set
+    (the projections of the quad smoothing); queries farther than ``max_ring`` cells from their
+    ``k``-th neighbour go to a ``cKDTree`` built on first need.
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+    spacing : float
+        Cell side; about the distance of a point's ``k``-th neighbour (the grid holds at most
+        ``max_cells`` cells, coarser if the points' bounding box needs it).
+    """
+
+    def __init__(self, points: np.ndarray, spacing: float, max_cells: int = 1 << 22):
+        P = np.ascontiguousarray(points, dtype=np.float64)
+        lo = P.min(axis=0) if len(P) else np.zeros(3)
+        ext = np.maximum(P.max(axis=0) - lo, 1e-12) if len(P) else np.ones(3)
+        h = max(float(spacing), float(np.prod(ext) / max_cells) ** (1.0 / 3.0), 1e-12)
+        dims = np.maximum(np.ceil(ext / h), 1).astype(np.int64)
+        while np.prod(dims) > max_cells:
+            h *= 1.25
+            dims = np.maximum(np.ceil(ext / h), 1).astype(np.int64)
+        cell = _grid_cells(P, lo, h, dims)
+        order = np.argsort(cell, kind="stable")
+        self.points, self.ids = P, order.astype(np.int64)
+        self.Ps = P[order]
+        self.start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cell, minlength=int(np.prod(dims))), out=self.start[1:])
+        self.origin, self.h, self.dims = lo, h, dims
+        self._tree = None
+
+    def query(self, X: np.ndarray, k: int, max_ring: int = 3) -> np.ndarray:
+        """Indices ``(p, min(k, n))`` of the nearest points, nearest first."""
+        X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
+        k = min(k, len(self.points))
+        out = np.zeros((len(X), k), dtype=np.int64)
+        if len(X) == 0 or k == 0:
+            return out
+        # queries in cell order: neighbouring queries read the same cells
+        order = np.argsort(_grid_cells(X, self.origin, self.h, self.dims))
+        out[order] = _grid_knn(
+            X[order], k, self.Ps, self.ids, self.start, self.origin, self.h, self.dims, max_ring
+        )
+        far = np.flatnonzero(out[:, 0] < 0)
+        if len(far):
+            if self._tree is None:
+                self._tree = cKDTree(self.points)
+            _, near = self._tree.query(X[far], k=k)
+            out[far] = np.asarray(near, dtype=np.int64).reshape(len(far), k)
+        return out
+
+
 class SurfaceProjector:
     """Closest points on a triangle mesh and on a set of its edges (feature curves).
 
-    Candidates come from a k-d tree over triangle centroids (edge midpoints), so the mesh should
-    have short edges compared with the distances projected over (``prepare.refine_long_edges``).
+    Candidates are the ``k`` triangles with the nearest centroids (a :class:`PointGrid`) and the
+    ``k`` edges with the nearest midpoints (a k-d tree), so the mesh should have short edges
+    compared with the distances projected over (``prepare.refine_long_edges``).
     """
 
     def __init__(self, V: np.ndarray, F: np.ndarray, feature_edges: np.ndarray, k: int = 8):
         self.V, self.F, self.S = V, F, feature_edges
         self.k = k
-        self.tri_tree = cKDTree(V[F].mean(axis=1))
+        centroids = V[F].mean(axis=1)
+        # cell side about the distance of the 8th nearest centroid (1.6 sqrt of a triangle's
+        # area on a surface)
+        area = face_areas(V, F)
+        self.tri_grid = PointGrid(centroids, 2.0 * np.sqrt(max(float(area.mean()), 1e-300)))
         self.seg_tree = cKDTree(V[feature_edges].mean(axis=1)) if len(feature_edges) else None
 
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the triangles, ``(n, 3)``."""
-        k = min(self.k, len(self.F))
-        _, cand = self.tri_tree.query(points, k=k, workers=-1)
-        cand = np.asarray(cand, dtype=np.int64).reshape(len(points), k)
+        cand = self.tri_grid.query(points, self.k)
         return _project_triangles(points, cand, self.V, self.F)
 
     def to_curves(self, points: np.ndarray) -> np.ndarray:

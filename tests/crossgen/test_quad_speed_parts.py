@@ -381,3 +381,22 @@ def test_relax_lattice_points_equals_the_numpy_setup():
         X = lattice.relax_lattice_points(E, N, Q, O, S, t, anchor, iterations)
         assert np.array_equal(X, ref)
     assert np.abs(X - O).max() > 1e-3  # the sweeps moved the points
+
+
+@pytest.mark.parametrize("spread", [0.0, 0.01, 0.2, 5.0])
+def test_point_grid_neighbours_equal_the_kd_tree(spread):
+    from scipy.spatial import cKDTree
+
+    from crossgen.quad.smooth import PointGrid
+
+    V, F, _ = _blob_field()
+    C = V[F].mean(axis=1)  # centroids on a surface, as SurfaceProjector's
+    rng = np.random.default_rng(4)
+    X = V + rng.normal(0.0, spread, V.shape) if spread else V.copy()
+    tree = cKDTree(C)
+    for spacing, k in [(0.02, 8), (0.005, 8), (0.2, 3), (0.02, 1)]:
+        grid = PointGrid(C, spacing)
+        _, ref = tree.query(X, k=k)
+        assert np.array_equal(grid.query(X, k), np.asarray(ref).reshape(len(X), k))
+    lone = PointGrid(C[:5], 0.02)  # fewer points than k
+    assert np.array_equal(lone.query(X[:50], 8), cKDTree(C[:5]).query(X[:50], k=5)[1])
