@@ -15,7 +15,8 @@ next to a pentagon, a valence-2 vertex). Five local operations cancel such pairs
 
 The defect ``D = sum_v |valence_v - 4| + sum_f |size_f - 4|`` is the objective; rounds apply
 the best non-overlapping operations with ``D`` decreasing, each only when the result stays a
-closed, edge-manifold, consistently oriented polygon mesh with no folded or degenerate corner;
+closed, edge-manifold, consistently oriented polygon mesh with no folded or degenerate corner
+(polygons of six or more sides may have reflex corners, not spikes);
 then defect-neutral operations followed by a reducing one next to them. Vertex splits join in a
 second phase (offered from the start they block better collapses). Last, a dislocation that
 waits several cells from the defects it could cancel with is walked there: defect-neutral
@@ -82,9 +83,10 @@ class _Mesh:
 
 
 @numba.njit(cache=True)
-def _corner_ok(pts: np.ndarray) -> bool:
+def _corner_ok(pts: np.ndarray, reflex: bool = False) -> bool:
     """Every corner of the polygon ``(k, 3)`` turns the same way as the polygon and has an angle
-    between 5 and 177 degrees."""
+    between 5 and 177 degrees; with ``reflex``, a corner may also turn the other way (a reflex
+    corner, an angle of 183 to 355 degrees), but still no spike or straight corner."""
     k = len(pts)
     normal = np.zeros(3)
     for i in range(k):
@@ -100,12 +102,18 @@ def _corner_ok(pts: np.ndarray) -> bool:
         la, lb = np.sqrt(a @ a), np.sqrt(b @ b)
         if la < 1e-30 or lb < 1e-30:
             return False
-        if np.cross(b, a) @ normal <= 0.0:
+        if not reflex and np.cross(b, a) @ normal <= 0.0:
             return False
         c = (a @ b) / (la * lb)
         if not hi < c < lo:
             return False
     return True
+
+
+# faces of this many sides may have reflex corners: the large polygons of the extraction (holes
+# where the lattice is coarse, near negative singularities) are seldom convex, so with the strict
+# test no operation could touch them and the valence-2 vertices on them stayed
+_LARGE_POLYGON = 6
 
 
 def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gone: set[int],
@@ -179,7 +187,7 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
             pts = np.array([pos[x] if x in pos else P[x] for x in f])
         else:
             pts = P[list(f)]
-        if not _corner_ok(pts):
+        if not _corner_ok(pts, len(f) >= _LARGE_POLYGON):
             return None
     return float(delta)
 

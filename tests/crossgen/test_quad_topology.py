@@ -170,3 +170,15 @@ def test_glide_brings_two_dislocations_together():
     assert defects(stuck) == (4, 0, 0)
     assert defects(out) == (0, 0, 0) and len(out) == len(faces)
     assert np.array_equal(P2, P)  # rotations only: no vertex moved
+
+
+def test_large_polygons_may_have_reflex_corners_but_no_spikes():
+    from crossgen.quad.topology import _corner_ok
+
+    ell = np.array([[0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0], [1, 2, 0], [0, 2, 0]], float)
+    assert _corner_ok(ell, True) and not _corner_ok(ell)  # one reflex corner at (1, 1)
+    spike = ell.copy()
+    spike[3] = [4.0, 1.05, 0.0]  # a corner of about 2.4 degrees there
+    spike[4] = [1.0, 1.1, 0.0]
+    assert not _corner_ok(spike, True)
+    assert not _corner_ok(np.zeros((6, 3)), True)  # degenerate
