@@ -43,7 +43,9 @@ from crossgen.quad.position import compat_position_extrinsic_index_4
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
 _SINGULAR_COST = 2000  # price of each unit a singular face absorbs beyond the first
-_JUNCTION_FREE_HOPS = 20  # constrain_junctions: junctions this close to a singular face stay free
+# constrain_junctions: junctions this close to a singular face stay free (20 before the large
+# polygons of the extraction were handled by the cleanup; 4 still bends quads on blobs)
+_JUNCTION_FREE_HOPS = 10
 
 
 @numba.njit(cache=True, inline="always")
