@@ -309,6 +309,52 @@ def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return edges, count
 
 
+@numba.njit(cache=True)
+def _tangent_system(ptr, idx, val, fi, t1, t2, damping):
+    """CSC arrays ``(data, rows int32, colptr)`` of the tangential system of
+    :func:`relax_tangential`: block ``(k, j)`` holds ``L[r, v] T_k[r] . T_j[v]`` over the free
+    vertices ``fi`` (``T = (t1, t2)``), plus ``damping`` on the diagonal.
+
+    The canonical matrix (sorted rows, exact zeros dropped) and the products and summation order
+    of the scipy expression it replaces, ``bmat`` of the four blocks ``L[fi][:, fi] *
+    einsum("ij,ij->i", ...)`` plus ``damping * identity`` (this numpy build's ``einsum`` adds the
+    terms 0 and 2 of a row first, then 1). ``L (ptr, idx, val)``: the symmetric CSR Laplacian,
+    sorted columns.
+    """
+    m = len(ptr) - 1
+    f = len(fi)
+    loc = np.full(m, -1, dtype=np.int64)
+    for r in range(f):
+        loc[fi[r]] = r
+    cap = 0
+    for r in range(f):
+        cap += ptr[fi[r] + 1] - ptr[fi[r]]
+    data = np.zeros(4 * cap)
+    rows = np.zeros(4 * cap, dtype=np.int32)
+    colptr = np.zeros(2 * f + 1, dtype=np.int32)
+    nnz = 0
+    for j in range(2):
+        tj = t1 if j == 0 else t2
+        for v in range(f):
+            b0, b1, b2 = tj[v, 0], tj[v, 1], tj[v, 2]
+            g = fi[v]
+            for k in range(2):
+                tk = t1 if k == 0 else t2
+                for e in range(ptr[g], ptr[g + 1]):  # column v of L is its row v
+                    r = loc[idx[e]]
+                    if r < 0:
+                        continue
+                    x = val[e] * ((tk[r, 0] * b0 + tk[r, 2] * b2) + tk[r, 1] * b1)
+                    if k == j and r == v:
+                        x = x + damping
+                    if x != 0.0:
+                        data[nnz] = x
+                        rows[nnz] = k * f + r
+                        nnz += 1
+            colptr[j * f + v + 1] = nnz
+    return data[:nnz], rows[:nnz], colptr
+
+
 def relax_tangential(
     P: np.ndarray,
     Q: np.ndarray,
@@ -355,6 +401,7 @@ def relax_tangential(
     A = sp.csr_matrix((ones, (E[:, 0], E[:, 1])), shape=(m, m))
     A = A + A.T
     L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    L.sort_indices()
     P = P.copy()
     longest = np.zeros(m)  # longest edge at each vertex
     np.maximum.at(longest, E.ravel(), np.repeat(np.linalg.norm(P[E[:, 1]] - P[E[:, 0]], axis=1), 2))
@@ -376,20 +423,9 @@ def relax_tangential(
             t1 = np.where(ok[:, None], c1 / np.maximum(size, 1e-300), t1)
             t2 = np.cross(n1, t1)
         t1_prev = t1
-        Lff = L[fi][:, fi].tocoo()
         T = (t1, t2)
-        blocks = [
-            [
-                sp.csr_matrix(
-                    (Lff.data * np.einsum("ij,ij->i", T[k][Lff.row], T[j][Lff.col]),
-                     (Lff.row, Lff.col)),
-                    shape=Lff.shape,
-                )
-                for j in range(2)
-            ]
-            for k in range(2)
-        ]  # fmt: skip
-        M = sp.bmat(blocks).tocsc() + damping * sp.identity(2 * len(fi), format="csc")
+        data, rows, colptr = _tangent_system(L.indptr, L.indices, L.data, fi, t1, t2, damping)
+        M = sp.csc_matrix((data, rows, colptr), shape=(2 * len(fi), 2 * len(fi)))
         g = (L @ P)[fi]  # energy gradient per free vertex
         b = -np.concatenate([np.einsum("ij,ij->i", g, t) for t in T])
         x = None

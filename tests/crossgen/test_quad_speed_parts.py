@@ -400,3 +400,41 @@ def test_point_grid_neighbours_equal_the_kd_tree(spread):
         assert np.array_equal(grid.query(X, k), np.asarray(ref).reshape(len(X), k))
     lone = PointGrid(C[:5], 0.02)  # fewer points than k
     assert np.array_equal(lone.query(X[:50], 8), cKDTree(C[:5]).query(X[:50], k=5)[1])
+
+
+def test_tangent_system_equals_the_scipy_blocks():
+    import scipy.sparse as sp
+
+    from crossgen.quad import quad_mesh, smooth
+    from crossgen.quad.prepare import tangent_frames
+
+    V, F, u = _blob_field()
+    P, Q = quad_mesh(V, F, u, target_faces=400, seed=0)
+    E, _ = smooth._edges(Q)
+    m = len(P)
+    A = sp.csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m))
+    A = A + A.T
+    L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
+    rng = np.random.default_rng(5)
+    fi = np.flatnonzero(rng.random(m) < 0.8)
+    t1, t2 = tangent_frames(smooth.quad_vertex_normals(P, Q)[fi])
+    t1[:3], t2[:3] = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)  # exact zeros in the off-diagonal blocks
+    Lff, T = L[fi][:, fi].tocoo(), (t1, t2)
+    blocks = [
+        [
+            sp.csr_matrix(
+                (
+                    Lff.data * np.einsum("ij,ij->i", T[k][Lff.row], T[j][Lff.col]),
+                    (Lff.row, Lff.col),
+                ),
+                shape=Lff.shape,
+            )
+            for j in range(2)
+        ]
+        for k in range(2)
+    ]
+    ref = sp.bmat(blocks).tocsc() + 0.01 * sp.identity(2 * len(fi), format="csc")
+    data, rows, colptr = smooth._tangent_system(L.indptr, L.indices, L.data, fi, t1, t2, 0.01)
+    assert np.array_equal(colptr, ref.indptr) and np.array_equal(rows, ref.indices)
+    # bit-identical where numpy's einsum sums a row's terms 0 and 2 first, as on this build
+    assert np.allclose(data, ref.data, rtol=0.0, atol=1e-15)
