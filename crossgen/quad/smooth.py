@@ -16,7 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from crossgen.mesh import face_areas, undirected_edges
+from crossgen.mesh import undirected_edges
 from crossgen.quad.prepare import tangent_frames
 
 
@@ -96,6 +96,42 @@ def _project_triangles(points, cand, V, F):
     return out
 
 
+@numba.njit(cache=True, error_model="numpy")
+def _project_triangles_bounded(points, cand, V, F, C, R):
+    """:func:`_project_triangles`, skipping the candidates that cannot be strictly closer.
+
+    A point of triangle ``t`` is at least ``|p - C_t| - R_t`` from ``p`` (``C_t`` its centroid,
+    ``R_t`` its largest centroid-to-corner distance); a candidate whose bound exceeds the best
+    distance so far by more than round-off is skipped. The result is that of testing every
+    candidate: a skipped one could not have replaced the best (which needs a smaller distance).
+    """
+    out = np.zeros_like(points)
+    for i in range(len(points)):
+        p = (points[i, 0], points[i, 1], points[i, 2])
+        best = np.inf
+        reach = np.inf  # sqrt(best) with a margin
+        for r in range(3):
+            out[i, r] = V[F[cand[i, 0], 0], r]
+        for t in cand[i]:
+            g = (C[t, 0] - p[0], C[t, 1] - p[1], C[t, 2] - p[2])
+            lim = reach + R[t]
+            if _dot(g, g) > lim * lim:
+                continue
+            a = (V[F[t, 0], 0], V[F[t, 0], 1], V[F[t, 0], 2])
+            b = (V[F[t, 1], 0], V[F[t, 1], 1], V[F[t, 1], 2])
+            c = (V[F[t, 2], 0], V[F[t, 2], 1], V[F[t, 2], 2])
+            q = _closest_on_triangle(p, a, b, c)
+            e = _sub(q, p)
+            d = _dot(e, e)
+            if d < best:
+                best = d
+                reach = np.sqrt(d) * (1.0 + 1e-9)
+                out[i, 0] = q[0]
+                out[i, 1] = q[1]
+                out[i, 2] = q[2]
+    return out
+
+
 @numba.njit(cache=True)
 def _project_segments(points, cand, V, S):
     out = np.zeros_like(points)
@@ -125,6 +161,47 @@ def _grid_cells(P, origin, h, dims):
             c = c * dims[a] + min(max(x, 0), dims[a] - 1)
         cell[i] = c
     return cell
+
+
+@numba.njit(cache=True)
+def _counting_sort(cell, ncells):
+    """``(start (ncells + 1,), order (n,))``: each cell's first row in ``order``, the stable
+    sort of ``cell`` (``np.argsort(cell, kind="stable")``)."""
+    start = np.zeros(ncells + 1, dtype=np.int64)
+    for c in cell:
+        start[c + 1] += 1
+    for c in range(ncells):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.zeros(len(cell), dtype=np.int64)
+    for i in range(len(cell)):
+        order[fill[cell[i]]] = i
+        fill[cell[i]] += 1
+    return start, order
+
+
+@numba.njit(cache=True)
+def _centroids_and_mean_area(V, F):
+    """Triangle centroids ``(f, 3)`` (``V[F].mean(axis=1)``, same sums), each triangle's
+    largest centroid-to-corner distance (``(f,)``, enlarged by a round-off margin) and the mean
+    area."""
+    C = np.zeros((len(F), 3))
+    R = np.zeros(len(F))
+    total = 0.0
+    for t in range(len(F)):
+        a, b, c = F[t, 0], F[t, 1], F[t, 2]
+        for r in range(3):
+            C[t, r] = ((V[a, r] + V[b, r]) + V[c, r]) / 3.0
+        far = 0.0
+        for v in (a, b, c):
+            d0, d1, d2 = V[v, 0] - C[t, 0], V[v, 1] - C[t, 1], V[v, 2] - C[t, 2]
+            far = max(far, np.sqrt(d0 * d0 + d1 * d1 + d2 * d2))
+        R[t] = far * (1.0 + 1e-9) + 1e-9 * (abs(C[t, 0]) + abs(C[t, 1]) + abs(C[t, 2]) + far)
+        u0, u1, u2 = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+        w0, w1, w2 = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+        n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+        total += 0.5 * np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    return C, R, total / max(len(F), 1)
 
 
 @numba.njit(cache=True)
@@ -220,12 +297,9 @@ class PointGrid:
         while np.prod(dims) > max_cells:
             h *= 1.25
             dims = np.maximum(np.ceil(ext / h), 1).astype(np.int64)
-        cell = _grid_cells(P, lo, h, dims)
-        order = np.argsort(cell, kind="stable")
-        self.points, self.ids = P, order.astype(np.int64)
+        self.start, order = _counting_sort(_grid_cells(P, lo, h, dims), int(np.prod(dims)))
+        self.points, self.ids = P, order
         self.Ps = P[order]
-        self.start = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-        np.cumsum(np.bincount(cell, minlength=int(np.prod(dims))), out=self.start[1:])
         self.origin, self.h, self.dims = lo, h, dims
         self._tree = None
 
@@ -261,17 +335,20 @@ class SurfaceProjector:
     def __init__(self, V: np.ndarray, F: np.ndarray, feature_edges: np.ndarray, k: int = 8):
         self.V, self.F, self.S = V, F, feature_edges
         self.k = k
-        centroids = V[F].mean(axis=1)
+        centroids, self.radius, area = _centroids_and_mean_area(
+            np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+        )
         # cell side about the distance of the 8th nearest centroid (1.6 sqrt of a triangle's
         # area on a surface)
-        area = face_areas(V, F)
-        self.tri_grid = PointGrid(centroids, 2.0 * np.sqrt(max(float(area.mean()), 1e-300)))
+        self.tri_grid = PointGrid(centroids, 2.0 * np.sqrt(max(area, 1e-300)))
         self.seg_tree = cKDTree(V[feature_edges].mean(axis=1)) if len(feature_edges) else None
 
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the triangles, ``(n, 3)``."""
         cand = self.tri_grid.query(points, self.k)
-        return _project_triangles(points, cand, self.V, self.F)
+        return _project_triangles_bounded(
+            points, cand, self.V, self.F, self.tri_grid.points, self.radius
+        )
 
     def to_curves(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the feature edges, ``(n, 3)``."""

@@ -438,3 +438,23 @@ def test_tangent_system_equals_the_scipy_blocks():
     assert np.array_equal(colptr, ref.indptr) and np.array_equal(rows, ref.indices)
     # bit-identical where numpy's einsum sums a row's terms 0 and 2 first, as on this build
     assert np.allclose(data, ref.data, rtol=0.0, atol=1e-15)
+
+
+def test_bounded_projection_equals_testing_every_candidate():
+    from scipy.spatial import cKDTree
+
+    from crossgen.quad import smooth
+
+    V, F, _ = _blob_field()
+    proj = smooth.SurfaceProjector(V, F, np.zeros((0, 2), np.int64))
+    assert np.array_equal(proj.tri_grid.points, V[F].mean(axis=1))
+    rng = np.random.default_rng(6)
+    for spread in (0.0, 1e-4, 0.01, 0.3):
+        X = V + rng.normal(0.0, spread, V.shape)
+        cand = np.asarray(cKDTree(V[F].mean(axis=1)).query(X, k=8)[1], dtype=np.int64)
+        ref = smooth._project_triangles(X, cand, V, F)
+        assert np.array_equal(proj.to_surface(X), ref)
+    cell = rng.integers(0, 50, 1000)
+    start, order = smooth._counting_sort(cell, 60)
+    assert np.array_equal(order, np.argsort(cell, kind="stable"))
+    assert np.array_equal(np.diff(start), np.bincount(cell, minlength=60))
