@@ -17,6 +17,7 @@ import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from crossgen.mesh import undirected_edges
+from crossgen.quad.edges import _bucket_order
 from crossgen.quad.prepare import tangent_frames
 
 
@@ -73,34 +74,11 @@ def _closest_on_triangle(p, a, b, c):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _project_triangles(points, cand, V, F):
-    """Closest point of ``points (p, 3)`` on their candidate triangles ``cand (p, k)``."""
-    out = np.zeros_like(points)
-    for i in range(len(points)):
-        p = (points[i, 0], points[i, 1], points[i, 2])
-        best = np.inf
-        for r in range(3):
-            out[i, r] = V[F[cand[i, 0], 0], r]
-        for t in cand[i]:
-            a = (V[F[t, 0], 0], V[F[t, 0], 1], V[F[t, 0], 2])
-            b = (V[F[t, 1], 0], V[F[t, 1], 1], V[F[t, 1], 2])
-            c = (V[F[t, 2], 0], V[F[t, 2], 1], V[F[t, 2], 2])
-            q = _closest_on_triangle(p, a, b, c)
-            e = _sub(q, p)
-            d = _dot(e, e)
-            if d < best:
-                best = d
-                out[i, 0] = q[0]
-                out[i, 1] = q[1]
-                out[i, 2] = q[2]
-    return out
+def _project_triangles(points, cand, V, F, C, R):
+    """Closest point of ``points (p, 3)`` on their candidate triangles ``cand (p, k)``.
 
-
-@numba.njit(cache=True, error_model="numpy")
-def _project_triangles_bounded(points, cand, V, F, C, R):
-    """:func:`_project_triangles`, skipping the candidates that cannot be strictly closer.
-
-    A point of triangle ``t`` is at least ``|p - C_t| - R_t`` from ``p`` (``C_t`` its centroid,
+    The first candidate at the smallest distance, skipping those that cannot be strictly closer:
+    a point of triangle ``t`` is at least ``|p - C_t| - R_t`` from ``p`` (``C_t`` its centroid,
     ``R_t`` its largest centroid-to-corner distance); a candidate whose bound exceeds the best
     distance so far by more than round-off is skipped. The result is that of testing every
     candidate: a skipped one could not have replaced the best (which needs a smaller distance).
@@ -161,23 +139,6 @@ def _grid_cells(P, origin, h, dims):
             c = c * dims[a] + min(max(x, 0), dims[a] - 1)
         cell[i] = c
     return cell
-
-
-@numba.njit(cache=True)
-def _counting_sort(cell, ncells):
-    """``(start (ncells + 1,), order (n,))``: each cell's first row in ``order``, the stable
-    sort of ``cell`` (``np.argsort(cell, kind="stable")``)."""
-    start = np.zeros(ncells + 1, dtype=np.int64)
-    for c in cell:
-        start[c + 1] += 1
-    for c in range(ncells):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    order = np.zeros(len(cell), dtype=np.int64)
-    for i in range(len(cell)):
-        order[fill[cell[i]]] = i
-        fill[cell[i]] += 1
-    return start, order
 
 
 @numba.njit(cache=True)
@@ -297,7 +258,7 @@ class PointGrid:
         while np.prod(dims) > max_cells:
             h *= 1.25
             dims = np.maximum(np.ceil(ext / h), 1).astype(np.int64)
-        self.start, order = _counting_sort(_grid_cells(P, lo, h, dims), int(np.prod(dims)))
+        order, self.start = _bucket_order(_grid_cells(P, lo, h, dims), int(np.prod(dims)))
         self.points, self.ids = P, order
         self.Ps = P[order]
         self.origin, self.h, self.dims = lo, h, dims
@@ -346,9 +307,7 @@ class SurfaceProjector:
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the triangles, ``(n, 3)``."""
         cand = self.tri_grid.query(points, self.k)
-        return _project_triangles_bounded(
-            points, cand, self.V, self.F, self.tri_grid.points, self.radius
-        )
+        return _project_triangles(points, cand, self.V, self.F, self.tri_grid.points, self.radius)
 
     def to_curves(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the feature edges, ``(n, 3)``."""

@@ -452,9 +452,6 @@ def test_bounded_projection_equals_testing_every_candidate():
     for spread in (0.0, 1e-4, 0.01, 0.3):
         X = V + rng.normal(0.0, spread, V.shape)
         cand = np.asarray(cKDTree(V[F].mean(axis=1)).query(X, k=8)[1], dtype=np.int64)
-        ref = smooth._project_triangles(X, cand, V, F)
+        every = np.full(len(F), np.inf)  # no bound: every candidate tested
+        ref = smooth._project_triangles(X, cand, V, F, proj.tri_grid.points, every)
         assert np.array_equal(proj.to_surface(X), ref)
-    cell = rng.integers(0, 50, 1000)
-    start, order = smooth._counting_sort(cell, 60)
-    assert np.array_equal(order, np.argsort(cell, kind="stable"))
-    assert np.array_equal(np.diff(start), np.bincount(cell, minlength=60))
