@@ -96,15 +96,10 @@ def position_round_4(o, q, n, p, s):
 
 
 @numba.njit(cache=True, inline="always")
-def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
-    """Closest pair of lattice points of the two lattices near the middle point.
-
-    Each lattice has its own spacing (``s0``, ``s1``). Returns the integer coordinates
-    (a0, b0), (a1, b1) of the two points in their own lattices and their squared distance.
-    """
+def _closest_pair_near(m, n0, q0, o0, s0, n1, q1, o1, s1):
+    """:func:`compat_position_extrinsic_index_4` around a given middle point ``m``."""
     t0 = _cross(n0, q0)
     t1 = _cross(n1, q1)
-    m = middle_point(p0, n0, p1, n1)
     d0 = _sub(m, o0)
     d1 = _sub(m, o1)
     a0 = np.floor(_dot(q0, d0) / s0)
@@ -136,19 +131,52 @@ def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
 
 
 @numba.njit(cache=True, inline="always")
-def compat_position_extrinsic_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
-    """The closest pair of lattice points (c0, c1) of the two lattices near their middle point."""
+def compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
+    """Closest pair of lattice points of the two lattices near the middle point.
+
+    Each lattice has its own spacing (``s0``, ``s1``). Returns the integer coordinates
+    (a0, b0), (a1, b1) of the two points in their own lattices and their squared distance.
+    """
+    m = middle_point(p0, n0, p1, n1)
+    return _closest_pair_near(m, n0, q0, o0, s0, n1, q1, o1, s1)
+
+
+@numba.njit(cache=True, inline="always")
+def _lattice_pair_near(m, n0, q0, o0, s0, n1, q1, o1, s1):
+    """The closest pair of lattice points (c0, c1) of the two lattices near ``m``."""
     t0 = _cross(n0, q0)
     t1 = _cross(n1, q1)
-    a0, b0, a1, b1, _ = compat_position_extrinsic_index_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1)
+    a0, b0, a1, b1, _ = _closest_pair_near(m, n0, q0, o0, s0, n1, q1, o1, s1)
     c0 = _add(o0, _mul(_add(_mul(q0, float(a0)), _mul(t0, float(b0))), s0))
     c1 = _add(o1, _mul(_add(_mul(q1, float(a1)), _mul(t1, float(b1))), s1))
     return c0, c1
 
 
+@numba.njit(cache=True, inline="always")
+def compat_position_extrinsic_4(p0, n0, q0, o0, s0, p1, n1, q1, o1, s1):
+    """The closest pair of lattice points (c0, c1) of the two lattices near their middle point."""
+    return _lattice_pair_near(middle_point(p0, n0, p1, n1), n0, q0, o0, s0, n1, q1, o1, s1)
+
+
 @numba.njit(cache=True)
-def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw):
-    """One Gauss-Seidel update of ``O[i]`` (Instant Meshes' position smoothing step)."""
+def _link_middles(V, N, ptr, idx):
+    """:func:`middle_point` of every directed link ``(l, 3)``: it depends on the level's
+    positions and normals only, so the sweeps read it instead of solving it again."""
+    M = np.zeros((len(idx), 3))
+    for i in range(len(ptr) - 1):
+        for e in range(ptr[i], ptr[i + 1]):
+            j = idx[e]
+            m = middle_point(_vec(V, i), _vec(N, i), _vec(V, j), _vec(N, j))
+            M[e, 0] = m[0]
+            M[e, 1] = m[1]
+            M[e, 2] = m[2]
+    return M
+
+
+@numba.njit(cache=True)
+def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M):
+    """One Gauss-Seidel update of ``O[i]`` (Instant Meshes' position smoothing step); ``M``:
+    the links' middle points (:func:`_link_middles`)."""
     vi = _vec(V, i)
     ni = _vec(N, i)
     qi = _vec(Q, i)
@@ -158,8 +186,8 @@ def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw):
     for e in range(ptr[i], ptr[i + 1]):
         j = idx[e]
         wj = w[e]
-        a, b = compat_position_extrinsic_4(
-            vi, ni, qi, acc, si, _vec(V, j), _vec(N, j), _vec(Q, j), _vec(O, j), S[j]
+        a, b = _lattice_pair_near(
+            _vec(M, e), ni, qi, acc, si, _vec(N, j), _vec(Q, j), _vec(O, j), S[j]
         )
         acc = _mul(_add(_mul(a, wsum), _mul(b, wj)), 1.0 / (wsum + wj))
         wsum += wj
@@ -178,17 +206,17 @@ def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw):
 
 
 @numba.njit(cache=True, parallel=True)
-def _sweep_parallel(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx):
+def _sweep_parallel(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M):
     for c in range(len(phase_ptr) - 1):
         for t in prange(phase_ptr[c], phase_ptr[c + 1]):
-            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw)
+            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
 
 
 @numba.njit(cache=True)
-def _sweep_serial(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx):
+def _sweep_serial(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M):
     for c in range(len(phase_ptr) - 1):
         for t in range(phase_ptr[c], phase_ptr[c + 1]):
-            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw)
+            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
 
 
 def solve_positions(
@@ -218,11 +246,12 @@ def solve_positions(
     for li in range(len(levels) - 1, -1, -1):
         lv = levels[li]
         sweeps = final_iterations if li == 0 else iterations
+        M = _link_middles(lv.V, lv.N, lv.ptr, lv.idx)
         for _ in range(sweeps):
             sweep = _sweep_parallel if parallel and len(lv.V) > 20_000 else _sweep_serial
             sweep(
                 lv.V, lv.N, lv.Q, O, lv.S, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,
-                lv.phase_ptr, lv.phase_idx,
+                lv.phase_ptr, lv.phase_idx, M,
             )  # fmt: skip
         if li > 0:
             O = O[maps[li - 1]]  # prolong: each fine vertex copies its coarse node

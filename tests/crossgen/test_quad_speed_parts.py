@@ -455,3 +455,47 @@ def test_bounded_projection_equals_testing_every_candidate():
         every = np.full(len(F), np.inf)  # no bound: every candidate tested
         ref = smooth._project_triangles(X, cand, V, F, proj.tri_grid.points, every)
         assert np.array_equal(proj.to_surface(X), ref)
+
+
+def test_position_sweep_with_stored_middle_points_equals_the_per_link_solve():
+    import numba
+
+    from crossgen.quad import position
+
+    @numba.njit
+    def both(V, N, Q, O, S, ptr, idx, M):
+        out = np.zeros((len(idx), 2, 2, 3))
+        for i in range(len(ptr) - 1):
+            for e in range(ptr[i], ptr[i + 1]):
+                j = idx[e]
+                vi, ni, qi, oi = V[i], N[i], Q[i], O[i]
+                vj, nj, qj, oj = V[j], N[j], Q[j], O[j]
+                a = position.compat_position_extrinsic_4(
+                    (vi[0], vi[1], vi[2]), (ni[0], ni[1], ni[2]), (qi[0], qi[1], qi[2]),
+                    (oi[0], oi[1], oi[2]), S[i], (vj[0], vj[1], vj[2]),
+                    (nj[0], nj[1], nj[2]), (qj[0], qj[1], qj[2]), (oj[0], oj[1], oj[2]), S[j],
+                )  # fmt: skip
+                b = position._lattice_pair_near(
+                    (M[e, 0], M[e, 1], M[e, 2]), (ni[0], ni[1], ni[2]), (qi[0], qi[1], qi[2]),
+                    (oi[0], oi[1], oi[2]), S[i], (nj[0], nj[1], nj[2]), (qj[0], qj[1], qj[2]),
+                    (oj[0], oj[1], oj[2]), S[j],
+                )  # fmt: skip
+                for k in range(2):
+                    for c in range(3):
+                        out[e, 0, k, c] = a[k][c]
+                        out[e, 1, k, c] = b[k][c]
+        return out
+
+    from crossgen.quad import hierarchy, prepare
+    from crossgen.quad.edges import edge_table
+
+    V, F, _ = _blob_field()
+    ptr, idx, _ = hierarchy.csr_from_edges(edge_table(F)[0], len(V))
+    rng = np.random.default_rng(7)
+    N = rng.standard_normal(V.shape)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    Q = prepare.tangent_frames(N)[0]
+    S = rng.uniform(0.02, 0.05, len(V))
+    O = V + 0.03 * rng.standard_normal(V.shape)
+    out = both(V, N, Q, O, S, ptr, idx, position._link_middles(V, N, ptr, idx))
+    assert np.array_equal(out[:, 0], out[:, 1])
