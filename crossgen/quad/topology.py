@@ -274,6 +274,24 @@ def _ring(mesh: _Mesh, v: int) -> list[tuple[int, ...]] | None:
     return ring if by_last.get(ring[-1][1]) == ring[0] else None
 
 
+def _spare(mesh: _Mesh) -> int | None:
+    """The least free index that is not protected (``None`` if there is none)."""
+    free = mesh.free
+    if not free:
+        return None
+    w = min(free)  # usually not protected: no need to filter the whole set
+    if not mesh.protected[w]:
+        return w
+    spare = [x for x in free if not mesh.protected[x]]
+    return min(spare) if spare else None
+
+
+def _mean(P: np.ndarray, rows: list[int]) -> np.ndarray:
+    """``P[rows].mean(axis=0)`` with the same arithmetic (sum along the rows, then one
+    division by their count) and without the overhead of ``np.mean``."""
+    return P[rows].sum(axis=0) / len(rows)
+
+
 def _split_vertex(mesh: _Mesh, v: int, i: int, j: int, pull: float = 0.35):
     """Inverse of an edge collapse: ``v`` splits into ``v`` and a free vertex ``w`` joined by a
     new edge that runs through faces ``i`` and ``j`` of its ring (each gains a side); ``w``
@@ -282,10 +300,9 @@ def _split_vertex(mesh: _Mesh, v: int, i: int, j: int, pull: float = 0.35):
     ring = _ring(mesh, v)
     if ring is None or not 2 <= j - i <= len(ring) - 2:
         return None
-    spare = [x for x in mesh.free if not mesh.protected[x]]
-    if not spare:
+    w = _spare(mesh)
+    if w is None:
         return None
-    w = min(spare)
     fids = [mesh.he[(f[0], f[1])] for f in ring]
     added = []
     for k, f in enumerate(ring):
@@ -298,8 +315,8 @@ def _split_vertex(mesh: _Mesh, v: int, i: int, j: int, pull: float = 0.35):
         else:
             added.append(f)
     P = mesh.P
-    moved = P[[f[1] for f in ring[i:j]]].mean(axis=0)  # n_{i+1} .. n_j
-    kept = P[[f[1] for f in ring[j:] + ring[:i]]].mean(axis=0)
+    moved = _mean(P, [f[1] for f in ring[i:j]])  # n_{i+1} .. n_j
+    kept = _mean(P, [f[1] for f in ring[j:] + ring[:i]])
     p = P[v]
     return fids, added, set(), {v: p + pull * (kept - p), w: p + pull * (moved - p)}
 
@@ -322,28 +339,30 @@ def _candidates(mesh: _Mesh, protected: list[bool], verts: set[int] | None = Non
         vids = sorted({x for g in fids for x in mesh.faces[g]})
     out = []
     edges = set()
+    faces, vf = mesh.faces, mesh.vf
     for fid in fids:
-        f = mesh.faces[fid]
+        f = faces[fid]
         n = len(f)
         if n != 4:
             for k in range(n):
                 edges.add((min(f[k], f[(k + 1) % n]), max(f[k], f[(k + 1) % n])))
             if n >= 6:
                 out.extend(("split", fid, k) for k in range(n))
-        elif any(len(mesh.vf[x]) != 4 for x in f):
+        elif len(vf[f[0]]) != 4 or len(vf[f[1]]) != 4 or len(vf[f[2]]) != 4 or len(vf[f[3]]) != 4:
             out.append(("diagonal", fid, 0))
             out.append(("diagonal", fid, 1))
     for v in vids:
-        fs = mesh.vf[v]
+        fs = vf[v]
         if len(fs) and len(fs) != 4:
-            for w in mesh.neighbours(v, [mesh.faces[g] for g in fs]):
+            for w in mesh.neighbours(v, [faces[g] for g in fs]):
                 edges.add((min(v, w), max(v, w)))
     if mesh.split_vertices:  # valence 5+, or 4+ next to a triangle: split into two
         for v in vids:
-            k = len(mesh.vf[v])
+            fs = vf[v]
+            k = len(fs)
             if protected[v] or k < 4:
                 continue
-            if k > 4 or any(len(mesh.faces[g]) < 4 for g in mesh.vf[v]):
+            if k > 4 or min([len(faces[g]) for g in fs]) < 4:
                 out.extend(
                     ("vsplit", v, i, j) for i in range(k) for j in range(i + 2, k - 1 + (i > 0))
                 )
@@ -475,7 +494,7 @@ def _defect_points(mesh: _Mesh, verts: set[int]) -> np.ndarray:
     for g in {g for v in verts for g in vf.get(v, ())}:
         f = faces[g]
         if len(f) != 4:
-            pts.append(P[list(f)].mean(axis=0))
+            pts.append(_mean(P, list(f)))
     return np.array(pts).reshape(-1, 3)
 
 

@@ -182,3 +182,87 @@ def test_large_polygons_may_have_reflex_corners_but_no_spikes():
     spike[4] = [1.0, 1.1, 0.0]
     assert not _corner_ok(spike, True)
     assert not _corner_ok(np.zeros((6, 3)), True)  # degenerate
+
+
+def _candidates_reference(mesh, protected, verts=None):
+    """The candidate scan as it was before 2026-12-17 (``any`` over generators), for the test
+    of the rewritten conditions."""
+    if verts is None:
+        fids, vids = list(mesh.faces), list(mesh.vf)
+    else:
+        fids = sorted({g for v in verts for g in mesh.vf.get(v, ())})
+        vids = sorted({x for g in fids for x in mesh.faces[g]})
+    out, edges = [], set()
+    for fid in fids:
+        f = mesh.faces[fid]
+        n = len(f)
+        if n != 4:
+            for k in range(n):
+                edges.add((min(f[k], f[(k + 1) % n]), max(f[k], f[(k + 1) % n])))
+            if n >= 6:
+                out.extend(("split", fid, k) for k in range(n))
+        elif any(len(mesh.vf[x]) != 4 for x in f):
+            out.extend([("diagonal", fid, 0), ("diagonal", fid, 1)])
+    for v in vids:
+        fs = mesh.vf[v]
+        if len(fs) and len(fs) != 4:
+            for w in mesh.neighbours(v, [mesh.faces[g] for g in fs]):
+                edges.add((min(v, w), max(v, w)))
+    if mesh.split_vertices:
+        for v in vids:
+            k = len(mesh.vf[v])
+            if protected[v] or k < 4:
+                continue
+            if k > 4 or any(len(mesh.faces[g]) < 4 for g in mesh.vf[v]):
+                out.extend(
+                    ("vsplit", v, i, j) for i in range(k) for j in range(i + 2, k - 1 + (i > 0))
+                )
+    for a, b in sorted(edges):
+        if not (protected[a] or protected[b]):
+            out.extend([("collapse", a, b), ("remove", a, b), ("rotate", a, b, 1),
+                        ("rotate", a, b, -1)])  # fmt: skip
+    return out
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_candidate_scan_matches_the_reference(split):
+    from crossgen.quad.topology import _candidates, _Mesh
+
+    faces, P = torus_grid()
+    a, b, c, d = faces[30]
+    e, f, g, h = faces[100]
+    # two triangles: valence-5 and valence-3 corners, quads next to them
+    faces = faces[:30] + [np.array([a, b, c]), np.array([a, c, d])] + faces[31:]
+    mesh = _Mesh(faces, P.copy())
+    mesh.split_vertices = split
+    protected = [False] * len(P)
+    protected[int(e)] = True
+    for verts in (None, {int(a)}, {int(c), int(f)}):
+        assert _candidates(mesh, protected, verts) == _candidates_reference(mesh, protected, verts)
+    assert any(op[0] == "diagonal" for op in _candidates(mesh, protected))
+    assert any(op[0] == "vsplit" for op in _candidates(mesh, protected)) == split
+
+
+def test_row_mean_is_bitwise_numpy_mean():
+    from crossgen.quad.topology import _mean
+
+    rng = np.random.default_rng(3)
+    P = rng.normal(size=(50, 3)) * rng.uniform(1e-3, 1e3, size=(50, 1))
+    for k in range(1, 12):
+        rows = list(rng.integers(0, 50, size=k))
+        assert np.array_equal(_mean(P, rows), P[rows].mean(axis=0))
+
+
+def test_spare_index_is_least_unprotected_free_one():
+    from crossgen.quad.topology import _Mesh, _spare
+
+    faces, P = torus_grid()
+    P = np.vstack([P, np.zeros((5, 3))])  # indices 288-292 have no faces
+    m = len(P) - 5
+    for prot in ([], [m], [m, m + 1, m + 3], list(range(m, m + 5))):
+        protected = [False] * len(P)
+        for x in prot:
+            protected[x] = True
+        mesh = _Mesh(faces, P, protected)
+        spare = [x for x in mesh.free if not protected[x]]
+        assert _spare(mesh) == (min(spare) if spare else None)
