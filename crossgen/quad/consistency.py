@@ -281,11 +281,11 @@ def _dual_graph(FE, n_edges):
     return first, np.repeat(np.arange(nf), 3)[order], np.tile(np.arange(3), nf)[order]
 
 
-def _near_faces(FE, n_edges, sources, hops):
-    """Faces within ``hops`` steps of the ``sources`` (bool) over the dual graph."""
-    first, face, _ = _dual_graph(FE, n_edges)
+def _near_faces(first, face, sources, hops):
+    """Faces within ``hops`` steps of the ``sources`` (bool ``(f,)``) over the dual graph
+    ``first, face`` (:func:`_dual_graph`)."""
     two = first[:-1][np.diff(first) == 2]
-    nf = len(FE)
+    nf = len(sources)
     A = coo_matrix((np.ones(len(two)), (face[two], face[two + 1])), shape=(nf, nf))
     if not sources.any():
         return np.zeros(nf, dtype=bool)
@@ -344,13 +344,13 @@ def consistent_offsets(
         Constrained triangles still charged afterwards (charges absorbed by the fallback arcs).
     """
     charge, free, sign, turn = face_charges(F, FE, E, r, t, not constrain_junctions)
+    first, slot_face, slot_col = _dual_graph(FE, len(E))
     if constrain_junctions:
         junction = ~free & (np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4) != 0).all(axis=1)
-        keep_free = junction & _near_faces(FE, len(E), free, _JUNCTION_FREE_HOPS)
+        keep_free = junction & _near_faces(first, slot_face, free, _JUNCTION_FREE_HOPS)
         free = free | keep_free
         charge[keep_free] = 0
-        first, sface, scol = _dual_graph(FE, len(E))
-        shift = _dual_shifts(FE, first, sface, scol, sign, turn, free)
+        shift = _dual_shifts(FE, first, slot_face, slot_col, sign, turn, free)
         turn = (turn + shift[:, None]) % 4
         for _ in range(3):  # charge turned by the shift: R (x, y) = (-y, x), shift times
             turned = shift > 0
@@ -358,13 +358,9 @@ def consistent_offsets(
             shift = np.maximum(shift - 1, 0)
     nf = len(F)
     super_node = 2 * nf
-    slot_edge = FE.ravel()
-    order = np.argsort(slot_edge, kind="stable")
-    count = np.bincount(slot_edge, minlength=len(E))
-    first = np.concatenate([[0], np.cumsum(count)[:-1]])
-    slot_face = np.repeat(np.arange(nf), 3)[order]
-    slot_sign = sign.ravel()[order]
-    slot_turn = turn.ravel()[order]
+    count = np.diff(first)
+    slot_sign = sign[slot_face, slot_col]
+    slot_turn = turn[slot_face, slot_col]
     one = np.flatnonzero(count == 1)
     two = np.flatnonzero(count == 2)
     tails, heads, costs, caps, var, delta = [], [], [], [], [], []
