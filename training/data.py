@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from crossgen.io import atomic_write
+from crossgen.normals import estimate_normals
 from training import occupancy, shapes
 
 log = logging.getLogger(__name__)
@@ -394,8 +395,6 @@ def augment_points(
         nr = nr + rng.normal(scale=min(10 * sigma, 0.3), size=nr.shape)
     p = np.clip(p, -0.5, 0.5 - 1e-6)
     if aug.p_estimated_normals > 0 and rng.random() < aug.p_estimated_normals:
-        from crossgen.normals import estimate_normals
-
         # the runtime's normals of a cloud uploaded without them (crossgen.pipeline._learned)
         nr = estimate_normals(p)
     nr /= np.maximum(np.linalg.norm(nr, axis=1, keepdims=True), 1e-12)
