@@ -29,6 +29,9 @@ minimised energy is
     with ``s_f = |k1 - k2| / (|k1| + |k2|)`` (0 where the surface is flat), so the
     balance with smoothness does not depend on mesh resolution: the field follows
     curvature over a length of about ``sqrt(A_total / curvature_weight)``;
+    optionally times ``min(1, (|k1| + |k2|) / floor)`` (``curvature_floor``), which
+    fades the target out on flat parts, where the curvature is round-off and ``s_f``
+    the ratio of two round-off numbers;
   - sharp feature edges (dihedral angle above ``feature_angle_deg``): both faces get
     the edge direction with weight ``feature_weight`` per face;
   - open boundaries: the face of a boundary edge gets its direction with weight
@@ -136,6 +139,11 @@ def feature_edge_alignment(
     return metrics.feature_alignment(np.asarray(u)[faces], np.concatenate([t, t]), n)
 
 
+def curvature_fade(k1: np.ndarray, k2: np.ndarray, floor: float) -> np.ndarray:
+    """``min(1, (|k1| + |k2|) / floor)`` per face, ``(f,) float64``; ``floor > 0`` absolute."""
+    return np.minimum(1.0, (np.abs(k1) + np.abs(k2)) / floor)
+
+
 def classical_cross_field(
     V: np.ndarray,
     F: np.ndarray,
@@ -146,6 +154,7 @@ def classical_cross_field(
     boundary_weight: float = 50.0,
     curvature_rings: int = 2,
     solver_rtol: float = 1e-6,
+    curvature_floor: float = 0.0,
 ) -> np.ndarray:
     """Smoothest 4-RoSy field with soft curvature, feature and boundary alignment.
 
@@ -171,6 +180,14 @@ def classical_cross_field(
         Extra one-ring smoothing passes of the curvature tensors.
     solver_rtol : float
         Relative residual at which the conjugate-gradient solve stops.
+    curvature_floor : float
+        Curvature below which the curvature target fades out, relative to the shape size
+        (times the inverse bounding-box diagonal, as the anisotropy's ``eps``): each face's
+        curvature weight is multiplied by ``min(1, (|k1| + |k2|) / floor)``. On flat parts
+        the principal curvatures are round-off whose anisotropy ratio is anything, so
+        without a floor their faces follow tessellation noise; with one they take their
+        directions from curved parts, features and boundaries by smoothness. 0 (the
+        default) disables it.
 
     Returns
     -------
@@ -184,6 +201,7 @@ def classical_cross_field(
         ("curvature_weight", curvature_weight),
         ("feature_weight", feature_weight),
         ("boundary_weight", boundary_weight),
+        ("curvature_floor", curvature_floor),
     ):
         if not (np.isfinite(value) and value >= 0):
             raise ValueError(f"{name} must be a finite number >= 0, got {value}")
@@ -221,6 +239,8 @@ def classical_cross_field(
         scale = np.linalg.norm(V.max(axis=0) - V.min(axis=0))
         s = curvature.anisotropy(k1, k2, eps=1e-6 / max(scale, 1e-300))
         weight = curvature_weight * s * areas / max(areas.sum(), 1e-300)
+        if curvature_floor > 0:
+            weight = weight * curvature_fade(k1, k2, curvature_floor / max(scale, 1e-300))
         add_target(np.arange(nf), _angle(d1, e1, e2), weight)
     cos_dihedral = np.einsum("ij,ij->i", n[f], n[g])  # same test as feature_edges
     sharp = inner[cos_dihedral < np.cos(np.deg2rad(feature_angle_deg))]

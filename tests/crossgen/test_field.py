@@ -221,3 +221,65 @@ def test_superlu_runs_with_one_blas_thread_and_the_caller_keeps_its_own(monkeypa
     assert len(seen) == 1 and seen[0] and all(n == 1 for n in seen[0]), seen
     assert after and all(n == 2 for n in after)  # restored for the caller
     np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0, atol=1e-9)
+
+
+def dish(n: int = 41, flat_radius: float = 0.55, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A flat plate with a curved rim: the grid of :func:`grid`, jittered in its plane (an
+    irregular tessellation), lifted by ``z = (r - flat_radius)^2`` outside ``flat_radius``,
+    with a ``1e-6`` jitter along z (single-precision storage, marching cubes): inside that
+    radius the curvature is then noise of about ``1e-6 / h^2``, as on the flat parts of the
+    training shapes (median ``|k1| + |k2|`` 6e-4 to 4e-3, docs/MODEL.md)."""
+    V, F = grid(n)
+    rng = np.random.default_rng(seed)
+    inner = np.abs(V[:, :2]).max(axis=1) < 1.0 - 1e-9
+    V[inner, :2] += rng.uniform(-0.3, 0.3, (inner.sum(), 2)) * (2.0 / (n - 1))
+    r = np.linalg.norm(V[:, :2], axis=1)
+    V[:, 2] = np.maximum(r - flat_radius, 0.0) ** 2 + rng.normal(scale=1e-6, size=len(V))
+    return V, F
+
+
+def _neighbour_ae(V, F, u, faces):
+    """Mean AE between the field of each face in ``faces`` and its edge neighbours'."""
+    _, ef, count = mesh.edge_faces(F)
+    pairs = ef[count == 2]
+    keep = np.isin(pairs[:, 0], faces) & np.isin(pairs[:, 1], faces)
+    f, g = pairs[keep, 0], pairs[keep, 1]
+    n = mesh.face_normals(V, F)[g]
+    return float(metrics.angular_error(u[f], u[g], np.cross(n, u[g])).mean())
+
+
+def test_curvature_floor_zero_is_the_default_bit_for_bit(solved):
+    s, u = solved["superquadric"]
+    assert np.array_equal(field.classical_cross_field(s.V, s.F, curvature_floor=0.0), u)
+    # a floor below every face's curvature fades nothing: the same bits again
+    assert np.array_equal(field.classical_cross_field(s.V, s.F, curvature_floor=1e-9), u)
+
+
+def test_curvature_floor_flat_plate_follows_the_rim_not_the_noise():
+    V, F = dish()
+    c = V[F].mean(axis=1)
+    r = np.linalg.norm(c[:, :2], axis=1)
+    flat = np.flatnonzero(r < 0.35)
+    rim = np.flatnonzero((r > 0.75) & (np.abs(c[:, :2]).max(axis=1) < 0.85))
+    plain = field.classical_cross_field(V, F)
+    floored = field.classical_cross_field(V, F, curvature_floor=0.15)
+    # without the floor the flat faces follow the noise curvature from face to face
+    # (measured 0.138-0.151 over seeds 0-2); with it they are smooth, continued from the
+    # rim (0.050-0.053)
+    assert _neighbour_ae(V, F, plain, flat) > 0.1
+    assert _neighbour_ae(V, F, floored, flat) < 0.5 * _neighbour_ae(V, F, plain, flat)
+    # and the curved rim keeps its principal directions (radial / circumferential)
+    n = mesh.face_normals(V, F)[rim]
+    radial = np.c_[c[rim, :2], np.zeros(len(rim))]
+    radial -= (radial * n).sum(1, keepdims=True) * n
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    ae_rim = metrics.angular_error(floored[rim], radial, np.cross(n, radial))
+    assert ae_rim.mean() < 0.02
+    assert metrics.angular_error(floored[rim], plain[rim], np.cross(n, plain[rim])).mean() < 0.01
+
+
+def test_curvature_floor_must_be_finite_and_non_negative():
+    V, F = grid(5)
+    for bad in (-0.1, np.nan, np.inf):
+        with pytest.raises(ValueError, match="curvature_floor"):
+            field.classical_cross_field(V, F, curvature_floor=bad)
