@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from crossgen import mesh
+from crossgen import mesh, metrics
 from tests.training.helpers import ellipsoid_sample, write_cache
 from training import data, shapes
 from training.config import preset
@@ -151,3 +151,45 @@ def test_estimated_normals_share_and_values(tmp_path):
     clean_normals = data.orient(ds.load(0), np.eye(3))["normals"]
     gap, _ = cKDTree(clean_normals).query(item["cf_normals"])
     assert gap.max() == 0.0
+
+
+def _arrays(path) -> dict:
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+def test_refresh_teacher_is_build_with_the_floor(tmp_path):
+    sid, kw = "cad/0", {"n_points": 3000, "n_queries": 2000}  # a box part: half of it flat
+    src, direct = tmp_path / "src", tmp_path / "direct"
+    for root, floor in ((src, 0.0), (direct, 0.15)):
+        root.mkdir()
+        data._build_one(root, sid, floor=floor, **kw)
+    old = _arrays(data.cache_path(src, sid))
+    same = data.refresh_teacher(src, tmp_path / "same", 0.0, ids=[sid])
+    assert same == {"built": 1, "skipped": 0, "failed": 0}
+    copy = _arrays(data.cache_path(tmp_path / "same", sid))
+    assert copy.keys() == old.keys() and all(np.array_equal(copy[k], old[k]) for k in old)
+    data.refresh_teacher(src, tmp_path / "flat", 0.15, ids=[sid])
+    new = _arrays(data.cache_path(tmp_path / "flat", sid))
+    ref = _arrays(data.cache_path(direct, sid))  # a fresh build with the same floor
+    assert all(np.array_equal(new[k], ref[k]) for k in ref)
+    assert all(np.array_equal(new[k], old[k]) for k in old if k != "u")
+    flat = np.abs(old["k"].astype(np.float64)).sum(axis=1) < 0.05
+    n, u0 = old["normals"].astype(np.float64), old["u"].astype(np.float64)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    changed = metrics.angular_error(new["u"].astype(np.float64), u0, np.cross(n, u0)) > 0.01
+    assert flat.mean() > 0.2 and changed[flat].mean() > 0.3 and changed[~flat].mean() < 0.1
+    # resumable: a second call skips the shape
+    again = data.refresh_teacher(src, tmp_path / "flat", 0.15, ids=[sid])
+    assert again == {"built": 0, "skipped": 1, "failed": 0}
+
+
+def test_refresh_teacher_refuses_points_that_are_not_the_meshs(tmp_path):
+    sid = "cad/0"
+    src = tmp_path / "src"
+    src.mkdir()
+    bad = ellipsoid_sample(n=500)
+    np.savez(data.cache_path(src, sid), **bad)
+    counts = data.refresh_teacher(src, tmp_path / "out", 0.15, ids=[sid])
+    assert counts["failed"] == 1 and not data.cache_path(tmp_path / "out", sid).exists()
+    assert "not the cached points" in (tmp_path / "out" / "failed.json").read_text()
