@@ -36,9 +36,10 @@ from __future__ import annotations
 
 import numba
 import numpy as np
+from scipy import ndimage
 from scipy.sparse import csr_matrix, diags, identity
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
-from scipy.sparse.linalg import eigsh
+from scipy.sparse.linalg import eigsh, spsolve
 from scipy.spatial import cKDTree
 
 from crossgen.validate import validate_points
@@ -69,6 +70,17 @@ COARSE_BLEND = 4
 #: Larger inputs first compare both estimates on a patch of this many points around an
 #: inconsistent one (the whole thin-sheet estimate costs about 3x the first one).
 PROBE_POINTS = 20_000
+#: Inside/outside grid of noisy clouds (:func:`solid_signs`): cells along the longest side of
+#: the box, and the fewest cells of a free component that counts as inside (smaller ones are
+#: gaps among the noisy points of a wall).
+GRID_RES, MIN_INTERIOR_CELLS = 128, 125
+#: A centre whose neighbourhood's quadric residuals have a mean kurtosis (over its nearest
+#: centres) below this holds two sheets (:func:`two_sheet_centres`).
+TWO_SHEET_KURTOSIS = 2.5
+#: A noisy cloud keeps the spanning tree's signs instead of the centres' only when that
+#: makes this share fewer points inconsistent (the share is 0.75-0.89 under 1 % noise
+#: either way; a tie must not let the tree, which flips whole branches, win).
+TREE_MARGIN = 0.01
 
 
 def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
@@ -143,11 +155,14 @@ def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> 
     dist, idx = tree.query(p, k=k, workers=-1)
     if k_pca == k:
         return _oriented(p, tree, dist, idx, pca_normals(p, idx))
-    # noise fills k neighbours (step 1): spectral signs at the centres' scale, or the
-    # spanning tree and thin-sheet check (walls as thin as the spacing look noisy too)
+    # noise fills k neighbours (step 1): spectral signs at the centres' scale held to the
+    # inside/outside grid, or the spanning tree and thin-sheet check of the same normals
+    # where that is clearly more consistent (walls as thin as the spacing look noisy too)
     wide = _noisy_normals(p, tree, k_pca, k)
     tree_signs = _oriented(p, tree, dist, idx, wide.copy())
-    return min((wide, tree_signs), key=lambda e: inconsistent_share(p, e, idx))
+    if inconsistent_share(p, tree_signs, idx) < inconsistent_share(p, wide, idx) - TREE_MARGIN:
+        return tree_signs
+    return wide
 
 
 def _oriented(
@@ -222,29 +237,191 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
     points of the whole cloud: a ``k = 256`` query of every point cost 20 s at 150k points),
     and every point averages the covariances of its :data:`COARSE_BLEND` nearest centres.
     The centres' signs come from :func:`spectral_signs` on their ``k_base``-nearest graph (a
-    spanning tree flips whole branches on one wrong edge, and noise makes many), then the
-    vote of step 3; each point takes the sign of its nearest centre.
+    spanning tree flips whole branches on one wrong edge, and noise makes many), held to the
+    inside/outside test of :func:`solid_signs` where it is sure, then the vote of step 3; each
+    point takes the sign of its nearest centre, except on two-sheet centres
+    (:func:`two_sheet_centres`), where it takes the side of the sheets' middle it lies on.
     """
     n = len(p)
     m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
     c = p[np.sort(np.random.default_rng(0).choice(n, m, replace=False))]
-    _, idx = tree.query(c, k=k, workers=-1)
+    dist, idx = tree.query(c, k=k, workers=-1)
     cov = _covariances(p, idx)
-    c_normals = _smallest_eigenvectors(cov)
+    frames = np.ascontiguousarray(np.linalg.eigh(cov)[1].transpose(0, 2, 1))  # rows: n, t1, t2
+    c_normals = frames[:, 0].copy()
     c_tree = cKDTree(c)
     c_dist, c_idx = c_tree.query(c, k=min(k_base, m), workers=-1)
-    signs, labels = spectral_signs(c, c_normals, c_idx)
+    quadrics, kurtosis = _quadric_fits(p, c, frames, idx)
+    two = two_sheet_centres(kurtosis, c_idx)
+    radius = float(np.median(tree.query(p[:: max(1, n // 2000)], k=k_base)[0][:, -1]))
+    reach = 2.0 * float(np.median(dist[:, -1]))
+    grid = solid_grid(p, radius)
+    prior = np.zeros(m)
+    if grid is not None:
+        c_signs, sure = solid_signs(grid, c, c_normals, radius, reach)
+        prior = np.where(sure & ~two, c_signs, 0.0)
+    signs, labels = spectral_signs(c, c_normals, c_idx, prior=prior)
     c_normals = _vote(c, c_normals * signs[:, None], np.maximum(c_dist[:, -1], 1e-12) ** 2, labels)
     _, near = c_tree.query(p, k=min(COARSE_BLEND, m), workers=-1)
     near = near.reshape(n, -1)
     normals = _smallest_eigenvectors(cov[near].mean(axis=1))
-    flip = np.einsum("ij,ij->i", normals, c_normals[near[:, 0]]) < 0
+    first = near[:, 0]
+    flip = np.einsum("ij,ij->i", normals, c_normals[first]) < 0
     normals[flip] *= -1
+    sure = np.zeros(n, dtype=bool)
+    if grid is not None:  # the grid is sure of a point's side wherever it sees an inside
+        p_signs, sure = solid_signs(grid, p, normals, radius, reach)
+        normals[sure] *= p_signs[sure, None]
+    on_two = np.flatnonzero(two[first] & ~sure)
+    if len(on_two):  # both sides of a wall: the side of the sheets' middle the point is on
+        f = first[on_two]
+        side = _sheet_side(p[on_two], c[f], frames[f], quadrics[f])
+        up = np.einsum("ij,ij->i", normals[on_two], frames[f, 0]) >= 0
+        normals[on_two] *= np.where(up == (side >= 0), 1.0, -1.0)[:, None]
     return normals
 
 
+def _quadric_fits(
+    p: np.ndarray, c: np.ndarray, frames: np.ndarray, idx: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Height quadric of each centre's neighbourhood and the kurtosis of its residuals.
+
+    In the frame ``frames[i] (3, 3)`` (rows: normal, two tangents) at ``c[i]`` the heights
+    ``z`` of the neighbours ``idx[i]`` are fitted by ``a x^2 + b xy + c y^2 + d x + e y + f``
+    (least squares). Returns the coefficients ``(m, 6)`` and the residuals' kurtosis
+    ``E r^4 / (E r^2)^2`` ``(m,)``: 3 for noise about one sheet, below 2.5 for two sheets
+    more than about two noise deviations apart (1 for two clean sheets).
+    """
+    local = np.einsum("mkj,mij->mki", p[idx] - c[:, None], frames)
+    z, x, y = local[..., 0], local[..., 1], local[..., 2]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+    AtA = np.einsum("mki,mkj->mij", A, A)
+    scale = np.einsum("mii->mi", AtA).max(axis=1)[:, None, None]
+    coef = np.linalg.solve(
+        AtA + 1e-12 * scale * np.eye(6), np.einsum("mki,mk->mi", A, z)[..., None]
+    )
+    r = z - np.einsum("mki,mi->mk", A, coef[..., 0])
+    var = np.maximum((r * r).mean(axis=1), 1e-300)
+    return coef[..., 0], (r**4).mean(axis=1) / var**2
+
+
+def two_sheet_centres(kurtosis: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
+    """Centres whose neighbourhood holds two sheets (both sides of a wall), ``(m,)`` bool.
+
+    Parameters
+    ----------
+    kurtosis : (m,) float64
+        Kurtosis of each centre's quadric residuals (:func:`_quadric_fits`).
+    neighbors : (m, j) int64
+        Each centre's nearest centres, itself first; the kurtosis is averaged over them
+        (one neighbourhood's estimate scatters by about 0.3 at 256 points).
+
+    Returns
+    -------
+    (m,) bool
+        Mean kurtosis below :data:`TWO_SHEET_KURTOSIS`.
+    """
+    return kurtosis[neighbors].mean(axis=1) < TWO_SHEET_KURTOSIS
+
+
+def _sheet_side(q: np.ndarray, c: np.ndarray, frames: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """Signed height ``(q,)`` of points ``q`` above their centre's quadric (its frame's normal)."""
+    local = np.einsum("qj,qij->qi", q - c, frames)
+    z, x, y = local[:, 0], local[:, 1], local[:, 2]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+    return z - np.einsum("qi,qi->q", A, coef)
+
+
+def solid_grid(p: np.ndarray, radius: float) -> tuple | None:
+    """Inside/outside grid of a cloud, or ``None`` where it encloses nothing.
+
+    The cells of a grid (:data:`GRID_RES` along the box's longest side) within about
+    ``radius`` of a point are the wall; the free cells connected to the box's border are
+    outside, the other free components of at least :data:`MIN_INTERIOR_CELLS` cells inside
+    (smaller ones are gaps among the noisy points of a wall).
+
+    Parameters
+    ----------
+    p : (n, 3) float64
+    radius : float
+        Wall half-width (about the ``k``-nearest radius of the cloud).
+
+    Returns
+    -------
+    (origin (3,), cell size, cell kind (a, b, c) int8: 0 wall, 1 outside, 2 inside) or None
+    """
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    h = max(float((hi - lo).max()) / GRID_RES, 1e-12)
+    grow = max(1, int(np.ceil(radius / h)))
+    pad = grow + 2
+    wall = np.zeros(tuple(np.floor((hi - lo) / h).astype(int) + 1 + 2 * pad), dtype=bool)
+    wall[tuple((np.floor((p - lo) / h).astype(int) + pad).T)] = True
+    wall = ndimage.binary_dilation(wall, iterations=grow)
+    labels, _ = ndimage.label(~wall)
+    faces = [labels[0], labels[-1], labels[:, 0], labels[:, -1], labels[:, :, 0], labels[:, :, -1]]
+    kind = np.full(labels.max() + 1, 2, dtype=np.int8)
+    kind[np.bincount(labels.ravel()) < MIN_INTERIOR_CELLS] = 0
+    kind[np.unique(np.concatenate([f.ravel() for f in faces]))] = 1
+    kind[0] = 0
+    if not (kind == 2).any():
+        return None
+    return lo - pad * h, h, kind[labels]
+
+
+def solid_signs(
+    grid: tuple, x: np.ndarray, normals: np.ndarray, radius: float, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outward signs of unoriented normals at ``x`` from the grid of :func:`solid_grid`.
+
+    Two rays along ``+-normals`` (up to ``reach``) stop at their first free cell. The test
+    is sure where one ray ends inside and the other outside (the normal's sign: towards the
+    outside), or both inside, one more than ``radius`` farther than the other (a gap between
+    two close parts, closed by the wall: towards the farther inside). A thin wall or an open
+    sheet (outside on both sides) leaves it unsure.
+
+    Parameters
+    ----------
+    grid : tuple
+        :func:`solid_grid` of the cloud.
+    x : (m, 3) float64
+        Where to orient.
+    normals : (m, 3) float64
+        Unit normals at ``x``, signs arbitrary.
+    radius : float
+        The grid's wall half-width.
+    reach : float
+        Length of the rays.
+
+    Returns
+    -------
+    signs : (m,) float64 of +-1
+        ``+1`` where ``normals`` point outward (meaningless where not ``sure``).
+    sure : (m,) bool
+    """
+    origin, h, kind = grid
+    steps = np.arange(0.5 * h, reach, 0.5 * h)
+    ends, dists = [], []
+    for sign in (1.0, -1.0):
+        found = np.zeros(len(x), dtype=np.int8)
+        dist = np.full(len(x), np.inf)
+        for s in steps:  # one step of all rays at a time (bounded memory)
+            cell = np.floor((x + sign * s * normals - origin) / h).astype(np.int64)
+            cell = np.clip(cell, 0, np.array(kind.shape) - 1)
+            hit = kind[cell[:, 0], cell[:, 1], cell[:, 2]]
+            new = (found == 0) & (hit > 0)
+            found[new], dist[new] = hit[new], s
+        ends.append(found)
+        dists.append(dist)
+    (up, down), (d_up, d_down) = ends, dists
+    outward = (up == 1) & (down == 2)
+    both_in = (up == 2) & (down == 2)
+    gap = both_in & (np.abs(np.where(both_in, d_up, 0.0) - np.where(both_in, d_down, 0.0)) > radius)
+    signs = np.where(outward | (gap & (d_up > d_down)), 1.0, -1.0)
+    return signs, outward | ((up == 2) & (down == 1)) | gap
+
+
 def spectral_signs(
-    p: np.ndarray, normals: np.ndarray, neighbors: np.ndarray
+    p: np.ndarray, normals: np.ndarray, neighbors: np.ndarray, prior: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Signs making unoriented normals consistent, from one global eigenproblem.
 
@@ -253,7 +430,9 @@ def spectral_signs(
     along the normals, between two close sheets, count for nothing). The signs are those of
     the eigenvector of the smallest eigenvalue of the signed Laplacian ``diag(sum_j |w_ij|) - W``
     per connected component, which minimises ``sum_ij |w_ij| (s_i - sign(w_ij) s_j)^2``
-    relaxed to real ``s``: one wrong edge costs its weight, not a flipped branch.
+    relaxed to real ``s``: one wrong edge costs its weight, not a flipped branch. A component
+    with known signs (``prior``) instead minimises that plus ``sum_i |prior_i| (s_i - prior_i)^2``
+    (one sparse solve).
 
     Parameters
     ----------
@@ -262,6 +441,8 @@ def spectral_signs(
         Unit normals, signs arbitrary.
     neighbors : (n, k) int64
         Each point's nearest neighbours, itself first.
+    prior : (n,) float64, optional
+        Wanted sign per point (+-1), 0 where unknown.
 
     Returns
     -------
@@ -281,14 +462,19 @@ def spectral_signs(
     W.eliminate_zeros()
     _, labels = connected_components(W, directed=False)
     laplacian = diags(np.asarray(abs(W).sum(axis=1)).ravel()) - W
+    prior = np.zeros(n) if prior is None else prior
     signs = np.ones(n)
     for c in np.unique(labels):
         members = np.flatnonzero(labels == c)
-        if len(members) < 3:
+        known = prior[members]
+        if len(members) < 3 and not known.any():
             continue
         block = laplacian[members][:, members] + 1e-8 * identity(len(members))
-        _, vec = eigsh(block, k=1, sigma=0, which="LM")
-        signs[members] = np.where(vec[:, 0] >= 0, 1.0, -1.0)
+        if known.any():
+            vec = spsolve((block + diags(np.abs(known))).tocsc(), known)
+        else:
+            vec = eigsh(block, k=1, sigma=0, which="LM")[1][:, 0]
+        signs[members] = np.where(vec >= 0, 1.0, -1.0)
     return signs, labels.astype(np.int64)
 
 
