@@ -173,10 +173,13 @@ def _link_middles(V, N, ptr, idx):
     return M
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M):
     """One Gauss-Seidel update of ``O[i]`` (Instant Meshes' position smoothing step); ``M``:
-    the links' middle points (:func:`_link_middles`)."""
+    the links' middle points (:func:`_link_middles`).
+
+    Inlined into the serial sweep: a call per vertex passes 13 arrays, with a reference-count
+    increment and decrement for each."""
     vi = _vec(V, i)
     ni = _vec(N, i)
     qi = _vec(Q, i)
@@ -205,11 +208,18 @@ def _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M):
     O[i, 2] = r[2]
 
 
+@numba.njit(cache=True)
+def _update_vertex_called(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M):
+    """:func:`_update_vertex` as a called function: inlined into the ``prange`` loop, it trips
+    numba's parfor array analysis."""
+    _update_vertex(i, V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
+
+
 @numba.njit(cache=True, parallel=True)
 def _sweep_parallel(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M):
     for c in range(len(phase_ptr) - 1):
         for t in prange(phase_ptr[c], phase_ptr[c + 1]):
-            _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
+            _update_vertex_called(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
 
 
 @numba.njit(cache=True)
