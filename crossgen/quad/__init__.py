@@ -130,6 +130,7 @@ def quad_mesh(
     consistent: bool = True,
     relax_rounds: int = 3,
     chord_fit: float = 0.7,
+    pair_clamp: float | None = 1.2,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -163,6 +164,10 @@ def quad_mesh(
     adaptive_scale : bool
         Scale the lattice by the conformal factor that makes the field integrable
         (:mod:`crossgen.quad.scale`); fewer irregular vertices, less uniform quad sizes.
+    pair_clamp : float, optional
+        Lower limit of the conformal log-scale (instead of -0.6) around two positive field
+        singularities closer than one lattice cell, so that each gets its own vertex
+        (:func:`scale.conformal_scale`); None clamps them like the rest.
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
@@ -200,7 +205,9 @@ def quad_mesh(
         scale = 2.0 * np.sqrt(area / count)
     S = np.full(len(V), scale)
     if adaptive_scale:
-        phi = conformal_scale(V, F, u, normals=fn, areas=fa)
+        phi = conformal_scale(
+            V, F, u, pair_clamp=pair_clamp, pair_distance=scale, normals=fn, areas=fa
+        )
         va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
         S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))

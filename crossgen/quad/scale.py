@@ -13,6 +13,12 @@ angle along ``X`` after parallel transport). Per face ``W`` is fitted to the fie
 across the three edges (reduced modulo 90 degrees, so any cross representative works); ``phi``
 is the least-squares potential of ``-n x W`` (one sparse solve of a cotangent Laplacian). On a
 torus with its principal field this gives ``exp(phi)`` proportional to the distance from the axis.
+
+``phi`` has a logarithmic spike at every field singularity, so it is clamped. Where two
+positive singularities lie closer than about a lattice cell (an ellipsoid's umbilic carries two
++1/4 singularities 0.75 cells apart), the clamped zone around them keeps a deeper lower limit:
+the cells there shrink so that the two get a lattice vertex each more often, instead of one
+cluster of irregular vertices (docs/BENCHMARKS.md, session 6).
 """
 
 from __future__ import annotations
@@ -21,8 +27,10 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
+from scipy.sparse.csgraph import connected_components
 
 from crossgen import mesh
+from crossgen.field import singularities
 from crossgen.quad.edges import edge_table
 
 
@@ -208,6 +216,8 @@ def conformal_scale(
     u: np.ndarray,
     clamp: float = 0.6,
     *,
+    pair_clamp: float | None = None,
+    pair_distance: float = 0.0,
     normals: np.ndarray | None = None,
     areas: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -221,6 +231,12 @@ def conformal_scale(
         Unit tangent cross representative per face.
     clamp : float
         Largest |phi| kept (``exp(0.6)`` = 1.8 times the mean size).
+    pair_clamp : float, optional
+        Lower limit ``-pair_clamp`` instead of ``-clamp`` in each connected zone of
+        ``phi < -clamp`` that holds two positive field singularities closer than
+        ``pair_distance`` (:func:`paired_zones`); None or ``pair_distance = 0``: none.
+    pair_distance : float
+        Distance below which two positive singularities make a pair (about a lattice cell).
     normals, areas : (f, 3) and (f,) float64, optional
         The face normals and areas of ``V, F`` when the caller has them.
     """
@@ -242,4 +258,39 @@ def conformal_scale(
     )
     phi = lu.solve(rhs)
     phi -= np.sum(phi * vert_area) / max(vert_area.sum(), 1e-30)
-    return np.clip(phi, -clamp, clamp)
+    lower = np.full(len(V), -float(clamp))
+    low = phi < -clamp
+    if pair_clamp is not None and pair_distance > 0.0 and bool(low.any()):
+        # a positive singularity is a spike of phi to -inf, so it lies inside the zones: the
+        # indices of their vertices need only the faces around them
+        near = low[F].any(axis=1)
+        ids, index = singularities(V, F[near], u[near])
+        ids = ids[(index > 0) & low[ids]]
+        lower[paired_zones(V, F, low, ids, pair_distance)] = -float(pair_clamp)
+    return np.clip(phi, lower, clamp)
+
+
+def paired_zones(
+    V: np.ndarray, F: np.ndarray, mask: np.ndarray, points: np.ndarray, distance: float
+) -> np.ndarray:
+    """Vertices ``(n,) bool`` of the connected zones of ``mask`` that hold a vertex of
+    ``points (s,)`` with another of ``points`` closer than ``distance``.
+
+    Zones are the components of the mesh edges ``F (f, 3)`` whose two ends are in ``mask``.
+    """
+    zone = np.zeros(len(V), dtype=bool)
+    if len(points) < 2:
+        return zone
+    P = V[points]
+    d = np.linalg.norm(P[:, None] - P[None], axis=2)
+    np.fill_diagonal(d, np.inf)
+    paired = points[(d < distance).any(axis=1) & mask[points]]
+    if len(paired) == 0:
+        return zone
+    E = edge_table(F)[0]
+    E = E[mask[E[:, 0]] & mask[E[:, 1]]]
+    graph = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
+    _, label = connected_components(graph, directed=False)
+    hit = np.zeros(label.max() + 1, dtype=bool)
+    hit[label[paired]] = True
+    return mask & hit[label]
