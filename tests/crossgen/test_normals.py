@@ -177,3 +177,75 @@ def test_noisy_clouds_get_a_wider_pca_neighbourhood(meshes_dir):
     grown = np.einsum("ij,ij->i", normals.estimate_normals(noisy), ref)
     assert np.mean(grown > 0) >= 0.95
     assert np.mean(grown > near) >= 0.8 > np.mean(fixed > near)
+
+
+def _noisy(points: np.ndarray, seed: int = 0, scale: float = 0.01) -> np.ndarray:
+    """``points (n, 3)`` plus Gaussian noise of std ``scale`` (1 % of a unit box)."""
+    return points + np.random.default_rng(seed).normal(scale=scale, size=points.shape)
+
+
+def _sign_agreement(est: np.ndarray, ref: np.ndarray) -> float:
+    return float(np.mean(np.einsum("ij,ij->i", est, ref) > 0))
+
+
+def test_a_noisy_thin_plate_gets_both_sides_right():
+    # 0.9 x 0.6 x 0.04 plate, 1 % noise: every wide PCA neighbourhood holds both faces, so
+    # one sign per neighbourhood gets half the points wrong (the code before the two-sheet
+    # side rule: 0.51). The best any rule can do from the noisy points is about 0.977 (a
+    # point lands beyond the plate's middle with probability Phi(-0.02 / 0.01) = 0.023).
+    V, F = _closed_box(0.9, 0.6, 0.04)
+    points, ref, _ = sample.sample_surface(V - V.mean(axis=0), F, 30_000, seed=0)
+    noisy = _noisy(points)
+    assert normals.pca_size(noisy, cKDTree(noisy), 16) > 16  # the noisy code path
+    assert _sign_agreement(normals.estimate_normals(noisy), ref) >= 0.88
+
+
+def test_two_noisy_spheres_close_together_are_each_oriented_outward():
+    # radius 0.2, 0.03 apart, 1 % noise: the wide neighbourhoods at the gap span both
+    # spheres; before the inside/outside grid the sign solve flipped one sphere (0.50)
+    rng = np.random.default_rng(6)
+    u = rng.normal(size=(30_000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    centres = np.repeat([[-0.215, 0.0, 0.0], [0.215, 0.0, 0.0]], 15_000, axis=0)
+    est = normals.estimate_normals(_noisy(0.2 * u + centres))
+    assert _sign_agreement(est, u) >= 0.98
+
+
+def test_a_noisy_open_cap_keeps_one_orientation():
+    # a single noisy sheet: outside on both sides, so the grid is unsure and no
+    # neighbourhood may be taken for two sheets (a few false ones cost 0.8 % here)
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=(40_000, 3))
+    u = u[u[:, 2] > -0.3][:30_000]
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    est = normals.estimate_normals(_noisy(0.4 * u))
+    assert _sign_agreement(est, u) >= 0.97
+
+
+def test_solid_signs_find_the_outside_of_a_noisy_sphere_and_nothing_in_a_sheet():
+    rng = np.random.default_rng(8)
+    u = rng.normal(size=(20_000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    p = _noisy(0.4 * u)
+    radius = float(np.median(cKDTree(p).query(p, k=16)[0][:, -1]))  # as estimate_normals
+    grid = normals.solid_grid(p, radius)
+    assert grid is not None
+    flipped = np.where(rng.random(len(u)) < 0.5, -1.0, 1.0)[:, None] * u
+    signs, sure = normals.solid_signs(grid, p, flipped, radius, 0.15)
+    assert sure.mean() >= 0.99
+    assert np.all(np.einsum("ij,ij->i", signs[:, None] * flipped, u)[sure] > 0)
+    sheet = np.column_stack([rng.random((20_000, 2)), np.zeros(20_000)])
+    assert normals.solid_grid(_noisy(sheet), radius) is None  # encloses nothing
+
+
+def test_two_sheet_kurtosis_tells_one_noisy_sheet_from_two():
+    rng = np.random.default_rng(9)
+    xy = rng.uniform(-0.05, 0.05, size=(2, 256, 2))
+    z = np.stack([rng.normal(scale=0.01, size=256), np.sign(rng.random(256) - 0.5) * 0.02])
+    z[1] += rng.normal(scale=0.01, size=256)
+    p = np.concatenate([np.column_stack([xy[0], z[0]]), np.column_stack([xy[1], z[1]])])
+    idx = np.arange(512).reshape(2, 256)
+    frames = np.repeat(np.array([[[0.0, 0, 1], [1, 0, 0], [0, 1, 0]]]), 2, axis=0)
+    _, kurtosis = normals._quadric_fits(p, p[[0, 256]] * [1, 1, 0], frames, idx)
+    assert kurtosis[0] > 2.6 and kurtosis[1] < 2.2  # one sheet ~3; two 4 noise std apart ~1.9
+    assert list(normals.two_sheet_centres(kurtosis, np.array([[0], [1]]))) == [False, True]
