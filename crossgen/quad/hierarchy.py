@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from crossgen.quad.edges import sorted_pairs, unique_pairs
+from crossgen.quad.edges import _bucket_order, sorted_pairs, unique_pairs
 
 
 @dataclass
@@ -97,9 +97,8 @@ def colour_phases(ptr: np.ndarray, idx: np.ndarray, rng: np.random.Generator):
     """Greedy colouring in a random vertex order; returns ``(phase_ptr, phase_idx)``."""
     n = len(ptr) - 1
     colour = _greedy_colouring(ptr, idx, rng.permutation(n).astype(np.int64))
-    phase_idx = np.argsort(colour, kind="stable").astype(np.int64)
-    phase_ptr = np.zeros(colour.max() + 2 if n else 1, dtype=np.int64)
-    np.cumsum(np.bincount(colour, minlength=len(phase_ptr) - 1), out=phase_ptr[1:])
+    # a stable counting sort by colour: np.argsort(colour, kind="stable") and the offsets
+    phase_idx, phase_ptr = _bucket_order(colour, int(colour.max()) + 1 if n else 0)
     return phase_ptr, phase_idx
 
 

@@ -327,15 +327,30 @@ def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.bincount(index, weights=values[:, c], minlength=n) for c in range(3)], 1)
 
 
+@numba.njit(cache=True)
+def _corner_normal_sums(QV, Q):
+    """Sum ``(m, 3)`` at each vertex of its corners' cross products ``(p_next - p) x (p_prev -
+    p)``, corners in the order ``k = 0..3``, then quad: the products (``np.cross``) and the
+    summation order (``np.bincount`` over ``Q.T.ravel()``) of the numpy expression."""
+    N = np.zeros((len(QV), 3))
+    for k in range(4):
+        for f in range(len(Q)):
+            c = Q[f, k]
+            a = Q[f, (k + 1) % 4]
+            b = Q[f, (k + 3) % 4]
+            u0, u1, u2 = QV[a, 0] - QV[c, 0], QV[a, 1] - QV[c, 1], QV[a, 2] - QV[c, 2]
+            w0, w1, w2 = QV[b, 0] - QV[c, 0], QV[b, 1] - QV[c, 1], QV[b, 2] - QV[c, 2]
+            N[c, 0] += u1 * w2 - u2 * w1
+            N[c, 1] += u2 * w0 - u0 * w2
+            N[c, 2] += u0 * w1 - u1 * w0
+    return N
+
+
 def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
     """Unit vertex normals of a quad mesh from the corner cross products, ``(m, 3)``."""
-    corner = np.concatenate(
-        [
-            np.cross(QV[Q[:, (k + 1) % 4]] - QV[Q[:, k]], QV[Q[:, (k + 3) % 4]] - QV[Q[:, k]])
-            for k in range(4)
-        ]
+    N = _corner_normal_sums(
+        np.ascontiguousarray(QV, dtype=np.float64), np.ascontiguousarray(Q, dtype=np.int64)
     )
-    N = _scatter_add(Q.T.ravel(), corner, len(QV))
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
 
 

@@ -416,8 +416,10 @@ def test_tangent_system_equals_the_scipy_blocks():
     A = A + A.T
     L = (sp.diags(np.asarray(A.sum(axis=1)).ravel()) - A).tocsr()
     rng = np.random.default_rng(5)
-    fi = np.flatnonzero(rng.random(m) < 0.8)
-    t1, t2 = tangent_frames(smooth.quad_vertex_normals(P, Q)[fi])
+    N = smooth.quad_vertex_normals(P, Q)
+    # as relax_tangential: vertices whose corners cancel (zero normal) never move
+    fi = np.flatnonzero((rng.random(m) < 0.8) & (np.linalg.norm(N, axis=1) > 0.5))
+    t1, t2 = tangent_frames(N[fi])
     t1[:3], t2[:3] = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0)  # exact zeros in the off-diagonal blocks
     Lff, T = L[fi][:, fi].tocoo(), (t1, t2)
     blocks = [
@@ -499,3 +501,74 @@ def test_position_sweep_with_stored_middle_points_equals_the_per_link_solve():
     O = V + 0.03 * rng.standard_normal(V.shape)
     out = both(V, N, Q, O, S, ptr, idx, position._link_middles(V, N, ptr, idx))
     assert np.array_equal(out[:, 0], out[:, 1])
+
+
+def test_quad_vertex_normals_equal_the_numpy_expression():
+    from crossgen.quad import quad_mesh, smooth
+
+    V, F, u = _blob_field()
+    P, Q = quad_mesh(V, F, u, target_faces=400, seed=0)
+    P = P + 1e-3 * np.random.default_rng(3).standard_normal(P.shape)
+    corner = np.concatenate(
+        [
+            np.cross(P[Q[:, (k + 1) % 4]] - P[Q[:, k]], P[Q[:, (k + 3) % 4]] - P[Q[:, k]])
+            for k in range(4)
+        ]
+    )
+    N = np.zeros_like(P)
+    np.add.at(N, Q.T.ravel(), corner)
+    ref = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
+    assert np.array_equal(smooth.quad_vertex_normals(P, Q), ref)
+    unused = np.vstack([P, [[9.0, 9.0, 9.0]]])  # a vertex in no quad: a zero normal
+    assert np.array_equal(smooth.quad_vertex_normals(unused, Q)[-1], np.zeros(3))
+
+
+def test_serial_sweep_equals_the_called_update():
+    import numba
+
+    from crossgen.quad import hierarchy, position, prepare
+    from crossgen.quad.edges import edge_table
+
+    @numba.njit
+    def called(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M):
+        for c in range(len(phase_ptr) - 1):
+            for t in range(phase_ptr[c], phase_ptr[c + 1]):
+                position._update_vertex_called(
+                    phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M
+                )
+
+    V, F, _ = _blob_field()
+    ptr, idx, w = hierarchy.csr_from_edges(edge_table(F)[0], len(V))
+    rng = np.random.default_rng(11)
+    phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
+    N = rng.standard_normal(V.shape)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    Q = prepare.tangent_frames(N)[0]
+    S = rng.uniform(0.02, 0.05, len(V))
+    CO, CQ = V + 0.01, Q.copy()
+    COw = (rng.random(len(V)) < 0.1).astype(np.float64)
+    M = position._link_middles(V, N, ptr, idx)
+    O1 = V + 0.03 * rng.standard_normal(V.shape)
+    O2 = O1.copy()
+    args = (ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M)
+    for _ in range(3):
+        position._sweep_serial(V, N, Q, O1, S, *args)
+        called(V, N, Q, O2, S, *args)
+    assert np.array_equal(O1, O2)
+    assert not np.array_equal(O1, V)
+
+
+def test_colour_phases_are_the_stable_colour_order_and_independent():
+    from crossgen.quad import hierarchy
+    from crossgen.quad.edges import edge_table
+
+    V, F, _ = _blob_field()
+    ptr, idx, _ = hierarchy.csr_from_edges(edge_table(F)[0], len(V))
+    phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, np.random.default_rng(4))
+    colour = hierarchy._greedy_colouring(
+        ptr, idx, np.random.default_rng(4).permutation(len(V)).astype(np.int64)
+    )
+    assert np.array_equal(phase_idx, np.argsort(colour, kind="stable"))
+    assert np.array_equal(phase_ptr[1:], np.cumsum(np.bincount(colour)))
+    src = np.repeat(np.arange(len(V)), np.diff(ptr))
+    assert len(phase_ptr) > 2 and (colour[src] != colour[idx]).all()
