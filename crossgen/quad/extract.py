@@ -17,11 +17,13 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from crossgen.quad.edges import unique_pairs
 from crossgen.quad.position import (
     compat_orientation_extrinsic_4,
     compat_position_extrinsic_index_4,
 )
 from crossgen.quad.prepare import tangent_frames
+from crossgen.quad.smooth import _scatter_add
 
 
 @numba.njit(cache=True)
@@ -159,12 +161,10 @@ def extract_graph(
     vid = new_id[root]  # output vertex of each input vertex (-1 if dropped)
     member = vid >= 0
     wgt = np.exp(-9.0 * np.sum((O - V) ** 2, axis=1) / S**2) + 1e-12
-    P = np.zeros((m, 3))
-    PN = np.zeros((m, 3))
-    wsum = np.zeros(m)
-    np.add.at(P, vid[member], O[member] * wgt[member, None])
-    np.add.at(PN, vid[member], N[member] * wgt[member, None])
-    np.add.at(wsum, vid[member], wgt[member])
+    to = vid[member]
+    P = _scatter_add(to, O[member] * wgt[member, None], m)
+    PN = _scatter_add(to, N[member] * wgt[member, None], m)
+    wsum = np.bincount(to, weights=wgt[member], minlength=m)
     P /= np.maximum(wsum, 1e-30)[:, None]
     PN /= np.maximum(np.linalg.norm(PN, axis=1, keepdims=True), 1e-30)
     out_flags = []
@@ -174,7 +174,8 @@ def extract_graph(
         out_flags.append(f)
     G = new_id[r_unit]
     G = G[(G >= 0).all(axis=1)]
-    G = np.unique(np.sort(G, axis=1), axis=0) if len(G) else np.zeros((0, 2), np.int64)
+    # distinct sorted pairs in lexicographic order: np.unique(np.sort(G, axis=1), axis=0)
+    G = unique_pairs(G.min(axis=1), G.max(axis=1), m)[0] if len(G) else np.zeros((0, 2), np.int64)
     return P, PN, G, tuple(out_flags)
 
 
