@@ -281,28 +281,52 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
     return normals
 
 
-def _quadric_fits(
-    p: np.ndarray, c: np.ndarray, frames: np.ndarray, idx: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+@numba.njit(cache=True)
+def _quadric_fits(p, c, frames, idx):
     """Height quadric of each centre's neighbourhood and the kurtosis of its residuals.
 
-    In the frame ``frames[i] (3, 3)`` (rows: normal, two tangents) at ``c[i]`` the heights
-    ``z`` of the neighbours ``idx[i]`` are fitted by ``a x^2 + b xy + c y^2 + d x + e y + f``
-    (least squares). Returns the coefficients ``(m, 6)`` and the residuals' kurtosis
-    ``E r^4 / (E r^2)^2`` ``(m,)``: 3 for noise about one sheet, below 2.5 for two sheets
-    more than about two noise deviations apart (1 for two clean sheets).
+    In the frame ``frames[i] (3, 3)`` (rows: normal, two tangents) at ``c[i] (3,)`` the
+    heights ``z`` of the neighbours ``p[idx[i]]`` (``idx (m, k)``) are fitted by
+    ``a x^2 + b xy + c y^2 + d x + e y + f`` (least squares). Returns the coefficients
+    ``(m, 6)`` and the residuals' kurtosis ``E r^4 / (E r^2)^2`` ``(m,)``: 3 for noise about
+    one sheet, below 2.5 for two sheets more than about two noise deviations apart (1 for
+    two clean sheets).
     """
-    local = np.einsum("mkj,mij->mki", p[idx] - c[:, None], frames)
-    z, x, y = local[..., 0], local[..., 1], local[..., 2]
-    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
-    AtA = np.einsum("mki,mkj->mij", A, A)
-    scale = np.einsum("mii->mi", AtA).max(axis=1)[:, None, None]
-    coef = np.linalg.solve(
-        AtA + 1e-12 * scale * np.eye(6), np.einsum("mki,mk->mi", A, z)[..., None]
-    )
-    r = z - np.einsum("mki,mi->mk", A, coef[..., 0])
-    var = np.maximum((r * r).mean(axis=1), 1e-300)
-    return coef[..., 0], (r**4).mean(axis=1) / var**2
+    m, k = idx.shape
+    coef = np.zeros((m, 6))
+    kurtosis = np.zeros(m)
+    row = np.zeros(6)
+    z = np.zeros(k)
+    rows = np.zeros((k, 6))
+    for i in range(m):
+        AtA = np.zeros((6, 6))
+        Atz = np.zeros(6)
+        for j in range(k):
+            d = p[idx[i, j]] - c[i]
+            h = d[0] * frames[i, 0, 0] + d[1] * frames[i, 0, 1] + d[2] * frames[i, 0, 2]
+            x = d[0] * frames[i, 1, 0] + d[1] * frames[i, 1, 1] + d[2] * frames[i, 1, 2]
+            y = d[0] * frames[i, 2, 0] + d[1] * frames[i, 2, 1] + d[2] * frames[i, 2, 2]
+            row[0], row[1], row[2], row[3], row[4], row[5] = x * x, x * y, y * y, x, y, 1.0
+            rows[j] = row
+            z[j] = h
+            for a in range(6):
+                Atz[a] += row[a] * h
+                for b in range(6):
+                    AtA[a, b] += row[a] * row[b]
+        ridge = 0.0
+        for a in range(6):
+            ridge = max(ridge, 1e-12 * AtA[a, a])
+        for a in range(6):
+            AtA[a, a] += ridge
+        coef[i] = np.linalg.solve(AtA, Atz)
+        m2, m4 = 0.0, 0.0
+        for j in range(k):
+            r = z[j] - (rows[j] * coef[i]).sum()
+            m2 += r * r
+            m4 += r**4
+        m2, m4 = m2 / k, m4 / k
+        kurtosis[i] = m4 / max(m2 * m2, 1e-300)
+    return coef, kurtosis
 
 
 def two_sheet_centres(kurtosis: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
@@ -473,7 +497,8 @@ def spectral_signs(
         if known.any():
             vec = spsolve((block + diags(np.abs(known))).tocsc(), known)
         else:
-            vec = eigsh(block, k=1, sigma=0, which="LM")[1][:, 0]
+            start = np.random.default_rng(0).uniform(0.5, 1.5, len(members))  # reproducible
+            vec = eigsh(block, k=1, sigma=0, which="LM", v0=start)[1][:, 0]
         signs[members] = np.where(vec >= 0, 1.0, -1.0)
     return signs, labels.astype(np.int64)
 
