@@ -30,6 +30,17 @@
    ``g`` inconsistent, so above :data:`PROBE_POINTS` points both estimates are first
    compared on a patch of that many points (same density) around an inconsistent point,
    and the full second estimate runs only if it wins there.
+5. Noisy clouds (the PCA neighbourhood grew, step 1) are oriented at random centres
+   (:func:`_noisy_normals`), where two things replace the sign propagation wherever
+   they can tell: an inside/outside grid of the cloud (:func:`solid_grid`,
+   :func:`solid_signs`: a normal points to the side where a ray leaves the wall into the
+   outside, or across a gap between close parts), and, where a neighbourhood holds both
+   sides of a wall thinner than it (:func:`two_sheet_centres`: the residuals about a
+   fitted height quadric are bimodal), the side of the wall's middle a point lies on. The
+   grid's signs also steer the spectral sign solve (:func:`spectral_signs` with a prior),
+   so parts it cannot see (rims, thin rods, open sheets) follow their sure neighbours.
+   Measured on the 24 validation draws at 1 % noise in docs/MODEL.md, "Normal orientation
+   of noisy thin walls (session 6)".
 """
 
 from __future__ import annotations
