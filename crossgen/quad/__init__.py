@@ -110,6 +110,13 @@ def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray
     )
 
 
+# Largest clamped zone of the conformal scale, in lattice cells, that gets the deeper limit at a
+# close pair of singularities: the zones at the analytic shapes' pairs are 16-23 cells; on the
+# shared meshes zones of 50-340 cells (whole limbs) and of 36 (abc9, pikachu) raised the Chamfer
+# distance by up to 2.3x when deepened (docs/BENCHMARKS.md, session 6).
+_PAIR_ZONE_CELLS = 25.0
+
+
 # The BLAS calls of the pipeline (SuperLU's kernels in the scale and relaxation solves, vector
 # norms and dots in the conjugate gradients) are small: OpenBLAS's threads cost more in hand-offs
 # than they gain, most on a busy machine (docs/BENCHMARKS.md, quad speed), so one thread.
@@ -165,9 +172,10 @@ def quad_mesh(
         Scale the lattice by the conformal factor that makes the field integrable
         (:mod:`crossgen.quad.scale`); fewer irregular vertices, less uniform quad sizes.
     pair_clamp : float, optional
-        Lower limit of the conformal log-scale (instead of -0.6) around two positive field
-        singularities closer than one lattice cell, so that each gets its own vertex
-        (:func:`scale.conformal_scale`); None clamps them like the rest.
+        Lower limit of the conformal log-scale (instead of -0.6) in a clamped zone of at most
+        25 lattice cells around two positive field singularities closer than one cell, so that
+        each gets its own vertex more often (:func:`scale.conformal_scale`); None clamps them
+        like the rest.
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
@@ -206,8 +214,9 @@ def quad_mesh(
     S = np.full(len(V), scale)
     if adaptive_scale:
         phi = conformal_scale(
-            V, F, u, pair_clamp=pair_clamp, pair_distance=scale, normals=fn, areas=fa
-        )
+            V, F, u, pair_clamp=pair_clamp, pair_distance=scale,
+            pair_area=_PAIR_ZONE_CELLS * scale**2, normals=fn, areas=fa,
+        )  # fmt: skip
         va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
         S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))

@@ -16,9 +16,9 @@ torus with its principal field this gives ``exp(phi)`` proportional to the dista
 
 ``phi`` has a logarithmic spike at every field singularity, so it is clamped. Where two
 positive singularities lie closer than about a lattice cell (an ellipsoid's umbilic carries two
-+1/4 singularities 0.75 cells apart), the clamped zone around them keeps a deeper lower limit:
-the cells there shrink so that the two get a lattice vertex each more often, instead of one
-cluster of irregular vertices (docs/BENCHMARKS.md, session 6).
++1/4 singularities 0.75 cells apart), the clamped zone around them, if small, keeps a deeper
+lower limit: the cells there shrink so that the two get a lattice vertex each more often,
+instead of one cluster of irregular vertices (docs/BENCHMARKS.md, session 6).
 """
 
 from __future__ import annotations
@@ -218,6 +218,7 @@ def conformal_scale(
     *,
     pair_clamp: float | None = None,
     pair_distance: float = 0.0,
+    pair_area: float = np.inf,
     normals: np.ndarray | None = None,
     areas: np.ndarray | None = None,
 ) -> np.ndarray:
@@ -237,6 +238,10 @@ def conformal_scale(
         ``pair_distance`` (:func:`paired_zones`); None or ``pair_distance = 0``: none.
     pair_distance : float
         Distance below which two positive singularities make a pair (about a lattice cell).
+    pair_area : float
+        Largest zone that gets the deeper limit: a pair's spike of ``phi`` is a few cells
+        across, a larger zone is a part of the surface that wants small cells as a whole, and
+        lowering it there would resize that whole part.
     normals, areas : (f, 3) and (f,) float64, optional
         The face normals and areas of ``V, F`` when the caller has them.
     """
@@ -266,15 +271,23 @@ def conformal_scale(
         near = low[F].any(axis=1)
         ids, index = singularities(V, F[near], u[near])
         ids = ids[(index > 0) & low[ids]]
-        lower[paired_zones(V, F, low, ids, pair_distance)] = -float(pair_clamp)
+        zone = paired_zones(V, F, low, ids, pair_distance, vert_area, pair_area)
+        lower[zone] = -float(pair_clamp)
     return np.clip(phi, lower, clamp)
 
 
 def paired_zones(
-    V: np.ndarray, F: np.ndarray, mask: np.ndarray, points: np.ndarray, distance: float
+    V: np.ndarray,
+    F: np.ndarray,
+    mask: np.ndarray,
+    points: np.ndarray,
+    distance: float,
+    areas: np.ndarray | None = None,
+    max_area: float = np.inf,
 ) -> np.ndarray:
     """Vertices ``(n,) bool`` of the connected zones of ``mask`` that hold a vertex of
-    ``points (s,)`` with another of ``points`` closer than ``distance``.
+    ``points (s,)`` with another of ``points`` closer than ``distance``, and whose summed
+    vertex ``areas (n,)`` is at most ``max_area`` (any size without ``areas``).
 
     Zones are the components of the mesh edges ``F (f, 3)`` whose two ends are in ``mask``.
     """
@@ -293,4 +306,7 @@ def paired_zones(
     _, label = connected_components(graph, directed=False)
     hit = np.zeros(label.max() + 1, dtype=bool)
     hit[label[paired]] = True
+    if areas is not None:
+        size = np.bincount(label[mask], weights=areas[mask], minlength=len(hit))
+        hit &= size <= max_area
     return mask & hit[label]

@@ -31,6 +31,9 @@ def test_paired_zones_keep_only_zones_with_a_close_pair():
     assert not paired_zones(V, F, mask, far, 1.5).any()
     outside = np.array([5, 18])  # a close pair outside the mask deepens nothing
     assert not paired_zones(V, F, mask, outside, 1.5).any()
+    area = np.ones(len(V))  # each zone has six vertices: area 6
+    assert np.array_equal(paired_zones(V, F, mask, points, 1.5, area, 6.0), zone)
+    assert not paired_zones(V, F, mask, points, 1.5, area, 5.9).any()  # too large a zone
 
 
 def test_pair_clamp_deepens_the_scale_only_around_close_positive_pairs():
