@@ -15,7 +15,7 @@ import numpy as np
 
 
 @numba.njit(cache=True)
-def _bucket_order(key, n):
+def bucket_order(key, n):
     """Stable order of ``key (h,)`` (values in ``[0, n)``) and the bucket offsets ``(n + 1,)``."""
     ptr = np.zeros(n + 1, dtype=np.int64)
     for h in range(len(key)):
@@ -35,7 +35,7 @@ def sorted_pairs(src, dst, n):
     """The stable order of the pairs ``(src, dst)`` sorted by ``src`` then ``dst`` (``src`` in
     ``[0, n)``): ``np.argsort(src * n + dst, kind="stable")`` for non-negative ``dst``, by a
     bucket pass on ``src`` and an insertion sort of each bucket."""
-    order, ptr = _bucket_order(src, n)
+    order, ptr = bucket_order(src, n)
     for v in range(n):
         for t in range(ptr[v] + 1, ptr[v + 1]):
             h = order[t]

@@ -23,7 +23,7 @@ from crossgen.quad.position import (
     compat_position_extrinsic_index_4,
 )
 from crossgen.quad.prepare import tangent_frames
-from crossgen.quad.smooth import _scatter_add
+from crossgen.quad.smooth import scatter_add
 
 
 @numba.njit(cache=True)
@@ -162,8 +162,8 @@ def extract_graph(
     member = vid >= 0
     wgt = np.exp(-9.0 * np.sum((O - V) ** 2, axis=1) / S**2) + 1e-12
     to = vid[member]
-    P = _scatter_add(to, O[member] * wgt[member, None], m)
-    PN = _scatter_add(to, N[member] * wgt[member, None], m)
+    P = scatter_add(to, O[member] * wgt[member, None], m)
+    PN = scatter_add(to, N[member] * wgt[member, None], m)
     wsum = np.bincount(to, weights=wgt[member], minlength=m)
     P /= np.maximum(wsum, 1e-30)[:, None]
     PN /= np.maximum(np.linalg.norm(PN, axis=1, keepdims=True), 1e-30)

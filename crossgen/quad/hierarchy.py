@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from crossgen.quad.edges import _bucket_order, sorted_pairs, unique_pairs
+from crossgen.quad.edges import bucket_order, sorted_pairs, unique_pairs
 
 
 @dataclass
@@ -98,7 +98,7 @@ def colour_phases(ptr: np.ndarray, idx: np.ndarray, rng: np.random.Generator):
     n = len(ptr) - 1
     colour = _greedy_colouring(ptr, idx, rng.permutation(n).astype(np.int64))
     # a stable counting sort by colour: np.argsort(colour, kind="stable") and the offsets
-    phase_idx, phase_ptr = _bucket_order(colour, int(colour.max()) + 1 if n else 0)
+    phase_idx, phase_ptr = bucket_order(colour, int(colour.max()) + 1 if n else 0)
     return phase_ptr, phase_idx
 
 

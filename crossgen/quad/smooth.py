@@ -17,7 +17,7 @@ import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from crossgen.mesh import undirected_edges
-from crossgen.quad.edges import _bucket_order
+from crossgen.quad.edges import bucket_order
 from crossgen.quad.prepare import tangent_frames
 
 
@@ -258,7 +258,7 @@ class PointGrid:
         while np.prod(dims) > max_cells:
             h *= 1.25
             dims = np.maximum(np.ceil(ext / h), 1).astype(np.int64)
-        order, self.start = _bucket_order(_grid_cells(P, lo, h, dims), int(np.prod(dims)))
+        order, self.start = bucket_order(_grid_cells(P, lo, h, dims), int(np.prod(dims)))
         self.points, self.ids = P, order
         self.Ps = P[order]
         self.origin, self.h, self.dims = lo, h, dims
@@ -319,7 +319,7 @@ class SurfaceProjector:
         return _project_segments(points, cand, self.V, self.S)
 
 
-def _scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+def scatter_add(index: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
     """``out[index[r]] += values[r]`` in row order, ``values (r, 3)`` -> ``(n, 3)``.
 
     The sums of ``np.add.at`` on zeros, in the same order, by one ``np.bincount`` per column.
@@ -540,7 +540,7 @@ def chord_offset(
     centre = P[Q].mean(axis=1)
     sag = projector.to_surface(centre) - centre  # (q, 3)
     N = quad_vertex_normals(P, Q)
-    acc = _scatter_add(Q.ravel(), np.repeat(sag, 4, axis=0), len(P))
+    acc = scatter_add(Q.ravel(), np.repeat(sag, 4, axis=0), len(P))
     cnt = np.bincount(Q.ravel(), minlength=len(P)).astype(np.float64)
     along = np.einsum("ij,ij->i", acc, N) / np.maximum(cnt, 1.0)  # (m,)
     L = np.linalg.norm(P[Q] - P[np.roll(Q, -1, axis=1)], axis=2)  # (q, 4) edge k: corner k->k+1
@@ -592,8 +592,8 @@ def smooth_and_project(
     cnt = np.bincount(E.ravel(), minlength=m).astype(np.float64)
     cntc = np.bincount(Ec.ravel(), minlength=m).astype(np.float64)
     for _ in range(iterations):
-        acc = _scatter_add(ends, P[others], m)
-        accc = _scatter_add(ends_c, P[others_c], m)
+        acc = scatter_add(ends, P[others], m)
+        accc = scatter_add(ends_c, P[others_c], m)
         N = quad_vertex_normals(P, Q)
         target = acc / np.maximum(cnt, 1.0)[:, None]
         d = target - P

@@ -355,13 +355,13 @@ def test_quad_mesh_runs_blas_on_one_thread_and_restores_it(monkeypatch):
 
 
 def test_scatter_add_matches_add_at_bit_for_bit():
-    from crossgen.quad.smooth import _scatter_add
+    from crossgen.quad.smooth import scatter_add
 
     rng = np.random.default_rng(5)
     index = rng.integers(0, 50, 4000)
     values = rng.normal(size=(4000, 3)) * 10.0 ** rng.integers(-8, 8, (4000, 1))
     want = np.zeros((60, 3))
     np.add.at(want, index, values)
-    got = _scatter_add(index, values, 60)
+    got = scatter_add(index, values, 60)
     assert got.shape == (60, 3) and np.array_equal(got, want)
     assert (got[50:] == 0).all() and np.abs(got).max() > 1e6
