@@ -30,8 +30,63 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from crossgen.runtime import tangent_unit
+from crossgen.runtime import SMOOTHING_LENGTH, tangent_unit
 from crossgen.sparse import keys
+
+#: Noise-adaptive width (:func:`smoothing_length`): the width is ``SMOOTHING_LENGTH`` up to an
+#: estimated noise (:func:`noise_level`) of ``NOISE_KNEE`` and grows by ``NOISE_SLOPE`` per
+#: unit of noise above it, up to ``MAX_LENGTH``. Chosen on training shapes with model 0.5
+#: (docs/MODEL.md, "Noise-adaptive smoothing"): clean clouds estimate 0-0.001, 0.5 / 1 / 2 %
+#: noise 0.0045 / 0.0076 / 0.0106 (medians), and the best widths there were about
+#: 0.065-0.12 / 0.1 / 0.12 against 0.05 clean.
+NOISE_KNEE, NOISE_SLOPE, MAX_LENGTH = 0.0015, 0.05 / 0.006, 0.12
+#: :func:`noise_level`: probe points, neighbours per probe, and the size the cloud is first
+#: thinned to (so that the neighbourhood, and with it the estimate, does not shrink with
+#: the density; the validation protocol's clouds have 30k points).
+NOISE_PROBES, NOISE_K, NOISE_POINTS = 2000, 32, 30_000
+
+
+def noise_level(points: np.ndarray, seed: int = 0) -> float:
+    """Estimated standard deviation of a cloud's scatter off its surface.
+
+    The square root of the median, over ``NOISE_PROBES`` random points, of the smallest
+    eigenvalue of the covariance of their ``NOISE_K`` nearest points, the cloud first
+    thinned at random to at most ``NOISE_POINTS`` points. A clean surface only bends
+    within such a neighbourhood (about 1e-4 to 1e-3 in the unit cube at 30k points);
+    Gaussian noise of std ``s`` adds about ``s^2`` to that eigenvalue while ``s`` is well
+    below the neighbourhood's radius (it reads about 0.75 s at 1 % noise, less at 2 %).
+
+    Parameters
+    ----------
+    points : (n, 3) float, unit-cube frame
+    seed : seed of the thinning and the probes
+
+    Returns
+    -------
+    float >= 0 (0 for fewer than 4 points)
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError("points must be an (n, 3) array")
+    if len(p) < 4:
+        return 0.0
+    rng = np.random.default_rng(seed)
+    if len(p) > NOISE_POINTS:
+        p = p[rng.choice(len(p), NOISE_POINTS, replace=False)]
+    k = min(NOISE_K, len(p))
+    probes = p[rng.choice(len(p), min(len(p), NOISE_PROBES), replace=False)]
+    _, idx = cKDTree(p).query(probes, k, workers=-1)
+    nb = p[idx] - p[idx].mean(axis=1, keepdims=True)
+    smallest = np.linalg.eigvalsh(np.einsum("nki,nkj->nij", nb, nb) / k)[:, 0]
+    return float(np.sqrt(max(float(np.median(smallest)), 0.0)))
+
+
+def smoothing_length(noise: float) -> float:
+    """Averaging width (unit cube) for a cloud whose :func:`noise_level` is ``noise``."""
+    if not np.isfinite(noise) or noise < 0:
+        raise ValueError(f"noise must be a finite number >= 0, got {noise}")
+    grown = SMOOTHING_LENGTH + NOISE_SLOPE * max(0.0, noise - NOISE_KNEE)
+    return float(min(grown, MAX_LENGTH))
 
 
 @numba.njit(parallel=True, cache=True)

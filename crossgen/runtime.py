@@ -40,7 +40,7 @@ MAX_QUERIES = 1 << 24  # SDF queries accepted in one call (the marching-cubes gr
 CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather and ORT's arena
 # (measured on a 150k-point full pass: 131072 -> 1310 MiB peak RSS, 32768 -> 902 MiB at
 # the same CPU time; arena off: 514 MiB but 40% more CPU)
-SMOOTHING_LENGTH = 0.05  # cross-field averaging width, unit cube (docs/MODEL.md, measured)
+SMOOTHING_LENGTH = 0.05  # cross-field averaging width on clean clouds, unit cube (docs/MODEL.md)
 ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
 _DEFAULT_DIRS = (
     Path(__file__).resolve().parents[1] / "models" / "default",  # source checkout
@@ -210,6 +210,9 @@ class EncodedState:
     shell : the grid :meth:`Predictor.extract_surface` samples: the kept cells plus the
         spawned (decoded, then pruned) cells next to them, so that a cell the occupancy
         head missed does not punch a hole in the SDF mesh; None means ``coords`` itself
+    noise : estimated noise of the encoded cloud
+        (:func:`crossgen.field_smoothing.noise_level`; 0 for decoded latent codes), which
+        sets :meth:`Predictor.cross_field`'s default smoothing width
     """
 
     coords: np.ndarray
@@ -218,6 +221,7 @@ class EncodedState:
     counts: dict = field(default_factory=dict)
     seconds: dict = field(default_factory=dict)
     shell: EncodedState | None = None
+    noise: float = 0.0
 
 
 class Predictor:
@@ -290,10 +294,14 @@ class Predictor:
         -------
         state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
         """
+        from crossgen.field_smoothing import noise_level
+
         coords, mu, counts, seconds = self.encode_latent(points, normals)
         state = self.decode_latent(coords, mu)
         state.counts = {**counts, **state.counts}
-        state.seconds = {**seconds, **state.seconds}
+        t = time.perf_counter()
+        state.noise = noise_level(points)
+        state.seconds = {**seconds, **state.seconds, "noise": time.perf_counter() - t}
         return state
 
     def encode_latent(
@@ -437,7 +445,7 @@ class Predictor:
         state: EncodedState,
         points: np.ndarray,
         normals: np.ndarray,
-        smoothing: float = SMOOTHING_LENGTH,
+        smoothing: float | None = None,
     ) -> np.ndarray:
         """Cross-field direction at ``points``, tangent to ``normals``.
 
@@ -451,7 +459,10 @@ class Predictor:
         state : from :meth:`encode`
         points : (n, 3) float, unit-cube frame
         normals : (n, 3) float, surface normals at the points
-        smoothing : averaging width in the unit cube; 0 gives the head's own directions
+        smoothing : averaging width in the unit cube; 0 gives the head's own directions;
+            None (the default) a width from the encoded cloud's estimated noise,
+            :func:`crossgen.field_smoothing.smoothing_length` of ``state.noise``
+            (:data:`SMOOTHING_LENGTH` for a clean cloud, wider for a noisy one)
 
         Returns
         -------
@@ -476,6 +487,10 @@ class Predictor:
             if len(outs) > 1:  # models exported before 0.4 give directions only
                 weight[lo : lo + len(chunk)] = outs[1]
         u = tangent_unit(raw, nrm)
+        if smoothing is None:
+            from crossgen.field_smoothing import smoothing_length
+
+            smoothing = smoothing_length(state.noise)
         if smoothing and len(pts) > 1:
             from crossgen.field_smoothing import smooth_cross_field
 

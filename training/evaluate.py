@@ -11,7 +11,9 @@ normals are the clean ones unless ``estimate_normals``, which takes them from
 - ``ae_teacher_aniso_head``: as ``ae_teacher_aniso`` for the head's own directions; the
   other AE figures are of the field the runtime returns, the head's directions at the input
   and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_cross_field`
-  (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's)
+  (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's;
+  ``None``: the runtime's default, a width from the input cloud's estimated noise,
+  :func:`crossgen.field_smoothing.smoothing_length`)
 - ``ae_teacher_curved``: as ``ae_teacher_aniso`` without the anisotropic points on flat
   parts (``|k1| + |k2| <`` :data:`FLAT_CURVATURE`: there the curvature is round-off, its
   ratio passes the anisotropy test and its directions are noise); ``flat_share``: the share
@@ -31,8 +33,8 @@ import json
 import numpy as np
 
 from crossgen import metrics, sparse
-from crossgen.field_smoothing import smooth_cross_field
-from crossgen.runtime import SMOOTHING_LENGTH, tangent_unit
+from crossgen.field_smoothing import noise_level, smooth_cross_field, smoothing_length
+from crossgen.runtime import tangent_unit
 from training import occupancy
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
@@ -50,14 +52,18 @@ def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return tangent_unit(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
 
 
-def _field(model, cloud, points, normals, at, queries, smoothing: float, device: str = "cpu"):
+def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu"):
     """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
-    ``normals (k, 3)``), and the runtime's field there (the directions smoothed together);
-    returns ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
-    ``queries``)."""
+    ``normals (k, 3)``), and the runtime's field there (the directions smoothed together,
+    ``smoothing`` wide or, if None, as wide as the runtime makes it for ``cloud``); returns
+    ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
+    ``queries``, the width used at ``"smoothing"``)."""
     from training.model import reconstruct
 
+    if smoothing is None:
+        smoothing = smoothing_length(noise_level(cloud[0]))
     out = reconstruct(model, *cloud, points, queries, device=device)
+    out["smoothing"] = smoothing
     a, strength = direction_np(out["cf"], normals)
     u = a if not smoothing else smooth_cross_field(points, normals, a, strength**2, smoothing)
     return a[at], u[at], out
@@ -65,7 +71,7 @@ def _field(model, cloud, points, normals, at, queries, smoothing: float, device:
 
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
-    smoothing: float = SMOOTHING_LENGTH, estimate_normals: bool = False,
+    smoothing: float | None = None, estimate_normals: bool = False,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -76,7 +82,8 @@ def evaluate(
     n_shapes : shapes to use
     noise : Gaussian noise std on the input points (unit cube; 0.01 is "1 %")
     seed : seed of the rotations and point subsets
-    smoothing : width of the runtime's field averaging (0: none)
+    smoothing : width of the runtime's field averaging (0: none; None: the runtime's
+        noise-adaptive width; ``"smoothing"`` reports the mean width over the shapes)
     estimate_normals : input normals estimated from the input points (else the clean ones)
 
     Returns
@@ -87,6 +94,7 @@ def evaluate(
     model.eval()
     device = next(model.parameters()).device
     ae_t, ae_h, ae_pd, aniso, flat, sdf_err, sdf_miss, ious = [], [], [], [], [], [], [], []
+    widths = []
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
         cloud = (item["input_points"], item["input_normals"])
@@ -100,6 +108,7 @@ def evaluate(
         head, a, out = _field(
             model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device)
         )
+        widths.append(out["smoothing"])
         n = item["cf_normals"].astype(np.float64)
         u = tangent_unit(item["cf_u"].astype(np.float64), n)
         d1 = tangent_unit(item["cf_pd1"].astype(np.float64), n)
@@ -122,7 +131,8 @@ def evaluate(
         "shapes": len(ious),
         "noise": noise,
         "estimated_normals": estimate_normals,
-        "smoothing": smoothing,
+        "smoothing": float(np.mean(widths)),
+        "smoothing_adaptive": smoothing is None,
         "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
         "ae_teacher_aniso_head": float(ae_h[aniso].mean()) if aniso.any() else float("nan"),
         "ae_teacher_all": float(ae_t.mean()),
@@ -137,7 +147,7 @@ def evaluate(
 
 def evaluate_analytic(
     model, names=None, noise: float = 0.0, n_points: int = 30_000, n_eval: int = 4096,
-    seed: int = 0, baseline: bool = True, smoothing: float = SMOOTHING_LENGTH,
+    seed: int = 0, baseline: bool = True, smoothing: float | None = None,
 ) -> dict:  # fmt: skip
     """AE against exact principal directions on :mod:`crossgen.analytic` shapes (never
     in the training data), side by side with libigl ``principal_curvature`` on the mesh.
@@ -150,7 +160,8 @@ def evaluate_analytic(
         (unit-cube frame); with noise the model gets normals from
         :func:`crossgen.normals.estimate_normals` of the noisy points
     n_points, n_eval : input points, and evaluated points among them
-    smoothing : width of the runtime's field averaging over the input points (0: none)
+    smoothing : width of the runtime's field averaging over the input points (0: none;
+        None: the runtime's noise-adaptive width)
 
     Returns
     -------
@@ -203,8 +214,9 @@ def main(argv: list[str] | None = None) -> int:
     help = "validation: input normals estimated from the points (default: the clean ones)"
     p.add_argument("--estimate-normals", action="store_true", help=help)
     p.add_argument("--analytic", action="store_true", help="analytic shapes, exact directions")
-    help = "width of the runtime's field averaging (0: the head's own directions)"
-    p.add_argument("--smoothing", type=float, default=SMOOTHING_LENGTH, help=help)
+    help = "width of the runtime's field averaging (0: the head's own directions; default:"
+    help += " the runtime's, from the input's estimated noise)"
+    p.add_argument("--smoothing", type=float, default=None, help=help)
     help = "cached shapes (train: to tune settings away from the validation shapes)"
     p.add_argument("--split", default="validation", choices=["validation", "train"], help=help)
     args = p.parse_args(argv)

@@ -96,3 +96,39 @@ def test_zero_normals_are_left_out() -> None:
     np.testing.assert_allclose(out[:10], u[:10] / np.linalg.norm(u[:10], axis=1, keepdims=True))
     ref = smooth_cross_field(p[10:], nrm[10:], u[10:])
     assert metrics.angular_error(out[10:], ref, np.cross(nrm[10:], ref)).max() < 1e-9
+
+
+def _sphere(n: int, noise: float, seed: int) -> np.ndarray:
+    """``n`` points of a sphere of radius 0.3 with Gaussian noise of std ``noise``."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return 0.3 * d + rng.normal(scale=noise, size=(n, 3))
+
+
+def test_noise_level_tells_clean_from_noisy_whatever_the_density() -> None:
+    from crossgen.field_smoothing import NOISE_KNEE, noise_level
+
+    for n in (10_000, 30_000, 120_000):
+        clean = noise_level(_sphere(n, 0.0, 0))
+        assert clean < 0.5 * NOISE_KNEE, (n, clean)
+        levels = [noise_level(_sphere(n, s, 1)) for s in (0.0025, 0.005, 0.01, 0.02)]
+        assert np.all(np.diff(levels) > 0), (n, levels)
+        # about the noise while it is small against the neighbourhood (docstring)
+        assert 0.5 * 0.005 < levels[1] < 1.1 * 0.005, (n, levels)
+    with pytest.raises(ValueError):
+        noise_level(np.zeros((5, 2)))
+    assert noise_level(np.zeros((3, 3))) == 0.0
+
+
+def test_smoothing_length_is_the_clean_width_until_noise_then_grows() -> None:
+    from crossgen.field_smoothing import MAX_LENGTH, NOISE_KNEE, smoothing_length
+    from crossgen.runtime import SMOOTHING_LENGTH
+
+    assert smoothing_length(0.0) == smoothing_length(NOISE_KNEE) == SMOOTHING_LENGTH
+    grid = np.linspace(0.0, 0.05, 101)
+    w = np.array([smoothing_length(x) for x in grid])
+    assert np.all(np.diff(w) >= 0) and w[-1] == MAX_LENGTH
+    assert SMOOTHING_LENGTH < smoothing_length(0.0075) < MAX_LENGTH
+    with pytest.raises(ValueError):
+        smoothing_length(-1.0)

@@ -82,3 +82,29 @@ def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) ->
     diff = np.abs(head[sound] - u_torch[sound]).max()
     assert diff <= ATOL, f"max abs difference {diff:.2e}"
     assert np.abs(head[ok] - u_torch[ok]).max() <= 10 * ATOL
+
+
+def test_default_smoothing_width_follows_the_clouds_noise() -> None:
+    from crossgen.field_smoothing import NOISE_KNEE, smoothing_length
+
+    shape = io.load(SPOT)
+    V = normalize.Normalization.fit(shape.vertices).apply(shape.vertices)
+    pts, nrm, _ = sample.sample_surface(V, shape.faces, 20_000, seed=0)
+    pred = runtime.load_predictor(MODEL)
+    at, n_at = pts[:3000], nrm[:3000]
+    clean = pred.encode(pts, nrm)
+    assert clean.noise < NOISE_KNEE
+    np.testing.assert_array_equal(
+        pred.cross_field(clean, at, n_at),
+        pred.cross_field(clean, at, n_at, smoothing=runtime.SMOOTHING_LENGTH),
+    )
+    noisy_pts = pts + np.random.default_rng(1).normal(scale=0.01, size=pts.shape)
+    noisy = pred.encode(noisy_pts, nrm)
+    width = smoothing_length(noisy.noise)
+    assert width > runtime.SMOOTHING_LENGTH
+    u = pred.cross_field(noisy, noisy_pts[:3000], n_at)
+    np.testing.assert_array_equal(u, pred.cross_field(noisy, noisy_pts[:3000], n_at, width))
+    narrow = pred.cross_field(noisy, noisy_pts[:3000], n_at, runtime.SMOOTHING_LENGTH)
+    assert np.abs(u - narrow).max() > 1e-3
+    # decoded latent codes have no cloud to estimate noise from: the clean width
+    assert pred.decode_latent(*pred.encode_latent(pts, nrm)[:2]).noise == 0.0

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from crossgen import metrics
+from crossgen.runtime import SMOOTHING_LENGTH
 from tests.training.helpers import coords_of, write_cache
 from training import data
 from training.config import preset
@@ -78,8 +79,12 @@ def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, m
     np.testing.assert_array_equal(seen[0], clean)
     assert np.abs(seen[1] - clean).max() > 1e-3  # estimated from the noisy points
     assert not given["estimated_normals"] and est["estimated_normals"]
-    for v in (given, est):
-        assert v["smoothing"] > 0
+    fixed = evaluate(model, ds, n_shapes=1, noise=0.01, smoothing=SMOOTHING_LENGTH)
+    assert not fixed["smoothing_adaptive"] and fixed["smoothing"] == SMOOTHING_LENGTH
+    clean_in = evaluate(model, ds, n_shapes=1)
+    assert clean_in["smoothing_adaptive"] and clean_in["smoothing"] == SMOOTHING_LENGTH
+    for v in (given, est):  # the runtime's width grows with the input's noise
+        assert v["smoothing_adaptive"] and v["smoothing"] > SMOOTHING_LENGTH
         assert 0 <= v["ae_teacher_aniso"] <= np.sqrt(2) - 1
         assert 0 <= v["ae_teacher_aniso_head"] <= np.sqrt(2) - 1
 
