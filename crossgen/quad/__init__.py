@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-from crossgen.mesh import face_areas, face_normals, vertex_normals
+from crossgen.mesh import face_normals
 from crossgen.quad import (
     cleanup,
     consistency,
@@ -41,7 +41,6 @@ from crossgen.quad import (
     smooth,
     topology,
 )
-from crossgen.quad.edges import edge_table
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["quad_mesh"]
@@ -202,9 +201,8 @@ def quad_mesh(
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
         raise ValueError("mesh has no non-degenerate faces")
-    fn = face_normals(V, F)
+    fn, fa = prepare.face_geometry(V, F)
     u = _tangent_field(V, F, u[keep], fn)
-    fa = face_areas(V, F)
     area = float(fa.sum())
     if edge_length is not None:
         scale = 2.0 * float(edge_length)
@@ -221,16 +219,17 @@ def quad_mesh(
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
         S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))
 
-    V, F, parent, S = prepare.refine_long_edges(V, F, 0.5 * S, vertex_data=S)
+    V, F, parent, S, (E, FE, ef, ecount) = prepare.refine_long_edges(
+        V, F, 0.5 * S, vertex_data=S, return_edges=True
+    )
     S = S[:, 0]
     u = u[parent]
     n = len(V)
-    N = vertex_normals(V, F)
+    fn, fa = prepare.face_geometry(V, F)
+    N = prepare.vertex_normals(V, F, fn)
     N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
-    fa = face_areas(V, F)
     Qv = prepare.face_field_to_vertices(V, F, N, u, areas=fa)
-    E, FE, ef, ecount = edge_table(F)
-    feat = prepare.sharp_edges(V, F, E, ef, ecount, feature_angle)
+    feat = prepare.sharp_edges(V, F, E, ef, ecount, feature_angle, normals=fn)
     CO, CQ, corner = prepare.feature_constraints(V, n, feat)
     on_feature = np.zeros(n, dtype=bool)
     on_feature[feat.ravel()] = True

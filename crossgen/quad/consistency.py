@@ -37,6 +37,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import dijkstra
 
+from crossgen.quad.edges import bucket_order
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.position import compat_position_extrinsic_index_4
 
@@ -273,12 +274,9 @@ def _dual_shifts(FE, edge_first, slot_face, slot_col, sign, turn, free):
 
 def _dual_graph(FE, n_edges):
     """Slots (face, corner) of each edge, sorted by edge: ``(first (e+1,), face, corner)``."""
-    slot_edge = FE.ravel()
-    order = np.argsort(slot_edge, kind="stable")
-    first = np.zeros(n_edges + 1, dtype=np.int64)
-    np.cumsum(np.bincount(slot_edge, minlength=n_edges), out=first[1:])
-    nf = len(FE)
-    return first, np.repeat(np.arange(nf), 3)[order], np.tile(np.arange(3), nf)[order]
+    # the stable order of np.argsort(FE.ravel(), kind="stable"), by one counting pass
+    order, first = bucket_order(np.ascontiguousarray(FE, dtype=np.int64).ravel(), n_edges)
+    return first, order // 3, order % 3
 
 
 def _near_faces(first, face, sources, hops):
@@ -294,17 +292,82 @@ def _near_faces(first, face, sources, hops):
     return np.isfinite(dist)
 
 
-def _slot_nodes(f, comp, sign, turn, free):
+@numba.njit(cache=True, inline="always")
+def _slot_node(face, sign, turn, comp, free):
     """Node and sign that offset component ``comp`` of a slot (face, sign, turn) touches."""
     # R^p e_x = +x, +y, -x, -y and R^p e_y = +y, -x, -y, +x for p = 0..3
-    axis_x = np.array([0, 1, 0, 1])
-    sgn_x = np.array([1, 1, -1, -1])
-    axis_y = np.array([1, 0, 1, 0])
-    sgn_y = np.array([1, -1, -1, 1])
-    axis = (axis_x if comp == 0 else axis_y)[turn]
-    sg = (sgn_x if comp == 0 else sgn_y)[turn] * sign
-    node = np.where(free[f], 2 * f, 2 * f + axis)  # a free face: one node for both axes
-    return node, sg
+    p = turn % 4
+    if comp == 0:
+        axis = p % 2
+        sg = 1 if p < 2 else -1
+    else:
+        axis = 1 - p % 2
+        sg = 1 if p == 0 or p == 3 else -1
+    node = 2 * face if free[face] else 2 * face + axis  # a free face: one node for both axes
+    return node, sg * sign
+
+
+@numba.njit(cache=True)
+def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
+    """The flow's arcs of the offset changes: ``(tail, head, cost, var, delta)``.
+
+    Components 0 and 1 in turn, each with the changes +1 then -1, each over the interior
+    edges then the boundary edges (the slot and the free node) in edge order; an edge's
+    arc is left out where its two slots do not take opposite signs of the change, where both
+    faces are free, or where the offset would leave ``[-1, 1]``. The cost of a unit change is
+    ``max(rint(((res * direction + 1)^2 - res^2) * _SCALE), 1)`` for the residual ``res``.
+    """
+    ne = len(first) - 1
+    size = 0
+    for e in range(ne):
+        if first[e + 1] - first[e] in (1, 2):
+            size += 1
+    tail = np.zeros(4 * size, dtype=np.int64)
+    head = np.zeros(4 * size, dtype=np.int64)
+    cost = np.zeros(4 * size, dtype=np.int64)
+    var = np.zeros(4 * size, dtype=np.int64)
+    delta = np.zeros(4 * size, dtype=np.int64)
+    m = 0
+    for comp in range(2):
+        for di in range(2):
+            direction = 1 - 2 * di
+            for boundary in range(2):
+                want = 1 if boundary else 2
+                for e in range(ne):
+                    if first[e + 1] - first[e] != want:
+                        continue
+                    cur = t[e, comp]
+                    if abs(cur + direction) > 1:
+                        continue
+                    sa = first[e]
+                    fa = slot_face[sa]
+                    node_a, ga = _slot_node(fa, sign[fa, slot_col[sa]], turn[fa, slot_col[sa]],
+                                            comp, free)  # fmt: skip
+                    if boundary:
+                        if free[fa]:
+                            continue
+                        node_b = super_node
+                        sign_a = ga
+                    else:
+                        fb = slot_face[sa + 1]
+                        node_b, gb = _slot_node(fb, sign[fb, slot_col[sa + 1]],
+                                                turn[fb, slot_col[sa + 1]], comp, free)  # fmt: skip
+                        sign_b = -ga if free[fb] else gb
+                        sign_a = -sign_b if free[fa] else ga
+                        if sign_a != -sign_b or (free[fa] and free[fb]):
+                            continue
+                    plus = node_a if sign_a > 0 else node_b
+                    minus = node_b if sign_a > 0 else node_a
+                    res = d[e, comp]
+                    grow = (res * direction + 1.0) ** 2 - res**2
+                    c = np.rint(grow * _SCALE)
+                    tail[m] = minus if direction == 1 else plus
+                    head[m] = plus if direction == 1 else minus
+                    cost[m] = np.int64(c) if c > 1.0 else 1
+                    var[m] = e * 2 + comp
+                    delta[m] = direction
+                    m += 1
+    return tail[:m], head[:m], cost[:m], var[:m], delta[:m]
 
 
 def consistent_offsets(
@@ -356,47 +419,18 @@ def consistent_offsets(
             turned = shift > 0
             charge[turned] = np.stack([-charge[turned, 1], charge[turned, 0]], axis=1)
             shift = np.maximum(shift - 1, 0)
+    charged = int((charge[~free] != 0).any(axis=1).sum())
+    if charged == 0:
+        return t.copy(), 0, 0
     nf = len(F)
     super_node = 2 * nf
-    count = np.diff(first)
-    slot_sign = sign[slot_face, slot_col]
-    slot_turn = turn[slot_face, slot_col]
-    one = np.flatnonzero(count == 1)
-    two = np.flatnonzero(count == 2)
-    tails, heads, costs, caps, var, delta = [], [], [], [], [], []
-    for comp in range(2):
-        # interior edges: the two slots of the edge; boundary edges: the slot and the free node
-        sa = first[two]
-        na, ga = _slot_nodes(slot_face[sa], comp, slot_sign[sa], slot_turn[sa], free)
-        nb, gb = _slot_nodes(slot_face[sa + 1], comp, slot_sign[sa + 1], slot_turn[sa + 1], free)
-        sb = first[one]
-        nc, gc = _slot_nodes(slot_face[sb], comp, slot_sign[sb], slot_turn[sb], free)
-        fb = free[slot_face[sa + 1]]
-        free_a = np.concatenate([free[slot_face[sa]], free[slot_face[sb]]])
-        free_b = np.concatenate([fb, np.ones(len(one), dtype=bool)])  # the boundary: free
-        node_a = np.concatenate([na, nc])
-        sign_a = np.concatenate([ga, gc])
-        node_b = np.concatenate([nb, np.full(len(one), super_node)])
-        sign_b = np.concatenate([np.where(fb, -ga, gb), -gc])
-        sign_a = np.where(free_a, -sign_b, sign_a)
-        edge = np.concatenate([two, one])
-        ok = (sign_a == -sign_b) & ~(free_a & free_b)
-        node_a, sign_a, node_b, edge = node_a[ok], sign_a[ok], node_b[ok], edge[ok]
-        plus = np.where(sign_a > 0, node_a, node_b)
-        minus = np.where(sign_a > 0, node_b, node_a)
-        res = d[edge, comp]
-        cur = t[edge, comp]
-        # +1: minus -> plus, growth (res + 1)^2 - res^2; -1: the mirror. Offsets stay within
-        # one lattice step per axis, so that every lattice point keeps an input vertex.
-        for direction, tail, head in ((1, minus, plus), (-1, plus, minus)):
-            ok2 = np.abs(cur + direction) <= 1
-            grow = (res * direction + 1.0) ** 2 - res**2
-            tails.append(tail[ok2])
-            heads.append(head[ok2])
-            costs.append(np.maximum(np.rint(grow[ok2] * _SCALE), 1).astype(np.int64))
-            caps.append(np.ones(int(ok2.sum()), dtype=np.int64))
-            var.append(edge[ok2] * 2 + comp)
-            delta.append(np.full(int(ok2.sum()), direction))
+    tail, head, cost, var, delta = _offset_arcs(
+        first, slot_face, slot_col, np.ascontiguousarray(sign), np.ascontiguousarray(turn),
+        free, np.ascontiguousarray(d, dtype=np.float64), np.ascontiguousarray(t, dtype=np.int64),
+        super_node,
+    )  # fmt: skip
+    tails, heads, costs = [tail], [head], [cost]
+    caps, var, delta = [np.ones(len(tail), dtype=np.int64)], [var], [delta]
     supply = np.zeros(2 * nf + 1, dtype=np.int64)
     supply[: 2 * nf] = np.where(np.repeat(free, 2), 0, charge.ravel())
     supply[super_node] = -supply.sum()
@@ -421,10 +455,7 @@ def consistent_offsets(
             caps.append(np.full(len(fnodes), cap, dtype=np.int64))
             var.append(np.full(len(fnodes), -1))
             delta.append(np.zeros(len(fnodes), dtype=np.int64))
-    charged = int((charge[~free] != 0).any(axis=1).sum())
     t = t.copy()
-    if charged == 0:
-        return t, 0, 0
     f = min_cost_flow(
         len(supply),
         np.concatenate(tails),

@@ -111,6 +111,24 @@ def _bfs_rank(ptr, to):
     return rank
 
 
+@numba.njit(cache=True)
+def _ranked_residual(n, tail, head, capacity, cost):
+    """:func:`_residual` with the nodes renumbered by :func:`_bfs_rank`, and ``order (n,)``,
+    the old number of each new one."""
+    rank = _bfs_rank(*_adjacency(n, tail, head))
+    m = len(tail)
+    rtail = np.zeros(m, dtype=np.int64)
+    rhead = np.zeros(m, dtype=np.int64)
+    for k in range(m):
+        rtail[k] = rank[tail[k]]
+        rhead[k] = rank[head[k]]
+    ptr, to, cap, cst, rev, fwd = _residual(n, rtail, rhead, capacity, cost)
+    order = np.zeros(n, dtype=np.int64)
+    for v in range(n):
+        order[rank[v]] = v
+    return ptr, to, cap, cst, rev, fwd, order
+
+
 # Heap entries pack (key, node) into one int64, key << _NODE_BITS | node: one comparison orders
 # by key, then by node, and the node needs no array of its own.
 _NODE_BITS = 24
@@ -367,10 +385,7 @@ def min_cost_flow(
         raise ValueError("too many arcs")
     if n > _NODE_MASK or int(cost.sum()) >= _KEY_LIMIT // 4:
         raise ValueError(f"at most {_NODE_MASK} nodes and a cost sum below {_KEY_LIMIT // 4}")
-    rank = _bfs_rank(*_adjacency(n, tail, head))
-    ptr, to, cap, cst, rev, fwd = _residual(n, rank[tail], rank[head], capacity, cost)
-    order = np.zeros(n, dtype=np.int64)
-    order[rank] = np.arange(n)
+    ptr, to, cap, cst, rev, fwd, order = _ranked_residual(n, tail, head, capacity, cost)
     ok, searches, refreshes, settled = _ssp(ptr, to, cap, cst, rev, supply[order], refresh_ratio)
     if stats is not None:
         stats.update(searches=int(searches), refreshes=int(refreshes), settled=int(settled))

@@ -6,6 +6,7 @@ cross field ``u (f, 3)``; the output is the per-vertex data the position field n
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from crossgen.mesh import face_areas, face_normals
@@ -52,7 +53,8 @@ def refine_long_edges(
     max_len: float | np.ndarray,
     max_faces: int = 1_500_000,
     vertex_data: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    return_edges: bool = False,
+) -> tuple:
     """Split every edge longer than ``max_len`` at its midpoint until none is left.
 
     Each pass marks the long edges and splits each face by the pattern of its marked edges
@@ -76,6 +78,8 @@ def refine_long_edges(
     parent : (g,) int64
         Input face each output face lies in.
     data2 : (m, k) float64 or None
+    table : tuple
+        With ``return_edges``: :func:`edge_table` of ``F2`` (computed by the last pass anyway).
     """
     limit = np.broadcast_to(np.asarray(max_len, dtype=np.float64), (len(V),)).copy()
     if not (limit > 0).all():
@@ -83,11 +87,12 @@ def refine_long_edges(
     data = None if vertex_data is None else np.asarray(vertex_data, np.float64).reshape(len(V), -1)
     parent = np.arange(len(F))
     while True:
-        E, FE, _, _ = edge_table(F)
+        table = edge_table(F)
+        E, FE = table[0], table[1]
         length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
         long_edge = length > np.minimum(limit[E[:, 0]], limit[E[:, 1]])
         if not long_edge.any() or len(F) * 2 > max_faces:
-            return V, F, parent, data
+            return (V, F, parent, data, table) if return_edges else (V, F, parent, data)
         mid = np.full(len(E), -1, dtype=np.int64)
         mid[long_edge] = len(V) + np.arange(long_edge.sum())
         ea, eb = E[long_edge, 0], E[long_edge, 1]
@@ -135,6 +140,55 @@ def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.n
         out.extend(tris)
         par.extend([p] * len(tris))
     return np.concatenate(out).astype(np.int64), np.concatenate(par)
+
+
+def face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit face normals ``(f, 3)`` and areas ``(f,)`` from one cross product: the values of
+    :func:`crossgen.mesh.face_normals` and :func:`crossgen.mesh.face_areas`."""
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    normals = np.divide(n, length, out=np.zeros_like(n, dtype=np.float64), where=length > 0)
+    return normals, 0.5 * length[:, 0]
+
+
+@numba.njit(cache=True)
+def _angle_vertex_normals(V, F, fn):
+    # numpy's orders on this build: np.linalg.norm over a row sums (x0 + x1) + x2, einsum's
+    # row dot (p0 + p2) + p1; np.bincount adds in input order (face by face, corner by corner)
+    out = np.zeros((len(V), 3))
+    for f in range(len(F)):
+        for k in range(3):
+            i = F[f, k]
+            j = F[f, (k + 1) % 3]
+            m = F[f, (k + 2) % 3]
+            a0, a1, a2 = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
+            b0, b1, b2 = V[m, 0] - V[i, 0], V[m, 1] - V[i, 1], V[m, 2] - V[i, 2]
+            c0 = a1 * b2 - a2 * b1
+            c1 = a2 * b0 - a0 * b2
+            c2 = a0 * b1 - a1 * b0
+            w = np.arctan2(np.sqrt((c0 * c0 + c1 * c1) + c2 * c2), (a0 * b0 + a2 * b2) + a1 * b1)
+            for c in range(3):
+                out[i, c] += w * fn[f, c]
+    for v in range(len(V)):
+        x, y, z = out[v, 0], out[v, 1], out[v, 2]
+        length = np.sqrt((x * x + y * y) + z * z)
+        if length > 0:
+            out[v, 0] = x / length
+            out[v, 1] = y / length
+            out[v, 2] = z / length
+        else:
+            out[v, 0] = 0.0
+            out[v, 1] = 0.0
+            out[v, 2] = 0.0
+    return out
+
+
+def vertex_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Angle-weighted unit vertex normals ``(n, 3)`` given the unit face ``normals (f, 3)``: the
+    values of :func:`crossgen.mesh.vertex_normals` (zero for isolated vertices), in one pass."""
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    return _angle_vertex_normals(V, F, np.ascontiguousarray(normals, dtype=np.float64))
 
 
 def vertex_areas(V: np.ndarray, F: np.ndarray, *, areas: np.ndarray | None = None) -> np.ndarray:
@@ -206,12 +260,13 @@ def feature_edges(V: np.ndarray, F: np.ndarray, angle_deg: float = 45.0) -> np.n
     return sharp_edges(V, F, E, ef, count, angle_deg)
 
 
-def sharp_edges(V, F, E, ef, count, angle_deg: float = 45.0) -> np.ndarray:
-    """:func:`feature_edges` from the edge table ``E, ef, count`` of :func:`edge_table`."""
+def sharp_edges(V, F, E, ef, count, angle_deg: float = 45.0, *, normals=None) -> np.ndarray:
+    """:func:`feature_edges` from the edge table ``E, ef, count`` of :func:`edge_table`
+    (``normals``: the unit face normals, if known)."""
     if not 0.0 < angle_deg < 180.0:
         raise ValueError(f"feature angle must be in (0, 180) degrees, got {angle_deg}")
     # the dihedral angle of crossgen.mesh.dihedral_angles: nan on open and non-manifold edges
-    n = face_normals(np.asarray(V, dtype=np.float64), F)
+    n = face_normals(np.asarray(V, dtype=np.float64), F) if normals is None else normals
     dihedral = np.full(len(E), np.nan)
     inner = count == 2
     c = np.einsum("ij,ij->i", n[ef[inner, 0]], n[ef[inner, 1]])

@@ -572,3 +572,80 @@ def test_colour_phases_are_the_stable_colour_order_and_independent():
     assert np.array_equal(phase_ptr[1:], np.cumsum(np.bincount(colour)))
     src = np.repeat(np.arange(len(V)), np.diff(ptr))
     assert len(phase_ptr) > 2 and (colour[src] != colour[idx]).all()
+
+
+def test_face_geometry_and_vertex_normals_equal_crossgen_mesh():
+    from crossgen import mesh
+    from crossgen.quad import prepare
+
+    V, F, _ = _blob_field()
+    V = V + 1e-3 * np.random.default_rng(4).standard_normal(V.shape)
+    V = np.vstack([V, [[9.0, 9.0, 9.0]]])  # an isolated vertex: a zero normal
+    F = np.vstack([F, [[0, 1, 1]]])  # a degenerate face: a zero face normal
+    fn, fa = prepare.face_geometry(V, F)
+    assert np.array_equal(fn, mesh.face_normals(V, F))
+    assert np.array_equal(fa, mesh.face_areas(V, F))
+    assert np.array_equal(prepare.vertex_normals(V, F, fn), mesh.vertex_normals(V, F))
+
+
+def _offset_arcs_numpy(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
+    """The arcs of consistency._offset_arcs as the numpy expressions it replaces."""
+    axis_x, sgn_x = np.array([0, 1, 0, 1]), np.array([1, 1, -1, -1])
+    axis_y, sgn_y = np.array([1, 0, 1, 0]), np.array([1, -1, -1, 1])
+
+    def nodes(f, comp, sg, tn):
+        axis = (axis_x if comp == 0 else axis_y)[tn]
+        return np.where(free[f], 2 * f, 2 * f + axis), (sgn_x if comp == 0 else sgn_y)[tn] * sg
+
+    count = np.diff(first)
+    s_sign, s_turn = sign[slot_face, slot_col], turn[slot_face, slot_col]
+    one, two = np.flatnonzero(count == 1), np.flatnonzero(count == 2)
+    out = [[], [], [], [], []]
+    for comp in range(2):
+        sa, sb = first[two], first[one]
+        na, ga = nodes(slot_face[sa], comp, s_sign[sa], s_turn[sa])
+        nb, gb = nodes(slot_face[sa + 1], comp, s_sign[sa + 1], s_turn[sa + 1])
+        nc, gc = nodes(slot_face[sb], comp, s_sign[sb], s_turn[sb])
+        fb = free[slot_face[sa + 1]]
+        free_a = np.concatenate([free[slot_face[sa]], free[slot_face[sb]]])
+        free_b = np.concatenate([fb, np.ones(len(one), dtype=bool)])
+        node_a, sign_a = np.concatenate([na, nc]), np.concatenate([ga, gc])
+        node_b = np.concatenate([nb, np.full(len(one), super_node)])
+        sign_b = np.concatenate([np.where(fb, -ga, gb), -gc])
+        sign_a = np.where(free_a, -sign_b, sign_a)
+        edge = np.concatenate([two, one])
+        ok = (sign_a == -sign_b) & ~(free_a & free_b)
+        node_a, sign_a, node_b, edge = node_a[ok], sign_a[ok], node_b[ok], edge[ok]
+        plus, minus = np.where(sign_a > 0, node_a, node_b), np.where(sign_a > 0, node_b, node_a)
+        res, cur = d[edge, comp], t[edge, comp]
+        for direction, tail, head in ((1, minus, plus), (-1, plus, minus)):
+            ok2 = np.abs(cur + direction) <= 1
+            grow = (res * direction + 1.0) ** 2 - res**2
+            cost = np.maximum(np.rint(grow[ok2] * 1000.0), 1).astype(np.int64)
+            for k, x in enumerate((tail[ok2], head[ok2], cost, edge[ok2] * 2 + comp)):
+                out[k].append(x)
+            out[4].append(np.full(int(ok2.sum()), direction))
+    return [np.concatenate(x) for x in out]
+
+
+def test_offset_arcs_equal_the_numpy_expressions():
+    from crossgen.quad import consistency
+    from crossgen.quad.edges import edge_table
+
+    rng = np.random.default_rng(6)
+    V, F, _ = _blob_field()
+    F = F[rng.random(len(F)) > 0.02]  # holes: boundary edges
+    E, FE, _, _ = edge_table(F)
+    r = rng.integers(0, 4, len(E)) * (rng.random(len(E)) < 0.1)
+    t = rng.integers(-1, 2, size=(len(E), 2))
+    d = rng.normal(0.0, 0.4, size=(len(E), 2))
+    _, free, sign, turn = consistency.face_charges(F, FE, E, r, t)
+    first, slot_face, slot_col = consistency._dual_graph(FE, len(E))
+    order = np.argsort(FE.ravel(), kind="stable")
+    assert np.array_equal(slot_face, np.repeat(np.arange(len(F)), 3)[order])
+    assert np.array_equal(slot_col, np.tile(np.arange(3), len(F))[order])
+    assert free.any() and (~free).any()
+    args = (first, slot_face, slot_col, sign, turn, free, d, t, 2 * len(F))
+    got = consistency._offset_arcs(*args)
+    for a, b in zip(got, _offset_arcs_numpy(*args), strict=True):
+        assert np.array_equal(a, b)
