@@ -41,6 +41,12 @@
    so parts it cannot see (rims, thin rods, open sheets) follow their sure neighbours.
    Measured on the 24 validation draws at 1 % noise in docs/MODEL.md, "Normal orientation
    of noisy thin walls (session 6)".
+6. Sharp edges of noisy clouds: a wide neighbourhood that straddles an edge fits a plane
+   between the two faces. Where the nearest centre's height quadric (fitted for step 5)
+   fits clearly worse than most, the point takes instead the normal at itself of the
+   quadric of one of its nearby centres, the one that best fits the point's own nearest
+   points: an offset neighbourhood on the point's side of the edge (:func:`_sharp_normals`).
+   Measured in docs/MODEL.md, "Noisy normals at sharp edges (session 7)".
 """
 
 from __future__ import annotations
@@ -92,6 +98,12 @@ TWO_SHEET_KURTOSIS = 2.5
 #: makes this share fewer points inconsistent (the share is 0.75-0.89 under 1 % noise
 #: either way; a tie must not let the tree, which flips whole branches, win).
 TREE_MARGIN = 0.01
+#: Sharp edges of noisy clouds (:func:`_sharp_normals`): a point whose nearest centre's quadric
+#: fits worse than ``SHARP_GATE`` x the median takes the best-fitting quadric among its
+#: ``SHARP_CANDIDATES`` nearest centres, judged on its ``SHARP_LOCAL_K`` nearest points (chosen
+#: on training draws at 1 % noise: 1.2 sharpens more but costs smooth shapes 0.1-0.2 degrees;
+#: docs/MODEL.md, "Noisy normals at sharp edges (session 7)").
+SHARP_CANDIDATES, SHARP_GATE, SHARP_LOCAL_K = 16, 1.3, 64
 
 
 def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
@@ -252,6 +264,9 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
     inside/outside test of :func:`solid_signs` where it is sure, then the vote of step 3; each
     point takes the sign of its nearest centre, except on two-sheet centres
     (:func:`two_sheet_centres`), where it takes the side of the sheets' middle it lies on.
+    Last, where the nearest centre's quadric fits worse than :data:`SHARP_GATE` times the
+    median (sharp edges; not on two-sheet centres), the normal is that of
+    :func:`_sharp_normals`, turned to the side found above.
     """
     n = len(p)
     m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
@@ -262,7 +277,7 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
     c_normals = frames[:, 0].copy()
     c_tree = cKDTree(c)
     c_dist, c_idx = c_tree.query(c, k=min(k_base, m), workers=-1)
-    quadrics, kurtosis = _quadric_fits(p, c, frames, idx)
+    quadrics, kurtosis, variance = _quadric_fits(p, c, frames, idx)
     two = two_sheet_centres(kurtosis, c_idx)
     radius = float(np.median(tree.query(p[:: max(1, n // 2000)], k=k_base)[0][:, -1]))
     reach = 2.0 * float(np.median(dist[:, -1]))
@@ -289,7 +304,102 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
         side = _sheet_side(p[on_two], c[f], frames[f], quadrics[f])
         up = np.einsum("ij,ij->i", normals[on_two], frames[f, 0]) >= 0
         normals[on_two] *= np.where(up == (side >= 0), 1.0, -1.0)[:, None]
+    # sharp edges (step 6): where the nearest centre's quadric fits worse than most, the
+    # quadric of an offset centre on the point's side of the edge; not on two-sheet centres
+    edge = np.flatnonzero(~two[first] & (variance[first] > SHARP_GATE * np.median(variance)))
+    if len(edge):
+        sharp = _sharp_normals(p[edge], tree, c, c_tree, frames, quadrics, variance)
+        turn = np.einsum("ij,ij->i", sharp, normals[edge]) < 0
+        normals[edge] = np.where(turn[:, None], -sharp, sharp)
     return normals
+
+
+def _sharp_normals(
+    x: np.ndarray,
+    tree: cKDTree,
+    c: np.ndarray,
+    c_tree: cKDTree,
+    frames: np.ndarray,
+    quadrics: np.ndarray,
+    variance: np.ndarray,
+) -> np.ndarray:
+    """Unoriented normals ``(q, 3)`` at points ``x`` of a noisy cloud near its sharp edges.
+
+    A centre's wide neighbourhood that straddles an edge fits a plane (and quadric) between
+    the faces. Each point takes, among the height quadrics of its :data:`SHARP_CANDIDATES`
+    nearest centres, the one that best fits its own :data:`SHARP_LOCAL_K` nearest points
+    (mean squared height residual plus the quadric's own residual variance over its
+    neighbourhood): an offset neighbourhood on the point's side of the edge. The normal is
+    that quadric's at the point.
+
+    Parameters
+    ----------
+    x : (q, 3) float64
+        Points of the cloud.
+    tree : ``cKDTree`` of the cloud
+    c : (m, 3) float64
+        The centres (:func:`_noisy_normals`), ``c_tree`` their ``cKDTree``.
+    frames, quadrics, variance : (m, 3, 3), (m, 6), (m,) float64
+        Each centre's frame (rows: normal, two tangents) and :func:`_quadric_fits`.
+
+    Returns
+    -------
+    (q, 3) float64
+        Unit normals, signs arbitrary.
+    """
+    q, p = len(x), tree.data
+    _, cand = c_tree.query(x, k=min(SHARP_CANDIDATES, len(c)), workers=-1)
+    _, pts = tree.query(x, k=min(SHARP_LOCAL_K, len(p)), workers=-1)
+    best = _best_quadric(p, pts.reshape(q, -1), cand.reshape(q, -1), c, frames, quadrics, variance)
+    return _quadric_normals(x, best, c, frames, quadrics)
+
+
+@numba.njit(cache=True)
+def _height_residual(q, c, frame, coef):
+    """Height of point ``q`` above the quadric ``coef`` in ``frame`` at ``c``."""
+    d0, d1, d2 = q[0] - c[0], q[1] - c[1], q[2] - c[2]
+    h = d0 * frame[0, 0] + d1 * frame[0, 1] + d2 * frame[0, 2]
+    x = d0 * frame[1, 0] + d1 * frame[1, 1] + d2 * frame[1, 2]
+    y = d0 * frame[2, 0] + d1 * frame[2, 1] + d2 * frame[2, 2]
+    h -= coef[0] * x * x + coef[1] * x * y + coef[2] * y * y
+    return h - (coef[3] * x + coef[4] * y + coef[5])
+
+
+@numba.njit(cache=True)
+def _best_quadric(p, pts, cand, c, frames, coef, variance):
+    """Per row: the candidate centre whose quadric best fits the points ``p[pts[row]]``."""
+    rows, kl = pts.shape
+    best = np.zeros(rows, dtype=np.int64)
+    for r in range(rows):
+        score = np.inf
+        for t in range(cand.shape[1]):
+            q = cand[r, t]
+            s = 0.0
+            for j in range(kl):
+                h = _height_residual(p[pts[r, j]], c[q], frames[q], coef[q])
+                s += h * h
+            s = s / kl + variance[q]
+            if s < score:
+                score, best[r] = s, q
+    return best
+
+
+@numba.njit(cache=True)
+def _quadric_normals(x, best, c, frames, coef):
+    """Unit normal ``(q, 3)`` at each point ``x[i]`` of the height quadric of centre ``best[i]``."""
+    out = np.zeros((x.shape[0], 3))
+    for i in range(x.shape[0]):
+        b, f = best[i], frames[best[i]]
+        d0, d1, d2 = x[i, 0] - c[b, 0], x[i, 1] - c[b, 1], x[i, 2] - c[b, 2]
+        u = d0 * f[1, 0] + d1 * f[1, 1] + d2 * f[1, 2]
+        v = d0 * f[2, 0] + d1 * f[2, 1] + d2 * f[2, 2]
+        gu = 2.0 * coef[b, 0] * u + coef[b, 1] * v + coef[b, 3]
+        gv = coef[b, 1] * u + 2.0 * coef[b, 2] * v + coef[b, 4]
+        for a in range(3):
+            out[i, a] = f[0, a] - gu * f[1, a] - gv * f[2, a]
+        for _ in range(2):  # twice, as in the version measured (the second pass only rounds)
+            out[i] /= np.sqrt(out[i, 0] * out[i, 0] + out[i, 1] * out[i, 1] + out[i, 2] * out[i, 2])
+    return out
 
 
 @numba.njit(cache=True)
@@ -306,6 +416,7 @@ def _quadric_fits(p, c, frames, idx):
     m, k = idx.shape
     coef = np.zeros((m, 6))
     kurtosis = np.zeros(m)
+    variance = np.zeros(m)
     row = np.zeros(6)
     z = np.zeros(k)
     rows = np.zeros((k, 6))
@@ -337,7 +448,8 @@ def _quadric_fits(p, c, frames, idx):
             m4 += r**4
         m2, m4 = m2 / k, m4 / k
         kurtosis[i] = m4 / max(m2 * m2, 1e-300)
-    return coef, kurtosis
+        variance[i] = m2
+    return coef, kurtosis, variance
 
 
 def two_sheet_centres(kurtosis: np.ndarray, neighbors: np.ndarray) -> np.ndarray:

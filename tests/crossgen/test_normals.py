@@ -246,6 +246,6 @@ def test_two_sheet_kurtosis_tells_one_noisy_sheet_from_two():
     p = np.concatenate([np.column_stack([xy[0], z[0]]), np.column_stack([xy[1], z[1]])])
     idx = np.arange(512).reshape(2, 256)
     frames = np.repeat(np.array([[[0.0, 0, 1], [1, 0, 0], [0, 1, 0]]]), 2, axis=0)
-    _, kurtosis = normals._quadric_fits(p, p[[0, 256]] * [1, 1, 0], frames, idx)
+    _, kurtosis, _ = normals._quadric_fits(p, p[[0, 256]] * [1, 1, 0], frames, idx)
     assert kurtosis[0] > 2.6 and kurtosis[1] < 2.2  # one sheet ~3; two 4 noise std apart ~1.9
     assert list(normals.two_sheet_centres(kurtosis, np.array([[0], [1]]))) == [False, True]

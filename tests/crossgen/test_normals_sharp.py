@@ -1,0 +1,84 @@
+"""Tests of crossgen.normals at sharp edges of noisy clouds (session 7, :func:`_sharp_normals`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from crossgen import normals, sample
+
+
+def _noisy_cube(n: int, scale: float = 0.01) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Noisy samples of the unit cube at the origin, their face normals, their edge distance."""
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float) - 0.5
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]])
+    F = np.concatenate([F, [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]])
+    points, ref, _ = sample.sample_surface(V, F, n, seed=0)
+    ref *= np.sign(np.einsum("ij,ij->i", ref, points))[:, None]  # outward, whatever the winding
+    edge = 0.5 - np.sort(np.abs(points), axis=1)[:, 1]  # second-largest |coordinate|
+    noisy = points + np.random.default_rng(1).normal(scale=scale, size=points.shape)
+    return noisy, ref, edge
+
+
+def _angles(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", est, ref), -1.0, 1.0)))
+
+
+def test_a_noisy_cube_keeps_its_edges_sharper():
+    # 40k points, 1 % noise (PCA over 64 points). Mean angle to the face normal with the
+    # normals of 17d8a03 (the wide fit alone; one-off measurement): 16.1 degrees at 0.02-0.05
+    # from an edge, 2.60 beyond 0.1; with the offset quadrics 14.2 and 2.68
+    noisy, ref, edge = _noisy_cube(40_000)
+    assert normals.pca_size(noisy, cKDTree(noisy), 16) > 16  # the noisy code path
+    a = _angles(normals.estimate_normals(noisy), ref)
+    assert a[(edge >= 0.02) & (edge < 0.05)].mean() < 15.2
+    assert a[edge >= 0.1].mean() < 2.8
+    assert (a < 90).mean() > 0.999  # signs
+
+
+def test_a_smooth_noisy_sphere_keeps_the_wide_fit():
+    # radius 0.25, 30k points, 1 % noise: no sharp edge, so (nearly) no point is changed
+    # (one-off: 3.801 degrees with the normals of 17d8a03, 3.803 now)
+    u = np.random.default_rng(3).normal(size=(30_000, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    noisy = 0.25 * u + np.random.default_rng(4).normal(scale=0.01, size=u.shape)
+    a = _angles(normals.estimate_normals(noisy), u)
+    assert a.mean() < 3.85 and (a < 90).all()
+
+
+def test_the_quadric_normal_is_that_of_the_paraboloid():
+    # z = 0.5 (x^2 + y^2) + 0.1 x: normal (-(x + 0.1), -y, 1) / norm at any (x, y)
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(-0.1, 0.1, size=(256, 2))
+    p = np.column_stack([xy, 0.5 * (xy**2).sum(1) + 0.1 * xy[:, 0]])
+    frames = np.array([[[0.0, 0, 1], [1, 0, 0], [0, 1, 0]]])
+    coef, _, variance = normals._quadric_fits(p, np.zeros((1, 3)), frames, np.arange(256)[None])
+    assert variance[0] < 1e-16
+    q = np.array([[0.05, -0.03, 0.0], [-0.08, 0.02, 0.0]])
+    got = normals._quadric_normals(q, np.zeros(2, np.int64), np.zeros((1, 3)), frames, coef)
+    want = np.column_stack([-(q[:, 0] + 0.1), -q[:, 1], np.ones(2)])
+    np.testing.assert_allclose(got, want / np.linalg.norm(want, axis=1, keepdims=True), atol=1e-6)
+
+
+def test_best_quadric_takes_the_face_the_points_lie_on():
+    # two centres at an edge: the plane z = 0 and the plane x = 0; points of z = 0 pick the first
+    frames = np.array([[[0.0, 0, 1], [1, 0, 0], [0, 1, 0]], [[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]])
+    coef = np.zeros((2, 6))
+    xy = np.random.default_rng(6).uniform(0.01, 0.05, size=(64, 2))
+    p = np.column_stack([xy, np.zeros(64)])
+    best = normals._best_quadric(
+        p, np.arange(64)[None], np.array([[1, 0]]), np.zeros((2, 3)), frames, coef, np.zeros(2)
+    )
+    assert list(best) == [0]
+
+
+def test_clean_clouds_do_not_take_the_sharp_edge_step(monkeypatch):
+    def refuse(*args, **kwargs):
+        raise AssertionError("the clean path called _sharp_normals")
+
+    monkeypatch.setattr(normals, "_sharp_normals", refuse)
+    clean, ref, _ = _noisy_cube(20_000, scale=0.0)
+    assert (_angles(normals.estimate_normals(clean), ref) < 90).mean() > 0.999
+    with pytest.raises(AssertionError, match="clean path"):
+        normals.estimate_normals(_noisy_cube(20_000)[0])
