@@ -19,6 +19,7 @@ per shape).
 CLI: ``python -m training.data build --out cache/dataset --shapes N [--curvature-floor F]``;
 ``python -m training.data refresh-teacher --src cache/dataset --out DIR --curvature-floor F``
 recomputes only the teacher of an existing cache into a copy (:func:`refresh_teacher`).
+Both default to the teacher's :data:`TEACHER_CURVATURE_FLOOR`.
 """
 
 from __future__ import annotations
@@ -45,6 +46,9 @@ ROOT = Path(__file__).resolve().parents[1]
 MESHES = ROOT.parent / "shared" / "meshes"
 SPLIT_FILE = Path(__file__).with_name("split.json")
 SHELL = 0.02  # thin-shell half width of the SDF queries (paper: epsilon = 0.02)
+#: The documented teacher's ``classical_cross_field(curvature_floor=)`` since model 0.6
+#: (docs/MODEL.md, "Stage F" and "Stage G"; model 0.5 was trained on the teacher with 0).
+TEACHER_CURVATURE_FLOOR = 0.15
 
 # Suffixes and prefixes that make one distinct shape look like several files.
 _VARIANT_TAGS = (
@@ -249,7 +253,7 @@ def build(
     n_points: int = 50_000,
     n_queries: int = 32_768,
     timeout_s: float = 300.0,
-    curvature_floor: float = 0.0,
+    curvature_floor: float | None = None,
 ) -> dict[str, int]:
     """Build (or resume building) the cache; shapes already on disk are skipped.
 
@@ -257,8 +261,10 @@ def build(
     stuck shape once blocked the build for 20+ minutes). Returns counts ``{"built",
     "skipped", "failed"}``. Failures (an error or the time limit) are logged to
     ``<out>/failed.json`` and not retried. ``curvature_floor`` is the teacher's
-    (:func:`crossgen.field.classical_cross_field`).
+    (:func:`crossgen.field.classical_cross_field`; None: :data:`TEACHER_CURVATURE_FLOOR`).
     """
+    if curvature_floor is None:
+        curvature_floor = TEACHER_CURVATURE_FLOOR
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ids = shape_ids(n_procedural)
@@ -617,9 +623,8 @@ def _single_threaded_blas(argv: list[str] | None) -> None:
     os.execve(sys.executable, [sys.executable, "-m", "training.data", *sys.argv[1:]], env)
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m training.data build ...`` or ``refresh-teacher ...`` (module docstring)."""
-    _single_threaded_blas(argv)
+def parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`."""
     p = argparse.ArgumentParser(prog="python -m training.data")
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build", help="build or resume the dataset cache")
@@ -633,10 +638,16 @@ def main(argv: list[str] | None = None) -> int:
     for q in (b, r):
         q.add_argument("--timeout", type=float, default=300.0, help="seconds per shape at most")
         q.add_argument(
-            "--curvature-floor", type=float, default=0.0,
+            "--curvature-floor", type=float, default=TEACHER_CURVATURE_FLOOR,
             help="the teacher's classical_cross_field(curvature_floor=)",
         )  # fmt: skip
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.data build ...`` or ``refresh-teacher ...`` (module docstring)."""
+    _single_threaded_blas(argv)
+    args = parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(message)s")
     if args.cmd == "refresh-teacher":
         counts = refresh_teacher(Path(args.src), Path(args.out), args.curvature_floor, args.timeout)

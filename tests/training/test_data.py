@@ -193,3 +193,10 @@ def test_refresh_teacher_refuses_points_that_are_not_the_meshs(tmp_path):
     counts = data.refresh_teacher(src, tmp_path / "out", 0.15, ids=[sid])
     assert counts["failed"] == 1 and not data.cache_path(tmp_path / "out", sid).exists()
     assert "not the cached points" in (tmp_path / "out" / "failed.json").read_text()
+
+
+def test_build_defaults_to_the_documented_teachers_floor():
+    assert data.TEACHER_CURVATURE_FLOOR == 0.15
+    for argv in (["build"], ["refresh-teacher", "--out", "x"]):
+        assert data.parser().parse_args(argv).curvature_floor == data.TEACHER_CURVATURE_FLOOR
+    assert data.parser().parse_args(["build", "--curvature-floor", "0"]).curvature_floor == 0.0
