@@ -36,9 +36,9 @@ from crossgen.sparse import keys
 #: Noise-adaptive width (:func:`smoothing_length`): the width is ``SMOOTHING_LENGTH`` up to an
 #: estimated noise (:func:`noise_level`) of ``NOISE_KNEE`` and grows by ``NOISE_SLOPE`` per
 #: unit of noise above it, up to ``MAX_LENGTH``. Chosen on training shapes with model 0.5
-#: (docs/MODEL.md, "Noise-adaptive smoothing"): clean clouds estimate 0-0.001, 0.5 / 1 / 2 %
-#: noise 0.0045 / 0.0076 / 0.0106 (medians), and the best widths there were about
-#: 0.065-0.12 / 0.1 / 0.12 against 0.05 clean.
+#: (docs/MODEL.md, "Field smoothing at inference"): clean clouds estimate 0-0.0025 (one
+#: mesh; the others at most 0.001), 0.5 / 1 / 2 % noise 0.0045 / 0.0075 / 0.0106 (medians),
+#: and the best widths there were 0.065 / 0.08-0.1 / 0.12 against 0.05 clean.
 NOISE_KNEE, NOISE_SLOPE, MAX_LENGTH = 0.0015, 0.05 / 0.006, 0.12
 #: :func:`noise_level`: probe points, neighbours per probe, and the size the cloud is first
 #: thinned to (so that the neighbourhood, and with it the estimate, does not shrink with
