@@ -88,7 +88,22 @@ def _constraint_weight(Q, N, CQ, on_feature, min_cos: float = 0.94) -> np.ndarra
     return (on_feature & (corner | (align > min_cos))).astype(np.float64)
 
 
-def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray:
+def _singular_axes(V, F, E, FE, r, cell: float, which: str) -> np.ndarray:
+    """Singular faces ``(f,) bool`` whose holonomy the consistency flow tracks per axis:
+    ``"all"``, or ``"isolated"`` (no other singular face within ``cell``, the uniform lattice
+    spacing)."""
+    rr = np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
+    singular = rr.sum(axis=1) % 4 != 0
+    if which == "all" or singular.sum() < 2:
+        return singular
+    rows = np.flatnonzero(singular)
+    centre = V[F[rows]].mean(axis=1)
+    dist, _ = cKDTree(centre).query(centre, k=2)
+    singular[rows[dist[:, 1] < cell]] = False
+    return singular
+
+
+def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned, axes=None, cell=0.0):
     """Lattice origins ``(n, 3)`` without position-field dislocations.
 
     The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
@@ -98,7 +113,8 @@ def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned) -> np.ndarray
     """
     Qc = consistency.comb(ptr, idx, N, Q)
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
-    t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d)
+    tracked = None if axes is None else _singular_axes(V, F, E, FE, r, cell, axes)
+    t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d, singular_axes=tracked)
     log.debug("offsets: %d charged triangles, %d left", charged, remaining)
     X = lattice.relax_lattice_points(E, N, Qc, O, S, t, 1e-3 + 10.0 * pinned)
     T = np.cross(N, Qc)
@@ -137,6 +153,7 @@ def quad_mesh(
     relax_rounds: int = 3,
     chord_fit: float = 0.7,
     pair_clamp: float | None = 1.2,
+    singular_axes: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -175,6 +192,14 @@ def quad_mesh(
         25 lattice cells around two positive field singularities closer than one cell, so that
         each gets its own vertex more often (:func:`scale.conformal_scale`); None clamps them
         like the rest.
+    singular_axes : {None, "all", "isolated"}
+        Experimental, off by default: the consistency flow tracks the holonomy of these
+        orientation-singular triangles per axis in their own frame (``"isolated"``: those with
+        no other singular triangle within one uniform lattice cell), so that moving such a
+        singularity costs ``consistency._AXIS_COST`` per unit beyond the first on each axis;
+        by default a singular triangle is one node for both axes that passes flow through
+        freely (:func:`consistency.consistent_offsets`). Not better on the analytic shapes
+        over seeds 0-5 (docs/BENCHMARKS.md, session 7).
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
@@ -197,6 +222,8 @@ def quad_mesh(
         raise ValueError("target_faces must be positive")
     if edge_length is not None and not edge_length > 0:
         raise ValueError("edge_length must be positive")
+    if singular_axes not in (None, "all", "isolated"):
+        raise ValueError(f"singular_axes must be None, 'all' or 'isolated', got {singular_axes!r}")
     rng = np.random.default_rng(seed)
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
@@ -247,7 +274,7 @@ def quad_mesh(
     O = position.solve_positions(levels, maps, rng, parallel=parallel)
 
     if consistent:
-        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx, COw)
+        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale)
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)
     )

@@ -44,6 +44,9 @@ from crossgen.quad.position import compat_position_extrinsic_index_4
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
 _SINGULAR_COST = 2000  # price of each unit a singular face absorbs beyond the first
+# singular_axes: price of each unit of change of a tracked singular face's holonomy, per axis,
+# beyond the first (10,000 and 50,000 gave more singular vertices on blobs, docs/BENCHMARKS.md)
+_AXIS_COST = 20_000
 # constrain_junctions: junctions this close to a singular face stay free (20 before the large
 # polygons of the extraction were handled by the cleanup; 4 still bends quads on blobs)
 _JUNCTION_FREE_HOPS = 10
@@ -173,7 +176,7 @@ def _turn2(x, y, p):
 
 
 @numba.njit(cache=True)
-def face_charges(F, FE, E, r, t, junction_free=True):
+def face_charges(F, FE, E, r, t, junction_free=True, singular_frames=False):
     """Charges and offset-to-charge maps of the triangles.
 
     Each non-singular triangle is expressed in the frame of a corner that starts a rotation-0
@@ -210,7 +213,9 @@ def face_charges(F, FE, E, r, t, junction_free=True):
             start = 0
         if total % 4 != 0 or start < 0:
             free[f] = True
-            continue
+            if not singular_frames or total % 4 == 0:
+                continue
+            start = max(start, 0)  # a singular face: its holonomy's translation, in a frame
         m = 0
         cx = 0
         cy = 0
@@ -378,6 +383,7 @@ def consistent_offsets(
     t: np.ndarray,
     d: np.ndarray,
     constrain_junctions: bool = True,
+    singular_axes: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int, int]:
     """Offsets corrected by the cheapest integer changes that cancel every charge.
 
@@ -396,6 +402,12 @@ def consistent_offsets(
         the flow keeps both arcs of most edges across the comb's seams. At 10k quads fewer
         singular vertices summed over seeds 0-2 on the analytic shapes (docs/BENCHMARKS.md);
         ``False`` is the previous step.
+    singular_axes : (f,) bool, optional
+        Orientation-singular triangles tracked per axis (with ``constrain_junctions``): each
+        gets two nodes in the frame of its first rotation-0 corner (or corner 0) and keeps the
+        translation of its holonomy, every unit of change costing 1 for the first and
+        ``_AXIS_COST`` for each further one per axis; by default (and for the others) a singular
+        triangle is one node for both axes, through which flow passes at no cost.
 
     Returns
     -------
@@ -406,7 +418,11 @@ def consistent_offsets(
     remaining : int
         Constrained triangles still charged afterwards (charges absorbed by the fallback arcs).
     """
-    charge, free, sign, turn = face_charges(F, FE, E, r, t, not constrain_junctions)
+    track = singular_axes is not None and constrain_junctions and bool(np.any(singular_axes))
+    charge, free, sign, turn = face_charges(F, FE, E, r, t, not constrain_junctions, track)
+    # free here: the singular faces only (junctions are constrained until below)
+    singular = free & np.asarray(singular_axes, dtype=bool) if track else np.zeros_like(free)
+    charge[singular] = 0  # the holonomy the position field gave a tracked face is its target
     first, slot_face, slot_col = _dual_graph(FE, len(E))
     if constrain_junctions:
         junction = ~free & (np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4) != 0).all(axis=1)
@@ -426,8 +442,8 @@ def consistent_offsets(
     super_node = 2 * nf
     tail, head, cost, var, delta = _offset_arcs(
         first, slot_face, slot_col, np.ascontiguousarray(sign), np.ascontiguousarray(turn),
-        free, np.ascontiguousarray(d, dtype=np.float64), np.ascontiguousarray(t, dtype=np.int64),
-        super_node,
+        free & ~singular, np.ascontiguousarray(d, dtype=np.float64),
+        np.ascontiguousarray(t, dtype=np.int64), super_node,
     )  # fmt: skip
     tails, heads, costs = [tail], [head], [cost]
     caps, var, delta = [np.ones(len(tail), dtype=np.int64)], [var], [delta]
@@ -445,16 +461,22 @@ def consistent_offsets(
         delta.append(np.zeros(len(nodes), dtype=np.int64))
     # a free (orientation-singular) face absorbs one unit cheaply: its lattice node may sit half
     # a cell off; every further unit would move the singularity a cell, at a price
-    fnodes = 2 * np.flatnonzero(free)
+    # (a tracked singular face has a node per axis in its own frame instead, and every unit of
+    # change of its holonomy beyond the first per axis moves the singularity, at _AXIS_COST)
+    fnodes = 2 * np.flatnonzero(free & ~singular)
+    anodes = np.concatenate([2 * np.flatnonzero(singular), 2 * np.flatnonzero(singular) + 1])
     big = int(np.abs(supply[: 2 * nf]).sum()) + 1
-    for cap, price in ((1, 1), (big, _SINGULAR_COST)):
-        tails += [fnodes, np.full(len(fnodes), super_node)]
-        heads += [np.full(len(fnodes), super_node), fnodes]
-        for _ in range(2):
-            costs.append(np.full(len(fnodes), price, dtype=np.int64))
-            caps.append(np.full(len(fnodes), cap, dtype=np.int64))
-            var.append(np.full(len(fnodes), -1))
-            delta.append(np.zeros(len(fnodes), dtype=np.int64))
+    for nodes, price2 in ((fnodes, _SINGULAR_COST), (anodes, _AXIS_COST)):
+        for cap, price in ((1, 1), (big, price2)):
+            if len(nodes) == 0:
+                continue
+            tails += [nodes, np.full(len(nodes), super_node)]
+            heads += [np.full(len(nodes), super_node), nodes]
+            for _ in range(2):
+                costs.append(np.full(len(nodes), price, dtype=np.int64))
+                caps.append(np.full(len(nodes), cap, dtype=np.int64))
+                var.append(np.full(len(nodes), -1))
+                delta.append(np.zeros(len(nodes), dtype=np.int64))
     t = t.copy()
     f = min_cost_flow(
         len(supply),

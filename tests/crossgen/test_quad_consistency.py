@@ -196,3 +196,30 @@ def test_consistent_offsets_remove_dislocation_singularities(name):
         counts[consistent] = q["singular_vertices"]
     assert counts[True] < counts[False]
     assert counts[True] <= 1.5 * field_sing
+
+
+def test_singular_axes_keep_the_singular_holonomy():
+    """Tracked per axis, the singular triangles of the ellipsoid's field keep the translation of
+    their holonomy unless a unit is cheaper there than elsewhere, every constrained charge is
+    still cancelled, and quad_mesh with the option stays a closed pure-quad mesh."""
+    V, F, u = analytic_field("ellipsoid")
+    QV, Q = quad_mesh(V, F, u, target_faces=1000, singular_axes="all")
+    q = metrics.quad_quality(QV, Q, V, F)
+    assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
+    with pytest.raises(ValueError, match="singular_axes"):
+        quad_mesh(V, F, u, target_faces=1000, singular_axes="some")
+    rng = np.random.default_rng(1)
+    V, F, N, Q, O, S = _plane_lattice(rng)
+    E, FE = unique_edges(F)
+    r, t, d = consistency.edge_offsets(E, V, N, Q, O, S)
+    inner = np.flatnonzero(np.bincount(FE.ravel(), minlength=len(E)) == 2)
+    bad = t.copy()
+    bad[inner[len(inner) // 2], 1] += 1
+    tracked = np.zeros(len(F), dtype=bool)  # no singular triangle on a plane: same as None
+    for axes in (None, tracked):
+        fixed, charged, remaining = consistency.consistent_offsets(
+            F, FE, E, r, bad, d, singular_axes=axes
+        )
+        assert charged == 2 and remaining == 0 and (fixed == t).all()
+    _, free, _, _ = consistency.face_charges(F, FE, E, r, t, False, True)
+    assert not free.any()
