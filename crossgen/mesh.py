@@ -9,20 +9,23 @@ from __future__ import annotations
 import numpy as np
 
 
-def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Unit normals per face.
-
-    Returns ``(f, 3) float64``; a degenerate face gets the zero vector.
-    """
+def face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals ``(f, 3) float64`` and areas ``(f,) float64`` per face, from one cross
+    product each; a degenerate face gets the zero normal."""
     n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
     length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n, dtype=np.float64), where=length > 0)
+    normals = np.divide(n, length, out=np.zeros_like(n, dtype=np.float64), where=length > 0)
+    return normals, 0.5 * length[:, 0]
+
+
+def face_normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """Unit normals per face, ``(f, 3) float64`` (:func:`face_geometry`)."""
+    return face_geometry(V, F)[0]
 
 
 def face_areas(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Area per face, ``(f,) float64``."""
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    return 0.5 * np.linalg.norm(n, axis=1)
+    """Area per face, ``(f,) float64`` (:func:`face_geometry`)."""
+    return face_geometry(V, F)[1]
 
 
 # ---------------------------------------------------------------------------

@@ -29,7 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-from crossgen.mesh import face_normals
+from crossgen.mesh import face_geometry, face_normals
 from crossgen.quad import (
     cleanup,
     consistency,
@@ -228,7 +228,7 @@ def quad_mesh(
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
         raise ValueError("mesh has no non-degenerate faces")
-    fn, fa = prepare.face_geometry(V, F)
+    fn, fa = face_geometry(V, F)
     u = _tangent_field(V, F, u[keep], fn)
     area = float(fa.sum())
     if edge_length is not None:
@@ -252,7 +252,7 @@ def quad_mesh(
     S = S[:, 0]
     u = u[parent]
     n = len(V)
-    fn, fa = prepare.face_geometry(V, F)
+    fn, fa = face_geometry(V, F)
     N = prepare.vertex_normals(V, F, fn)
     N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
     Qv = prepare.face_field_to_vertices(V, F, N, u, areas=fa)

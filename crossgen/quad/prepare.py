@@ -142,15 +142,6 @@ def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.n
     return np.concatenate(out).astype(np.int64), np.concatenate(par)
 
 
-def face_geometry(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit face normals ``(f, 3)`` and areas ``(f,)`` from one cross product: the values of
-    :func:`crossgen.mesh.face_normals` and :func:`crossgen.mesh.face_areas`."""
-    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    normals = np.divide(n, length, out=np.zeros_like(n, dtype=np.float64), where=length > 0)
-    return normals, 0.5 * length[:, 0]
-
-
 @numba.njit(cache=True)
 def _angle_vertex_normals(V, F, fn):
     # numpy's orders on this build: np.linalg.norm over a row sums (x0 + x1) + x2, einsum's
@@ -184,7 +175,8 @@ def _angle_vertex_normals(V, F, fn):
 
 
 def vertex_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Angle-weighted unit vertex normals ``(n, 3)`` given the unit face ``normals (f, 3)``: the
+    """Angle-weighted unit vertex normals ``(n, 3)`` given the unit face ``normals (f, 3)``
+    (:func:`crossgen.mesh.face_geometry`): the
     values of :func:`crossgen.mesh.vertex_normals` (zero for isolated vertices), in one pass."""
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)

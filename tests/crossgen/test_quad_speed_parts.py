@@ -574,7 +574,7 @@ def test_colour_phases_are_the_stable_colour_order_and_independent():
     assert len(phase_ptr) > 2 and (colour[src] != colour[idx]).all()
 
 
-def test_face_geometry_and_vertex_normals_equal_crossgen_mesh():
+def test_face_geometry_and_quad_vertex_normals_equal_crossgen_mesh():
     from crossgen import mesh
     from crossgen.quad import prepare
 
@@ -582,8 +582,12 @@ def test_face_geometry_and_vertex_normals_equal_crossgen_mesh():
     V = V + 1e-3 * np.random.default_rng(4).standard_normal(V.shape)
     V = np.vstack([V, [[9.0, 9.0, 9.0]]])  # an isolated vertex: a zero normal
     F = np.vstack([F, [[0, 1, 1]]])  # a degenerate face: a zero face normal
-    fn, fa = prepare.face_geometry(V, F)
-    assert np.array_equal(fn, mesh.face_normals(V, F))
+    fn, fa = mesh.face_geometry(V, F)
+    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    length = np.linalg.norm(cross, axis=1, keepdims=True)
+    unit = np.divide(cross, length, out=np.zeros_like(cross), where=length > 0)
+    assert np.array_equal(fn, unit) and np.array_equal(fn, mesh.face_normals(V, F))
+    assert np.array_equal(fa, 0.5 * np.linalg.norm(cross, axis=1))
     assert np.array_equal(fa, mesh.face_areas(V, F))
     assert np.array_equal(prepare.vertex_normals(V, F, fn), mesh.vertex_normals(V, F))
 
