@@ -92,8 +92,7 @@ def _singular_axes(V, F, E, FE, r, cell: float, which: str) -> np.ndarray:
     """Singular faces ``(f,) bool`` whose holonomy the consistency flow tracks per axis:
     ``"all"``, or ``"isolated"`` (no other singular face within ``cell``, the uniform lattice
     spacing)."""
-    rr = np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
-    singular = rr.sum(axis=1) % 4 != 0
+    singular = consistency.corner_rotations(F, FE, E, r).sum(axis=1) % 4 != 0
     if which == "all" or singular.sum() < 2:
         return singular
     rows = np.flatnonzero(singular)

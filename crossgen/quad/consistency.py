@@ -277,6 +277,13 @@ def _dual_shifts(FE, edge_first, slot_face, slot_col, sign, turn, free):
     return shift
 
 
+def corner_rotations(F: np.ndarray, FE: np.ndarray, E: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Rotation index ``(f, 3)`` of each face edge ``FE`` (``r (e,)`` of :func:`edge_offsets`)
+    taken in the face's own direction around it; a face whose sum is not 0 mod 4 is
+    orientation-singular."""
+    return np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
+
+
 def _dual_graph(FE, n_edges):
     """Slots (face, corner) of each edge, sorted by edge: ``(first (e+1,), face, corner)``."""
     # the stable order of np.argsort(FE.ravel(), kind="stable"), by one counting pass
@@ -425,7 +432,7 @@ def consistent_offsets(
     charge[singular] = 0  # the holonomy the position field gave a tracked face is its target
     first, slot_face, slot_col = _dual_graph(FE, len(E))
     if constrain_junctions:
-        junction = ~free & (np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4) != 0).all(axis=1)
+        junction = ~free & (corner_rotations(F, FE, E, r) != 0).all(axis=1)
         keep_free = junction & _near_faces(first, slot_face, free, _JUNCTION_FREE_HOPS)
         free = free | keep_free
         charge[keep_free] = 0
