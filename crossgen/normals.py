@@ -471,12 +471,15 @@ def two_sheet_centres(kurtosis: np.ndarray, neighbors: np.ndarray) -> np.ndarray
     return kurtosis[neighbors].mean(axis=1) < TWO_SHEET_KURTOSIS
 
 
-def _sheet_side(q: np.ndarray, c: np.ndarray, frames: np.ndarray, coef: np.ndarray) -> np.ndarray:
-    """Signed height ``(q,)`` of points ``q`` above their centre's quadric (its frame's normal)."""
-    local = np.einsum("qj,qij->qi", q - c, frames)
-    z, x, y = local[:, 0], local[:, 1], local[:, 2]
-    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
-    return z - np.einsum("qi,qi->q", A, coef)
+@numba.njit(cache=True)
+def _sheet_side(q, c, frames, coef):
+    """Signed height ``(q,)`` of points ``q (q, 3)`` above their centres' quadrics
+    (:func:`_height_residual`; per point its centre ``c (q, 3)``, ``frames (q, 3, 3)`` and
+    ``coef (q, 6)``)."""
+    out = np.zeros(len(q))
+    for i in range(len(q)):
+        out[i] = _height_residual(q[i], c[i], frames[i], coef[i])
+    return out
 
 
 def solid_grid(p: np.ndarray, radius: float) -> tuple | None:
