@@ -131,6 +131,7 @@ class TrainConfig:
     cf_loss: str = "tensor"  # "tensor" regression, "rosy4" (uncombed), or angle: "paper", "cos4"
     n_cf: int = 8192  # cross-field supervision points per draw
     n_sdf: int = 8192  # SDF queries per draw
+    family_weights: dict = field(default_factory=dict)  # {family: w}: draw oversampling
     val_every: int = 500
     val_shapes: int = 12
     save_every_s: float = 300.0

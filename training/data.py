@@ -16,7 +16,8 @@ decoder level and all sparse tables are computed per draw in :class:`CrossGenDat
 (:mod:`training.occupancy`; occupancy depends on the rotation, so it cannot be cached
 per shape).
 
-CLI: ``python -m training.data build --out cache/dataset --shapes N [--curvature-floor F]``;
+CLI: ``python -m training.data build [--out DIR] --shapes N [--curvature-floor F]`` (``--out``
+defaults to :data:`DEFAULT_CACHE`, which training and evaluation read by default);
 ``python -m training.data refresh-teacher --src cache/dataset --out DIR --curvature-floor F``
 recomputes only the teacher of an existing cache into a copy (:func:`refresh_teacher`).
 Both default to the teacher's :data:`TEACHER_CURVATURE_FLOOR`.
@@ -49,6 +50,10 @@ SHELL = 0.02  # thin-shell half width of the SDF queries (paper: epsilon = 0.02)
 #: The documented teacher's ``classical_cross_field(curvature_floor=)`` since model 0.6
 #: (docs/MODEL.md, "Stage F" and "Stage G"; model 0.5 was trained on the teacher with 0).
 TEACHER_CURVATURE_FLOOR = 0.15
+#: The one default cache folder: ``build`` writes it and ``training.train`` /
+#: ``training.evaluate`` read it. It holds the documented teacher (the floor above);
+#: ``cache/dataset`` is the older cache of the teacher without the floor (models <= 0.5).
+DEFAULT_CACHE = "cache/dataset_flat"
 
 # Suffixes and prefixes that make one distinct shape look like several files.
 _VARIANT_TAGS = (
@@ -98,6 +103,12 @@ def group_of(shape_id: str) -> str:
     if shape_id.startswith("mesh/"):
         return "mesh:" + mesh_group(shape_id[5:])
     return shape_id
+
+
+def family(shape_id: str) -> str:
+    """The family of a shape id: ``"torus/19"`` -> ``"torus"``, any ``"mesh/..."`` ->
+    ``"mesh"`` (the shared meshes)."""
+    return shape_id.split("/", 1)[0]
 
 
 def is_validation(shape_id: str) -> bool:
@@ -592,22 +603,42 @@ class StepDraws:
     """Map-style view for the train loop: item ``step`` is a random shape in a random
     augmentation, both seeded by ``(seed, step)``, so a resumed run draws the same items
     (as long as the cache holds the same shapes). The cache is re-scanned every
-    ``refresh_every`` steps, so shapes built in the background join the training set."""
+    ``refresh_every`` steps, so shapes built in the background join the training set.
 
-    def __init__(self, dataset: CrossGenDataset, refresh_every: int = 200) -> None:
+    ``family_weights`` (``{family: w}``, :func:`family`; unlisted families weigh 1) draws
+    each shape with probability proportional to its family's weight; empty draws all
+    shapes alike (the same draws as before the option existed).
+    """
+
+    def __init__(self, dataset: CrossGenDataset, refresh_every: int = 200,
+                 family_weights: dict[str, float] | None = None) -> None:  # fmt: skip
         self.dataset, self.refresh_every = dataset, refresh_every
-        self._last = -1
+        self.family_weights = dict(family_weights or {})
+        if any(w < 0 for w in self.family_weights.values()):
+            raise ValueError(f"family weights must be >= 0: {self.family_weights}")
+        self._last, self._p = -1, None
 
     def __len__(self) -> int:
         return 1 << 40
+
+    def shape_probabilities(self) -> np.ndarray | None:
+        """``(len(dataset),)`` draw probability of each cached shape, None when uniform."""
+        if not self.family_weights:
+            return None
+        w = np.array([self.family_weights.get(family(s), 1.0) for s in self.dataset.ids])
+        if w.sum() <= 0:
+            raise ValueError("family weights leave no shape to draw")
+        return w / w.sum()
 
     def __getitem__(self, step: int) -> dict:
         block = step // self.refresh_every
         if block != self._last:
             self.dataset.refresh()
-            self._last = block
+            self._last, self._p = block, self.shape_probabilities()
         rng = np.random.default_rng([self.dataset.seed, 1, step])
-        return self.dataset.draw(int(rng.integers(len(self.dataset))), rng)
+        n = len(self.dataset)
+        i = rng.integers(n) if self._p is None else rng.choice(n, p=self._p)
+        return self.dataset.draw(int(i), rng)
 
 
 # ---------------------------------------------------------------- CLI
@@ -628,7 +659,7 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m training.data")
     sub = p.add_subparsers(dest="cmd", required=True)
     b = sub.add_parser("build", help="build or resume the dataset cache")
-    b.add_argument("--out", default="cache/dataset")
+    b.add_argument("--out", default=DEFAULT_CACHE)
     b.add_argument("--shapes", type=int, default=1000, help="procedural shapes to add")
     b.add_argument("--points", type=int, default=50_000, help="surface samples per shape")
     b.add_argument("--queries", type=int, default=32_768, help="shell queries per shape")

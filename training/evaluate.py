@@ -21,6 +21,10 @@ normals are the clean ones unless ``estimate_normals``, which takes them from
 - ``sdf_mae``: mean ``|sdf_pred - sdf|`` over shell queries with a voxel corner present
   (``sdf_missing`` is the share without one, left out of the mean)
 - ``iou``: occupancy IoU of the predicted last-level voxels against the ground truth
+- ``by_family``: ``{family: {"shapes", "points", "ae_teacher_aniso",
+  "ae_teacher_aniso_head", "ae_teacher_curved"}}`` over the anisotropic points of each
+  family (:func:`training.data.family`: the procedural family, or ``mesh`` for the shared meshes);
+  ``by_shape``: ``{shape id: ae_teacher_aniso}``
 
 Figures are pooled over points (AE, SDF) and averaged over shapes (IoU).
 """
@@ -36,6 +40,7 @@ from crossgen import metrics, sparse
 from crossgen.field_smoothing import noise_level, smooth_cross_field, smoothing_length
 from crossgen.runtime import tangent_unit
 from training import occupancy
+from training.data import family
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
 FLAT_CURVATURE = 0.1
@@ -50,6 +55,36 @@ def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
     r, nt = torch.from_numpy(raw.astype(np.float64)), torch.from_numpy(n.astype(np.float64))
     return tangent_unit(direction(r, nt).numpy(), n), definiteness(r, nt).numpy()
+
+
+def _mean(x: np.ndarray) -> float:
+    """Mean of ``x (k,)``, NaN when empty."""
+    return float(x.mean()) if len(x) else float("nan")
+
+
+def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarray,
+              curved: np.ndarray) -> tuple[dict, dict]:  # fmt: skip
+    """Per-family and per-shape AE of pooled per-shape arrays.
+
+    ``ids`` has one shape id per list entry of ``ae``, ``head`` (AE of the runtime's field
+    and of the head, ``(k_i,)`` each), ``aniso`` and ``curved`` (masks ``(k_i,)``).
+    Returns ``(by_family, by_shape)`` as in the module docstring.
+    """
+    by_shape = {sid: _mean(a[m]) for sid, a, m in zip(ids, ae, aniso, strict=True)}
+    by_family: dict = {}
+    for fam in dict.fromkeys(family(s) for s in ids):
+        sel = [i for i, s in enumerate(ids) if family(s) == fam]
+        pool = {k: np.concatenate([v[i] for i in sel]) for k, v in
+                {"ae": ae, "head": head, "aniso": aniso, "curved": curved}.items()}  # fmt: skip
+        m, c = pool["aniso"], pool["curved"]
+        by_family[fam] = {
+            "shapes": len(sel),
+            "points": int(m.sum()),
+            "ae_teacher_aniso": _mean(pool["ae"][m]),
+            "ae_teacher_aniso_head": _mean(pool["head"][m]),
+            "ae_teacher_curved": _mean(pool["ae"][c]),
+        }
+    return by_family, by_shape
 
 
 def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu"):
@@ -94,7 +129,7 @@ def evaluate(
     model.eval()
     device = next(model.parameters()).device
     ae_t, ae_h, ae_pd, aniso, flat, sdf_err, sdf_miss, ious = [], [], [], [], [], [], [], []
-    widths = []
+    widths, ids = [], []
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
         cloud = (item["input_points"], item["input_normals"])
@@ -109,6 +144,7 @@ def evaluate(
             model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device)
         )
         widths.append(out["smoothing"])
+        ids.append(item["id"])
         n = item["cf_normals"].astype(np.float64)
         u = tangent_unit(item["cf_u"].astype(np.float64), n)
         d1 = tangent_unit(item["cf_pd1"].astype(np.float64), n)
@@ -125,8 +161,10 @@ def evaluate(
         ious.append(occupancy.iou(pred, item["gt_keys"]))
     if was_training:
         model.train()
+    curved = [m & ~f for m, f in zip(aniso, flat, strict=True)]
+    by_family, by_shape = breakdown(ids, ae_t, ae_h, aniso, curved)
     ae_t, ae_pd, aniso = np.concatenate(ae_t), np.concatenate(ae_pd), np.concatenate(aniso)
-    ae_h, curved = np.concatenate(ae_h), aniso & ~np.concatenate(flat)
+    ae_h, curved = np.concatenate(ae_h), np.concatenate(curved)
     return {
         "shapes": len(ious),
         "noise": noise,
@@ -142,6 +180,8 @@ def evaluate(
         "sdf_mae": float(np.concatenate(sdf_err).mean()),
         "sdf_missing": float(np.concatenate(sdf_miss).mean()),
         "iou": float(np.mean(ious)),
+        "by_family": by_family,
+        "by_shape": by_shape,
     }
 
 
@@ -200,15 +240,14 @@ def evaluate_analytic(
     return res
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m training.evaluate CKPT --data cache/dataset [--noise 0.01] [--analytic]
-    [--smoothing L] [--split train]``."""
+def parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`; ``--data`` defaults to
+    :data:`training.data.DEFAULT_CACHE`, the documented teacher."""
     from training import data
-    from training.model import load_model
 
     p = argparse.ArgumentParser(prog="python -m training.evaluate")
     p.add_argument("checkpoint")
-    p.add_argument("--data", default="cache/dataset")
+    p.add_argument("--data", default=data.DEFAULT_CACHE, help="cache folder")
     p.add_argument("--shapes", type=int, default=24)
     p.add_argument("--noise", type=float, default=0.0)
     help = "validation: input normals estimated from the points (default: the clean ones)"
@@ -219,7 +258,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--smoothing", type=float, default=None, help=help)
     help = "cached shapes (train: to tune settings away from the validation shapes)"
     p.add_argument("--split", default="validation", choices=["validation", "train"], help=help)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m training.evaluate CKPT [--data DIR] [--noise 0.01] [--analytic]
+    [--smoothing L] [--split train]`` (:func:`parser`)."""
+    from training import data
+    from training.model import load_model
+
+    args = parser().parse_args(argv)
     model = load_model(args.checkpoint)
     if args.analytic:
         res = evaluate_analytic(model, noise=args.noise, smoothing=args.smoothing)

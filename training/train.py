@@ -1,4 +1,5 @@
-"""train.py: ``python -m training.train --data cache/dataset --out runs/NAME``.
+"""train.py: ``python -m training.train [--data DIR] --out runs/NAME`` (``--data`` defaults to
+:data:`training.data.DEFAULT_CACHE`).
 
 Seeded and resumable: draw ``step`` is fixed by ``(seed, step)`` (see
 :class:`training.data.StepDraws`), the checkpoint ``<out>/ckpt.pt`` holds model,
@@ -208,7 +209,8 @@ def train(
     last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
     model.train()
     try:
-        for item in _loader(data.StepDraws(train_ds), step, tcfg.steps, workers):
+        draws = data.StepDraws(train_ds, family_weights=tcfg.family_weights)
+        for item in _loader(draws, step, tcfg.steps, workers):
             for group in opt.param_groups:
                 group["lr"] = lr_at(step, tcfg)
             batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
@@ -248,10 +250,22 @@ def train(
     return {**record, "step": step}
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Command line of ``python -m training.train``."""
+def _family_weight(text: str) -> tuple[str, float]:
+    """``"thin=3"`` -> ``("thin", 3.0)`` (``--family-weight``)."""
+    name, sep, w = text.partition("=")
+    try:
+        weight = float(w)
+    except ValueError:
+        weight = -1.0
+    if not sep or not name or weight < 0:
+        raise argparse.ArgumentTypeError(f"expected FAMILY=W with W >= 0, not {text!r}")
+    return name, weight
+
+
+def parser() -> argparse.ArgumentParser:
+    """The command line of :func:`main`."""
     p = argparse.ArgumentParser(prog="python -m training.train")
-    p.add_argument("--data", default="cache/dataset", help="cache folder (training.data build)")
+    p.add_argument("--data", default=data.DEFAULT_CACHE, help="cache folder (training.data build)")
     p.add_argument("--out", required=True, help="run folder (runs/NAME)")
     p.add_argument("--resume", action="store_true", help="continue from <out>/ckpt.pt")
     p.add_argument("--steps", type=int, default=TrainConfig.steps, help="total steps")
@@ -269,8 +283,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--p-estimated-normals", type=float, default=data.Augment.p_estimated_normals,
                    help="share of draws whose input normals are estimated from the augmented "
                    "points, as the runtime does for clouds without normals")  # fmt: skip
+    p.add_argument("--family-weight", action="append", default=[], metavar="FAMILY=W",
+                   type=_family_weight, help="draw FAMILY's shapes W times as often "
+                   "(training.data.family: organic, thin, ..., mesh); repeatable")  # fmt: skip
     p.add_argument("--export-fp16", nargs=2, metavar=("CKPT", "DST"),
                    help="only write CKPT's weights as float16 to DST and exit")  # fmt: skip
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Command line of ``python -m training.train`` (:func:`parser`)."""
+    p = parser()
     args = p.parse_args(argv)
     if args.export_fp16:
         small = export_fp16(*args.export_fp16)
@@ -279,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     tcfg = TrainConfig(
         steps=args.steps, lr=args.lr, lr_min=args.lr_min, warmup=args.warmup, seed=args.seed,
         threads=args.threads, val_every=args.val_every, cf_loss=args.cf_loss, w_cf=args.w_cf,
+        family_weights=dict(args.family_weight),
     )  # fmt: skip
     if not 0.0 <= args.p_estimated_normals <= 1.0:
         p.error("--p-estimated-normals must lie in [0, 1]")

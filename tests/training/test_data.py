@@ -200,3 +200,21 @@ def test_build_defaults_to_the_documented_teachers_floor():
     for argv in (["build"], ["refresh-teacher", "--out", "x"]):
         assert data.parser().parse_args(argv).curvature_floor == data.TEACHER_CURVATURE_FLOOR
     assert data.parser().parse_args(["build", "--curvature-floor", "0"]).curvature_floor == 0.0
+
+
+def test_family_weights_set_the_draw_probabilities(tmp_path, monkeypatch):
+    ids = ["organic/0", "organic/1", "thin/0", "mesh/cad/x.obj"]
+    write_cache(tmp_path, ids, n=1500)
+    ds = data.CrossGenDataset(tmp_path, ids, preset("tiny"), aug=None, n_cf=50, n_sdf=50)
+    assert data.StepDraws(ds).shape_probabilities() is None
+    weighted = data.StepDraws(ds, family_weights={"thin": 3.0, "mesh": 0.0})
+    np.testing.assert_allclose(weighted.shape_probabilities(), [0.2, 0.2, 0.6, 0.0])
+    assert data.family("mesh/cad/x.obj") == "mesh" and data.family("thin/0") == "thin"
+    monkeypatch.setattr(ds, "draw", lambda i, rng: {"id": ds.ids[i]})  # the choice only
+    uniform = [data.StepDraws(ds)[s]["id"] for s in range(400)]
+    old = [ds.ids[np.random.default_rng([0, 1, s]).integers(4)] for s in range(400)]
+    assert uniform == old  # no weights: the same draws as before the option
+    drawn = [weighted[s]["id"] for s in range(400)]
+    assert "mesh/cad/x.obj" not in drawn and 0.5 < drawn.count("thin/0") / 400 < 0.7
+    with pytest.raises(ValueError, match="no shape"):
+        data.StepDraws(ds, family_weights={f: 0.0 for f in ("organic", "thin", "mesh")})[0]

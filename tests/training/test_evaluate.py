@@ -11,7 +11,7 @@ from crossgen.runtime import SMOOTHING_LENGTH
 from tests.training.helpers import coords_of, write_cache
 from training import data
 from training.config import preset
-from training.evaluate import direction_np, evaluate
+from training.evaluate import breakdown, direction_np, evaluate, parser
 from training.model import build_model
 
 
@@ -106,3 +106,45 @@ def test_flat_points_are_left_out_of_the_curved_figure(tmp_path, monkeypatch):
     assert v["flat_share"] == 0.25  # the ratio still passes the anisotropy test there
     assert v["ae_teacher_aniso"] == base["ae_teacher_aniso"]
     assert v["ae_teacher_curved"] != base["ae_teacher_curved"]
+
+
+def test_breakdown_pools_each_family_over_its_anisotropic_points():
+    ids = ["torus/9", "torus/19", "mesh/organic/a.obj", "mesh/cad/b.obj"]
+    ae = [np.array([0.1, 0.3]), np.array([0.2, 0.9]), np.array([0.4]), np.array([0.0, 0.6])]
+    head = [2 * a for a in ae]
+    aniso = [np.array([True, True]), np.array([True, False]), np.array([True]),
+             np.array([False, True])]  # fmt: skip
+    curved = [np.array([True, False]), np.array([True, False]), np.array([False]),
+              np.array([False, True])]  # fmt: skip
+    fam, shp = breakdown(ids, ae, head, aniso, curved)
+    assert list(fam) == ["torus", "mesh"] and fam["torus"]["shapes"] == 2
+    assert fam["torus"]["points"] == 3 and fam["mesh"]["points"] == 2
+    assert fam["torus"]["ae_teacher_aniso"] == pytest.approx(0.2)  # 0.9 is not anisotropic
+    assert fam["torus"]["ae_teacher_aniso_head"] == pytest.approx(0.4)
+    assert fam["torus"]["ae_teacher_curved"] == pytest.approx(0.15)
+    assert fam["mesh"]["ae_teacher_aniso"] == pytest.approx(0.5)
+    assert shp == pytest.approx({"torus/9": 0.2, "torus/19": 0.2, "mesh/organic/a.obj": 0.4,
+                                 "mesh/cad/b.obj": 0.6})  # fmt: skip
+
+
+def test_evaluate_reports_families_that_pool_to_the_headline(tmp_path):
+    cfg = preset("tiny")
+    write_cache(tmp_path, ["organic/0", "torus/0", "torus/1"], n=8000)
+    ds = data.CrossGenDataset(tmp_path, ["organic/0", "torus/0", "torus/1"], cfg, aug=None,
+                              n_cf=300, n_sdf=100)  # fmt: skip
+    torch.manual_seed(0)
+    v = evaluate(build_model(cfg), ds, n_shapes=3)
+    fam = v["by_family"]
+    assert {k: f["shapes"] for k, f in fam.items()} == {"organic": 1, "torus": 2}
+    assert set(v["by_shape"]) == {"organic/0", "torus/0", "torus/1"}
+    pooled = sum(f["points"] * f["ae_teacher_aniso"] for f in fam.values())
+    assert pooled / sum(f["points"] for f in fam.values()) == pytest.approx(v["ae_teacher_aniso"])
+
+
+def test_the_commands_default_to_the_documented_teachers_cache():
+    from training import train
+
+    assert data.DEFAULT_CACHE == "cache/dataset_flat"
+    assert parser().parse_args(["ckpt.pt"]).data == data.DEFAULT_CACHE
+    assert train.parser().parse_args(["--out", "x"]).data == data.DEFAULT_CACHE
+    assert data.parser().parse_args(["build"]).out == data.DEFAULT_CACHE

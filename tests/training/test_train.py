@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from tests.training.helpers import write_cache
 from training import data
@@ -54,3 +55,14 @@ def test_learning_rate_warms_up_then_decays():
     t = TrainConfig(steps=100, warmup=10, lr=1e-3, lr_min=1e-4)
     assert lr_at(0, t) < lr_at(9, t) <= 1e-3
     assert abs(lr_at(100, t) - 1e-4) < 1e-12 and lr_at(50, t) > lr_at(90, t)
+
+
+def test_family_weight_flags_reach_the_train_config():
+    from training.train import parser
+
+    args = parser().parse_args(["--out", "x", "--family-weight", "thin=3", "--family-weight",
+                                "mesh=1.5"])  # fmt: skip
+    assert dict(args.family_weight) == {"thin": 3.0, "mesh": 1.5}
+    for bad in ("thin", "thin=-1", "=2", "thin=x"):
+        with pytest.raises(SystemExit):
+            parser().parse_args(["--out", "x", "--family-weight", bad])
