@@ -47,6 +47,10 @@
    quadric of one of its nearby centres, the one that best fits the point's own nearest
    points: an offset neighbourhood on the point's side of the edge (:func:`_sharp_normals`).
    Measured in docs/MODEL.md, "Noisy normals at sharp edges (session 7)".
+7. Last on noisy clouds, a bilateral filter in normal space (:func:`bilateral_normals`): a few
+   rounds of averaging each normal with its nearest points' normals, weighted by how close
+   they are in angle, so the two faces of an edge do not mix. It removes most of the noise the
+   quadrics of step 6 add on smooth parts, which lets step 6 run at more points (session 8).
 """
 
 from __future__ import annotations
@@ -101,9 +105,16 @@ TREE_MARGIN = 0.01
 #: Sharp edges of noisy clouds (:func:`_sharp_normals`): a point whose nearest centre's quadric
 #: fits worse than ``SHARP_GATE`` x the median takes the best-fitting quadric among its
 #: ``SHARP_CANDIDATES`` nearest centres, judged on its ``SHARP_LOCAL_K`` nearest points (chosen
-#: on training draws at 1 % noise: 1.2 sharpens more but costs smooth shapes 0.1-0.2 degrees;
-#: docs/MODEL.md, "Noisy normals at sharp edges (session 7)").
-SHARP_CANDIDATES, SHARP_GATE, SHARP_LOCAL_K = 16, 1.3, 64
+#: on training draws at 1 % noise, with the filter below: 1.0, about half the points; session 7
+#: had 1.3 without the filter, where 1.2 already cost smooth shapes 0.1-0.2 degrees;
+#: docs/MODEL.md, "Noisy normals at sharp edges").
+SHARP_CANDIDATES, SHARP_GATE, SHARP_LOCAL_K = 16, 1.0, 64
+#: The normals on which a noisy cloud's signs are decided take the sharp-edge step only where
+#: the fit is worse than this x the median (session 7's setting, so the signs are its signs).
+SIGN_GATE = 1.3
+#: Bilateral filter of noisy clouds' normals (:func:`bilateral_normals`): rounds, nearest points
+#: per point and the angle width in degrees (chosen on training draws at 1 % noise, session 8).
+FILTER_ROUNDS, FILTER_K, FILTER_ANGLE = 2, 32, 30.0
 
 
 def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:
@@ -175,17 +186,22 @@ def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> 
     k = int(min(k, len(p)))
     tree = cKDTree(p)
     k_pca = pca_size(p, tree, k) if adaptive else k
-    dist, idx = tree.query(p, k=k, workers=-1)
     if k_pca == k:
+        dist, idx = tree.query(p, k=k, workers=-1)
         return _oriented(p, tree, dist, idx, pca_normals(p, idx))
+    dist, near = tree.query(p, k=min(max(k, FILTER_K), len(p)), workers=-1)
+    dist, idx = np.ascontiguousarray(dist[:, :k]), np.ascontiguousarray(near[:, :k])
     # noise fills k neighbours (step 1): spectral signs at the centres' scale held to the
     # inside/outside grid, or the spanning tree and thin-sheet check of the same normals
     # where that is clearly more consistent (walls as thin as the spacing look noisy too)
-    wide = _noisy_normals(p, tree, k_pca, k)
+    # the signs are chosen on session 7's normals (the spanning tree flips whole branches
+    # on small changes of its input); the sharper directions, filtered (step 7), take them
+    wide, sharper = _noisy_normals(p, tree, k_pca, k)
+    sharper = bilateral_normals(sharper, near[:, :FILTER_K])
     tree_signs = _oriented(p, tree, dist, idx, wide.copy())
     if inconsistent_share(p, tree_signs, idx) < inconsistent_share(p, wide, idx) - TREE_MARGIN:
-        return tree_signs
-    return wide
+        wide = tree_signs
+    return np.where((np.einsum("ij,ij->i", sharper, wide) < 0)[:, None], -sharper, sharper)
 
 
 def _oriented(
@@ -252,8 +268,10 @@ def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
     return size
 
 
-def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndarray:
-    """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours.
+def _noisy_normals(
+    p: np.ndarray, tree: cKDTree, k: int, k_base: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours, twice.
 
     A wide neighbourhood hardly changes between nearby points, so the covariance is taken
     at a random ``k_base / k`` share of the points, the centres (each over its ``k`` nearest
@@ -264,9 +282,12 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
     inside/outside test of :func:`solid_signs` where it is sure, then the vote of step 3; each
     point takes the sign of its nearest centre, except on two-sheet centres
     (:func:`two_sheet_centres`), where it takes the side of the sheets' middle it lies on.
-    Last, where the nearest centre's quadric fits worse than :data:`SHARP_GATE` times the
+    Then, where the nearest centre's quadric fits worse than :data:`SIGN_GATE` times the
     median (sharp edges; not on two-sheet centres), the normal is that of
-    :func:`_sharp_normals`, turned to the side found above.
+    :func:`_sharp_normals`, turned to the side found above: the first result, on which
+    :func:`estimate_normals` decides the signs (session 7's normals). The second has
+    :func:`_sharp_normals` wherever the fit is worse than :data:`SHARP_GATE` times the median
+    (:func:`estimate_normals` filters it with :func:`bilateral_normals` and gives it the signs).
     """
     n = len(p)
     m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
@@ -306,12 +327,73 @@ def _noisy_normals(p: np.ndarray, tree: cKDTree, k: int, k_base: int) -> np.ndar
         normals[on_two] *= np.where(up == (side >= 0), 1.0, -1.0)[:, None]
     # sharp edges (step 6): where the nearest centre's quadric fits worse than most, the
     # quadric of an offset centre on the point's side of the edge; not on two-sheet centres
-    edge = np.flatnonzero(~two[first] & (variance[first] > SHARP_GATE * np.median(variance)))
+    ratio = np.where(two[first], 0.0, variance[first] / np.median(variance))
+    edge = np.flatnonzero(ratio > min(SHARP_GATE, SIGN_GATE))
+    sharper = normals.copy()
     if len(edge):
         sharp = _sharp_normals(p[edge], tree, c, c_tree, frames, quadrics, variance)
         turn = np.einsum("ij,ij->i", sharp, normals[edge]) < 0
-        normals[edge] = np.where(turn[:, None], -sharp, sharp)
-    return normals
+        sharp = np.where(turn[:, None], -sharp, sharp)
+        for out, gate in ((sharper, SHARP_GATE), (normals, SIGN_GATE)):
+            keep = ratio[edge] > gate
+            out[edge[keep]] = sharp[keep]
+    return normals, sharper
+
+
+def bilateral_normals(
+    normals: np.ndarray,
+    neighbors: np.ndarray,
+    angle: float = FILTER_ANGLE,
+    rounds: int = FILTER_ROUNDS,
+) -> np.ndarray:
+    """Normals filtered in normal space: faces that meet at an edge do not mix.
+
+    Each round, every normal becomes the normalised sum of its neighbours' normals
+    ``s_ij w_ij n_j``, with ``w_ij = exp(-((1 - |n_i . n_j|) / (1 - cos angle))^2)`` and
+    ``s_ij = sign(n_i . n_j)``: neighbours within about ``angle`` count, those across an edge
+    hardly. Orientation is ignored (both sides of a thin wall average alike) and each output
+    keeps the sign of its input.
+
+    Parameters
+    ----------
+    normals : (n, 3) float64
+        Unit normals.
+    neighbors : (n, k) int64
+        Each point's nearest points (itself included).
+    angle : float
+        Width of the angle weight, degrees, in (0, 90].
+    rounds : int
+        Filter rounds, >= 0.
+
+    Returns
+    -------
+    (n, 3) float64
+        Unit normals, each on the side of its input (``out_i . normals_i > 0``).
+    """
+    width = 1.0 - np.cos(np.radians(angle))
+    out = np.ascontiguousarray(normals, dtype=np.float64)
+    for _ in range(rounds):
+        out = _bilateral_round(out, np.ascontiguousarray(neighbors, dtype=np.int64), width)
+    return out
+
+
+@numba.njit(cache=True)
+def _bilateral_round(n, idx, width):
+    """One round of :func:`bilateral_normals`: ``(n, 3)`` unit normals."""
+    out = np.empty_like(n)
+    for i in range(n.shape[0]):
+        acc = np.zeros(3)
+        for t in range(idx.shape[1]):
+            j = idx[i, t]
+            d = n[i, 0] * n[j, 0] + n[i, 1] * n[j, 1] + n[i, 2] * n[j, 2]
+            w = np.exp(-(((1.0 - abs(d)) / width) ** 2))
+            w = w if d >= 0 else -w
+            for a in range(3):
+                acc[a] += w * n[j, a]
+        length = np.sqrt(acc[0] * acc[0] + acc[1] * acc[1] + acc[2] * acc[2])
+        for a in range(3):
+            out[i, a] = acc[a] / length
+    return out
 
 
 def _sharp_normals(

@@ -28,23 +28,25 @@ def _angles(est: np.ndarray, ref: np.ndarray) -> np.ndarray:
 def test_a_noisy_cube_keeps_its_edges_sharper():
     # 40k points, 1 % noise (PCA over 64 points). Mean angle to the face normal with the
     # normals of 17d8a03 (the wide fit alone; one-off measurement): 16.1 degrees at 0.02-0.05
-    # from an edge, 2.60 beyond 0.1; with the offset quadrics 14.2 and 2.68
+    # from an edge, 2.60 beyond 0.1; with the offset quadrics (721f461) 14.2 and 2.68; with
+    # them at more points and the bilateral filter (session 8) 14.4 and 1.55
     noisy, ref, edge = _noisy_cube(40_000)
     assert normals.pca_size(noisy, cKDTree(noisy), 16) > 16  # the noisy code path
     a = _angles(normals.estimate_normals(noisy), ref)
     assert a[(edge >= 0.02) & (edge < 0.05)].mean() < 15.2
-    assert a[edge >= 0.1].mean() < 2.8
+    assert a[edge >= 0.1].mean() < 2.0
     assert (a < 90).mean() > 0.999  # signs
 
 
 def test_a_smooth_noisy_sphere_keeps_the_wide_fit():
-    # radius 0.25, 30k points, 1 % noise: no sharp edge, so (nearly) no point is changed
-    # (one-off: 3.801 degrees with the normals of 17d8a03, 3.803 now)
+    # radius 0.25, 30k points, 1 % noise: no sharp edge, so the wide fit should stay about as
+    # good (one-off: 3.801 degrees with the normals of 17d8a03, 3.803 at 721f461, 3.858 with
+    # session 8's quadrics at half the points and the filter: a small loss on this sphere)
     u = np.random.default_rng(3).normal(size=(30_000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     noisy = 0.25 * u + np.random.default_rng(4).normal(scale=0.01, size=u.shape)
     a = _angles(normals.estimate_normals(noisy), u)
-    assert a.mean() < 3.85 and (a < 90).all()
+    assert a.mean() < 3.9 and (a < 90).all()
 
 
 def test_the_quadric_normal_is_that_of_the_paraboloid():
@@ -82,3 +84,38 @@ def test_clean_clouds_do_not_take_the_sharp_edge_step(monkeypatch):
     assert (_angles(normals.estimate_normals(clean), ref) < 90).mean() > 0.999
     with pytest.raises(AssertionError, match="clean path"):
         normals.estimate_normals(_noisy_cube(20_000)[0])
+
+
+def _noisy_fold(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A right-angle fold (x < 0: normal +z; x > 0: normal +x) of 2,000 points on a line with
+    normals 10 degrees noisy, each point's 32 nearest on the line, and the clean normals."""
+    x = np.sort(rng.uniform(-1.0, 1.0, 2000))
+    clean = np.where((x < 0)[:, None], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0])
+    noisy = clean + rng.normal(scale=np.radians(10.0) / np.sqrt(2.0), size=clean.shape)
+    noisy /= np.linalg.norm(noisy, axis=1, keepdims=True)
+    _, idx = cKDTree(x[:, None]).query(x[:, None], k=32)
+    return noisy, idx, clean
+
+
+def test_bilateral_normals_denoise_without_mixing_the_faces():
+    noisy, idx, clean = _noisy_fold(np.random.default_rng(7))
+    before = _angles(noisy, clean)
+    after = _angles(normals.bilateral_normals(noisy, idx), clean)
+    assert after.mean() < 0.5 * before.mean()
+    near = np.argsort(np.abs(np.arange(2000) - 999.5))[:40]  # the 20 points either side of x = 0
+    assert after[near].max() < 5.0  # measured 1.5 degrees
+    # an angle weight that lets the other face in (one-off: 25 degrees) mixes them there
+    mixed = _angles(normals.bilateral_normals(noisy, idx, angle=90.0), clean)
+    assert mixed[near].max() > 15.0
+
+
+def test_bilateral_normals_keep_each_sign():
+    rng = np.random.default_rng(8)
+    noisy, idx, clean = _noisy_fold(rng)
+    signs = rng.choice([-1.0, 1.0], size=len(noisy))  # both sides of a thin wall, say
+    out = normals.bilateral_normals(noisy * signs[:, None], idx)
+    np.testing.assert_array_equal(np.sign(np.einsum("ij,ij->i", out, clean)), signs)
+    np.testing.assert_allclose(np.linalg.norm(out, axis=1), 1.0)
+    same = normals.bilateral_normals(noisy, idx)
+    np.testing.assert_allclose(out, same * signs[:, None], atol=1e-12)
+    np.testing.assert_array_equal(normals.bilateral_normals(noisy, idx, rounds=0), noisy)
