@@ -21,6 +21,12 @@ linear map
 (e.g. how sharply the model's tensor defines the direction): confident points carry more,
 and a point whose neighbours disagree carries less in the next round. The direction is
 ``arg(w) / 4``.
+
+The width may differ from point to point: every point reads its own cross after its own
+number of rounds, so a point with a wide width sees the field averaged over a wide
+neighbourhood while its neighbours keep a narrow one. :func:`confidence_widths` widens
+the points on nearly flat parts where the model is unsure (low definiteness: flat faces,
+thin walls), which then take the direction of confident points further away.
 """
 
 from __future__ import annotations
@@ -44,6 +50,11 @@ NOISE_KNEE, NOISE_SLOPE, MAX_LENGTH = 0.0015, 0.05 / 0.006, 0.12
 #: thinned to (so that the neighbourhood, and with it the estimate, does not shrink with
 #: the density; the validation protocol's clouds have 30k points).
 NOISE_PROBES, NOISE_K, NOISE_POINTS = 2000, 32, 30_000
+#: :func:`confidence_widths`: a point on a nearly flat part (:func:`normal_variation` below
+#: ``SPREAD_FLAT``, unit cube) whose definiteness is below ``SPREAD_KNEE`` gets the width
+#: ``length * SPREAD_KNEE / definiteness``, at most ``SPREAD_MAX``. Chosen on training shapes
+#: with model 0.6 (docs/MODEL.md, "Spatially varying width (session 8)").
+SPREAD_KNEE, SPREAD_MAX, SPREAD_FLAT = 0.6, 0.14, 3.0
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -87,6 +98,63 @@ def smoothing_length(noise: float) -> float:
         raise ValueError(f"noise must be a finite number >= 0, got {noise}")
     grown = SMOOTHING_LENGTH + NOISE_SLOPE * max(0.0, noise - NOISE_KNEE)
     return float(min(grown, MAX_LENGTH))
+
+
+def normal_variation(
+    points: np.ndarray, normals: np.ndarray, at: np.ndarray | None = None, k: int = 16
+) -> np.ndarray:
+    """How fast the normal turns around points: ``|n_j - n_i| / |p_j - p_i|``, root mean
+    square over the ``k - 1`` nearest other points (normal signs matched first), about
+    ``sqrt((k1^2 + k2^2) / 2)`` on a smooth surface.
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    normals : (n, 3) float, unit (signs do not matter)
+    at : (m,) int, the points to read it at (default all)
+
+    Returns
+    -------
+    (m,) float >= 0, in 1 / the units of ``points``
+    """
+    p = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    at = np.arange(len(p)) if at is None else np.asarray(at)
+    dist, nb = cKDTree(p).query(p[at], min(k, len(p)), workers=-1)
+    nj, ni = nrm[nb[:, 1:]], nrm[at]
+    sign = np.where(np.einsum("nkj,nj->nk", nj, ni) < 0, -1.0, 1.0)
+    diff = sign[..., None] * nj - ni[:, None, :]
+    rate = np.einsum("nkj,nkj->nk", diff, diff) / np.maximum(dist[:, 1:] ** 2, 1e-24)
+    return np.sqrt(rate.mean(axis=1)) if rate.shape[1] else np.zeros(len(at))
+
+
+def confidence_widths(
+    points: np.ndarray, normals: np.ndarray, definiteness: np.ndarray, length: float
+) -> np.ndarray:
+    """Per-point averaging widths: ``length``, wider on flat parts where the model is unsure.
+
+    Parameters
+    ----------
+    points, normals : (n, 3) float, where the field is smoothed (unit-cube frame)
+    definiteness : (n,) float >= 0, how sharply the head defines each direction (the
+        runtime's ``cf_weight``; about sqrt(2) where it matches the teacher's tensor)
+    length : the cloud's width (:func:`smoothing_length`)
+
+    Returns
+    -------
+    (n,) float: where :func:`normal_variation` is below ``SPREAD_FLAT``,
+    ``length * SPREAD_KNEE / definiteness`` clipped to ``[length, max(length, SPREAD_MAX)]``;
+    ``length`` elsewhere
+    """
+    s = np.asarray(definiteness, dtype=np.float64)
+    if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
+        raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
+    wide = np.clip(length * SPREAD_KNEE / np.maximum(s, 1e-12), length, max(length, SPREAD_MAX))
+    cand = np.flatnonzero(wide > length)  # only these can widen: the rest keep ``length``
+    if len(cand):
+        curved = normal_variation(points, normals, cand) >= SPREAD_FLAT
+        wide[cand[curved]] = length
+    return wide
 
 
 @numba.njit(parallel=True, cache=True)
@@ -150,19 +218,20 @@ def smooth_cross_field(
     normals: np.ndarray,
     u: np.ndarray,
     weights: np.ndarray | None = None,
-    length: float = 0.05,
+    length: float | np.ndarray = 0.05,
     neighbours: int = 16,
     max_points: int = 40_000,
-    max_rounds: int = 64,
+    max_rounds: int = 512,
 ) -> np.ndarray:
     """Cross field ``u`` averaged over its points' nearest-neighbour graph.
 
     Each round averages over the ``neighbours`` nearest points (the point itself included),
     a step of mean square length ``s^2``; ``round((length / s)^2)`` rounds (at least 1, at
     most ``max_rounds``) average over a width of about ``length``, whatever the density.
+    With one width per point, each point reads its cross after its own number of rounds.
     Above ``max_points`` points the crosses are first averaged into grid cells (of side
-    ``length / 6``, or coarser until at most ``max_points`` cells hold points), the cells
-    are smoothed, and every point takes its cell's cross, so the cost stays bounded.
+    ``min(length) / 6``, or coarser until at most ``max_points`` cells hold points), the
+    cells are smoothed, and every point takes its cell's cross, so the cost stays bounded.
 
     Parameters
     ----------
@@ -172,8 +241,9 @@ def smooth_cross_field(
     u : (n, 3) float, one direction of the cross per point
     weights : (n,) float >= 0, confidence of each direction (default all 1); a point whose
         neighbourhood carries no weight at all keeps its own direction
-    length : width of the averaging, in the units of ``points``; 0 returns ``u`` projected
-        and normalised
+    length : float or (n,) float >= 0, width of the averaging, in the units of ``points``,
+        one for all points or one per point (e.g. :func:`confidence_widths`); all 0 returns
+        ``u`` projected and normalised
     neighbours : k of the graph
     max_points, max_rounds : cost bounds (above)
 
@@ -189,21 +259,23 @@ def smooth_cross_field(
     m = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64).copy()
     if m.shape != (len(p),) or not np.all(np.isfinite(m)) or (m < 0).any():
         raise ValueError("weights must be (n,) finite and >= 0")
-    if not (np.isfinite(length) and length >= 0):
-        raise ValueError(f"length must be a finite number >= 0, got {length}")
+    lengths = np.asarray(length, dtype=np.float64)
+    if lengths.shape not in ((), (len(p),)) or not np.all(np.isfinite(lengths) & (lengths >= 0)):
+        raise ValueError(f"length must be finite and >= 0, one number or one per point: {length}")
+    lengths = np.broadcast_to(lengths, (len(p),)).copy()
     size = np.linalg.norm(nrm, axis=1)
     if (size < 1e-12).any():  # zero normals (degenerate faces): left out, kept as given
         ok = size >= 1e-12
         out = tangent_unit(u, nrm)
         if ok.any():
             out[ok] = smooth_cross_field(
-                p[ok], nrm[ok], u[ok], m[ok], length, neighbours, max_points, max_rounds
+                p[ok], nrm[ok], u[ok], m[ok], lengths[ok], neighbours, max_points, max_rounds
             )
         return out
     nrm = nrm / size[:, None]
     cur = tangent_unit(u, nrm)
     k = min(int(neighbours), len(p))
-    if length == 0 or k < 2:
+    if not lengths.any() or k < 2:
         return cur
     from crossgen.quad.prepare import tangent_frames  # any frame: the result does not depend on it
 
@@ -211,10 +283,10 @@ def smooth_cross_field(
     alpha = 4.0 * np.arctan2(np.einsum("ij,ij->i", cur, e2), np.einsum("ij,ij->i", cur, e1))
     w = m * np.exp(1j * alpha)  # weighted crosses, each in its own frame
     if len(p) <= max_points:
-        w = _smooth(p, nrm, e1, e2, w, k, length, max_rounds)
+        w = _smooth(p, nrm, e1, e2, w, k, lengths, max_rounds, np.arange(len(p)))
     else:  # averaged into grid cells, smoothed there, carried back to every point
         lo = p.min(axis=0)
-        h = max(length / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
+        h = max(lengths[lengths > 0].min() / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
         while True:
             _, first, cell, count = np.unique(
                 keys(np.floor((p - lo) / h).astype(np.int64)),
@@ -228,8 +300,8 @@ def smooth_cross_field(
             np.arange(len(p)), (nrm, e1), (rep[0][cell], rep[1][cell], rep[2][cell]), w
         )
         wc = (np.bincount(cell, into.real) + 1j * np.bincount(cell, into.imag)) / count
-        wc = _smooth(p[first], *rep, wc, k, length, max_rounds)
-        w = _transport(cell, rep[:2], (nrm, e1, e2), wc)
+        wc = _smooth(p[first], *rep, wc, k, lengths, max_rounds, cell)  # one per point
+        w = _transport(np.arange(len(p)), (rep[0][cell], rep[1][cell]), (nrm, e1, e2), wc)
     a = np.where(np.abs(w) > 1e-150, np.angle(w), alpha) / 4.0
     return np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
 
@@ -244,13 +316,23 @@ def _transport(idx, src, dst, w) -> np.ndarray:
     return (c[:, 0] + 1j * s[:, 0]) * np.where(mirror[:, 0], np.conj(v), v)
 
 
-def _smooth(p, nrm, e1, e2, w, k, length, max_rounds) -> np.ndarray:
-    """The rounds of :func:`smooth_cross_field` on complex crosses ``w (n,)``."""
+def _smooth(p, nrm, e1, e2, w, k, lengths, max_rounds, at) -> np.ndarray:
+    """The rounds of :func:`smooth_cross_field` on complex crosses ``w (n,)`` at nodes
+    ``p (n, 3)``: per query ``q``, node ``at[q]``'s cross after the rounds of width
+    ``lengths[q]`` (``(q,)`` complex, in node ``at[q]``'s frame)."""
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
-    rounds = int(np.clip(np.rint(length**2 / max(float(np.mean(dist**2)), 1e-30)), 1, max_rounds))
+    step2 = max(float(np.mean(dist**2)), 1e-30)
+    rounds = np.clip(np.rint(lengths**2 / step2), 1, max_rounds).astype(np.int64)
+    order = np.argsort(rounds, kind="stable")
+    ends = np.searchsorted(rounds[order], np.arange(1, rounds.max() + 1), side="right")
     T = _operator(nbr.astype(np.int64), nrm, e1, nrm, e1, e2)
     x = np.zeros(2 * len(w))
     x[0::2], x[1::2] = w.real, w.imag
-    for _ in range(rounds):
+    out = np.zeros(len(at), dtype=np.complex128)
+    start = 0
+    for end in ends:  # round r = 1, 2, ...: the queries of r rounds read their node now
         x = T @ x
-    return x[0::2] + 1j * x[1::2]
+        q = order[start:end]
+        out[q] = x[2 * at[q]] + 1j * x[2 * at[q] + 1]
+        start = end
+    return out

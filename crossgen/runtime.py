@@ -13,8 +13,8 @@ tables, trilinear tables, occupancy pruning) happens here in numpy/numba
 4. heads: trilinear table of query points over the final cells, SDF head or
    cross-field head; the cross field is then averaged over the query points' neighbours
    (:func:`crossgen.field_smoothing.smooth_cross_field`, weighted by the head's
-   definiteness where the graph gives it), which removes the part of the error that
-   changes from point to point.
+   definiteness where the graph gives it, and wider on flat parts where it is low), which
+   removes the part of the error that changes from point to point.
 
 Points are in the normalised unit-cube frame (:mod:`crossgen.normalize`).
 This module never imports torch.
@@ -452,7 +452,9 @@ class Predictor:
         Points with no cell of the feature grid around them use the nearest cell. The
         head's directions are then averaged over the points' nearest neighbours, over a
         width of ``smoothing`` (:func:`crossgen.field_smoothing.smooth_cross_field`),
-        weighted by the square of the head's definiteness when the graph outputs it.
+        weighted by the square of the head's definiteness when the graph outputs it; points
+        of low definiteness on nearly flat parts average over a wider neighbourhood
+        (:func:`crossgen.field_smoothing.confidence_widths`).
 
         Parameters
         ----------
@@ -492,9 +494,10 @@ class Predictor:
 
             smoothing = smoothing_length(state.noise)
         if smoothing and len(pts) > 1:
-            from crossgen.field_smoothing import smooth_cross_field
+            from crossgen.field_smoothing import confidence_widths, smooth_cross_field
 
-            u = smooth_cross_field(pts, nrm, u, weight**2, length=smoothing)
+            widths = confidence_widths(pts, nrm, weight, smoothing)
+            u = smooth_cross_field(pts, nrm, u, weight**2, length=widths)
         return u
 
     def extract_surface(
