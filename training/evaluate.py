@@ -37,7 +37,12 @@ import json
 import numpy as np
 
 from crossgen import metrics, sparse
-from crossgen.field_smoothing import noise_level, smooth_cross_field, smoothing_length
+from crossgen.field_smoothing import (
+    confidence_widths,
+    noise_level,
+    smooth_cross_field,
+    smoothing_length,
+)
 from crossgen.runtime import tangent_unit
 from training import occupancy
 from training.data import family
@@ -100,7 +105,10 @@ def _field(model, cloud, points, normals, at, queries, smoothing, device: str = 
     out = reconstruct(model, *cloud, points, queries, device=device)
     out["smoothing"] = smoothing
     a, strength = direction_np(out["cf"], normals)
-    u = a if not smoothing else smooth_cross_field(points, normals, a, strength**2, smoothing)
+    u = a
+    if smoothing:  # the runtime's per-point widths (Predictor.cross_field)
+        widths = confidence_widths(points, normals, strength, smoothing)
+        u = smooth_cross_field(points, normals, a, strength**2, widths)
     return a[at], u[at], out
 
 
