@@ -5,7 +5,8 @@ Pipeline (one module per step):
 - ``prepare``: weld, split edges longer than half the lattice spacing, vertex normals, areas,
   the per-face cross field averaged onto vertices, feature curves and their constraints;
 - ``hierarchy``: multi-resolution vertex graph with colour phases;
-- ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel;
+- ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel
+  (the vertices of each isolated singular triangle pinned at its centre);
 - ``consistency`` (with ``flow``): the integer lattice offsets of the edges made globally
   consistent by a min-cost flow over the dual graph, which removes the position-field
   dislocations (QuadriFlow's step), and the lattice origins relaxed to match;
@@ -102,13 +103,26 @@ def _singular_axes(V, F, E, FE, r, cell: float, which: str) -> np.ndarray:
     return singular
 
 
+def _singular_pins(V, F, E, FE, N, Q, S, ptr, idx, cell: float, which: str):
+    """Vertices ``(k,)`` of the orientation-singular faces of the refined mesh and their
+    targets ``(k, 3)``, the faces' centroids. Pinned there (a point constraint of the position
+    field), the lattices of a singular face's three vertices share the lattice point at its
+    centre, so the singularity sits on a lattice vertex, as MIQ rounds singular vertices to
+    integer coordinates. ``which`` as in :func:`_singular_axes`; a vertex of two such faces
+    takes the first one's centroid."""
+    r, _, _ = consistency.edge_offsets(E, V, N, consistency.comb(ptr, idx, N, Q), V, S)
+    rows = np.flatnonzero(_singular_axes(V, F, E, FE, r, cell, which))
+    verts, first = np.unique(F[rows].ravel(), return_index=True)
+    return verts, V[F[rows]].mean(axis=1)[first // 3]
+
+
 def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned, axes=None, cell=0.0):
     """Lattice origins ``(n, 3)`` without position-field dislocations.
 
     The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
     points relaxed to agree with them, and each re-anchored at its lattice point nearest the
     vertex, as :func:`position.solve_positions` leaves them. ``pinned (n,)`` weights the
-    vertices whose lattice is constrained (feature curves): they hardly move.
+    vertices whose lattice is constrained (feature curves, singular pins): they hardly move.
     """
     Qc = consistency.comb(ptr, idx, N, Q)
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
@@ -153,6 +167,7 @@ def quad_mesh(
     chord_fit: float = 0.7,
     pair_clamp: float | None = 1.2,
     singular_axes: str | None = None,
+    singular_pins: str | None = "isolated",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -199,6 +214,15 @@ def quad_mesh(
         by default a singular triangle is one node for both axes that passes flow through
         freely (:func:`consistency.consistent_offsets`). Not better on the analytic shapes
         over seeds 0-5 (docs/BENCHMARKS.md, session 7).
+    singular_pins : {"isolated", "all", None}
+        The three vertices of each orientation-singular triangle of the refined mesh with no
+        other within one uniform lattice cell (``"all"``: of every one) are pinned in the
+        position field at the triangle's centroid (:func:`_singular_pins`), so that the field
+        singularity sits on a lattice vertex: fewer clusters of irregular vertices next to
+        singularities (blobs at 10k quads, seeds 0-11: 600 -> 515 singular vertices; two
+        singularities closer than a cell cannot both sit on one, and ``"all"`` loses on the
+        ellipsoid's pairs; docs/BENCHMARKS.md, session 8). None leaves the position field free
+        there (the previous pipeline).
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
@@ -221,8 +245,9 @@ def quad_mesh(
         raise ValueError("target_faces must be positive")
     if edge_length is not None and not edge_length > 0:
         raise ValueError("edge_length must be positive")
-    if singular_axes not in (None, "all", "isolated"):
-        raise ValueError(f"singular_axes must be None, 'all' or 'isolated', got {singular_axes!r}")
+    for name, value in (("singular_axes", singular_axes), ("singular_pins", singular_pins)):
+        if value not in (None, "all", "isolated"):
+            raise ValueError(f"{name} must be None, 'all' or 'isolated', got {value!r}")
     rng = np.random.default_rng(seed)
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
@@ -265,6 +290,10 @@ def quad_mesh(
     ptr, idx, w = hierarchy.csr_from_edges(E, n)
     phase_ptr, phase_idx = hierarchy.colour_phases(ptr, idx, rng)
     COw = _constraint_weight(Qv, N, CQ, on_feature)
+    if singular_pins is not None:
+        verts, targets = _singular_pins(V, F, E, FE, N, Qv, S, ptr, idx, scale, singular_pins)
+        free = COw[verts] == 0.0  # feature constraints first
+        CO[verts[free]], CQ[verts[free]], COw[verts[free]] = targets[free], 0.0, 1.0
     base = hierarchy.Level(
         V, N, prepare.vertex_areas(V, F, areas=fa), ptr, idx, w, phase_ptr, phase_idx,
         np.zeros((0, 2), np.int64), Qv, CO, CQ, COw, S,

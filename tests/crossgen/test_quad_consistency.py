@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog
 
-from crossgen import field, metrics
+from crossgen import field, metrics, quad
 from crossgen.mesh import unique_edges, vertex_normals
-from crossgen.quad import consistency, lattice, quad_mesh
+from crossgen.quad import consistency, lattice, position, prepare, quad_mesh
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.hierarchy import csr_from_edges
 from tests.crossgen.quad_shapes import analytic_field
@@ -223,3 +223,67 @@ def test_singular_axes_keep_the_singular_holonomy():
         assert charged == 2 and remaining == 0 and (fixed == t).all()
     _, free, _, _ = consistency.face_charges(F, FE, E, r, t, False, True)
     assert not free.any()
+
+
+def _graph(name):
+    """An analytic test shape's vertex graph: ``V, F, E, FE, N, Q`` and CSR ``ptr, idx``."""
+    V, F, u = analytic_field(name)
+    V, F = np.array(V), np.array(F, dtype=np.int64)
+    E, FE = unique_edges(F)
+    N = vertex_normals(V, F)
+    Q = prepare.face_field_to_vertices(V, F, N, quad._tangent_field(V, F, u))
+    ptr, idx, _ = csr_from_edges(E, len(V))
+    return V, F, E, FE, N, Q, ptr, idx
+
+
+def test_singular_pins_are_the_singular_faces_vertices_at_their_centroids():
+    V, F, E, FE, N, Q, ptr, idx = _graph("blobs")
+    cell = 0.05 * np.ptp(V, axis=0).max()
+    S = np.full(len(V), cell)
+    r, _, _ = consistency.edge_offsets(E, V, N, consistency.comb(ptr, idx, N, Q), V, S)
+    singular = np.flatnonzero(consistency.corner_rotations(F, FE, E, r).sum(axis=1) % 4 != 0)
+    assert len(singular) > 0
+    verts, targets = quad._singular_pins(V, F, E, FE, N, Q, S, ptr, idx, cell, "all")
+    assert sorted(verts) == sorted(set(F[singular].ravel()))
+    centres = V[F[singular]].mean(axis=1)
+    for v, x in zip(verts, targets, strict=True):  # the centroid of a singular face holding v
+        holding = (F[singular] == v).any(axis=1)
+        assert np.linalg.norm(centres[holding] - x, axis=1).min() < 1e-12
+    isolated, _ = quad._singular_pins(V, F, E, FE, N, Q, S, ptr, idx, cell, "isolated")
+    assert set(isolated) <= set(verts)
+
+
+def test_singular_pins_put_the_singular_faces_on_lattice_points(monkeypatch):
+    """With ``singular_pins``, the position field's lattice of every pinned vertex passes
+    through its target (the singular face's centroid, in the vertex's tangent plane), and the
+    output has fewer singular vertices than without, on blobs at 1000 quads."""
+    V, F, u = analytic_field("blobs")
+    seen = {}
+    solve = position.solve_positions
+
+    def capture(levels, maps, rng, **kwargs):
+        O = solve(levels, maps, rng, **kwargs)
+        seen.update(level=levels[0], O=O)
+        return O
+
+    monkeypatch.setattr(position, "solve_positions", capture)
+    counts = {}
+    for pins in (None, "all"):
+        QV, Q = quad_mesh(V, F, u, target_faces=1000, singular_pins=pins)
+        q = metrics.quad_quality(QV, Q, V, F)
+        assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
+        assert q["orientation_consistency"] == 1
+        counts[pins] = q["singular_vertices"]
+    assert counts["all"] < counts[None]
+    lv, O = seen["level"], seen["O"]
+    # point constraints: the pins (and feature corners, if any); curve vertices have CQ != 0
+    pinned = np.flatnonzero((lv.COw > 0) & (np.linalg.norm(lv.CQ, axis=1) == 0))
+    assert len(pinned) >= 2 * len(field.singularities(V, F, u)[0])
+    n, q, s = lv.N[pinned], lv.Q[pinned], lv.S[pinned, None]
+    target = lv.CO[pinned] - n * np.einsum("ij,ij->i", n, lv.CO[pinned] - lv.V[pinned])[:, None]
+    d = (O[pinned] - target) / s
+    t = np.cross(n, q)
+    a, b = np.einsum("ij,ij->i", d, q), np.einsum("ij,ij->i", d, t)
+    assert np.abs(d - np.round(a)[:, None] * q - np.round(b)[:, None] * t).max() < 1e-9
+    with pytest.raises(ValueError, match="singular_pins"):
+        quad_mesh(V, F, u, target_faces=1000, singular_pins="some")
