@@ -6,7 +6,7 @@ Pipeline (one module per step):
   the per-face cross field averaged onto vertices, feature curves and their constraints;
 - ``hierarchy``: multi-resolution vertex graph with colour phases;
 - ``position``: the 4-PoSy position field, coarse to fine, coloured parallel Gauss-Seidel
-  (the vertices of each isolated singular triangle pinned at its centre);
+  (optionally the vertices of singular triangles pinned at their centres);
 - ``consistency`` (with ``flow``): the integer lattice offsets of the edges made globally
   consistent by a min-cost flow over the dual graph, which removes the position-field
   dislocations (QuadriFlow's step), and the lattice origins relaxed to match;
@@ -167,7 +167,7 @@ def quad_mesh(
     chord_fit: float = 0.7,
     pair_clamp: float | None = 1.2,
     singular_axes: str | None = None,
-    singular_pins: str | None = "isolated",
+    singular_pins: str | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -214,15 +214,16 @@ def quad_mesh(
         by default a singular triangle is one node for both axes that passes flow through
         freely (:func:`consistency.consistent_offsets`). Not better on the analytic shapes
         over seeds 0-5 (docs/BENCHMARKS.md, session 7).
-    singular_pins : {"isolated", "all", None}
+    singular_pins : {None, "isolated", "all"}
         The three vertices of each orientation-singular triangle of the refined mesh with no
         other within one uniform lattice cell (``"all"``: of every one) are pinned in the
         position field at the triangle's centroid (:func:`_singular_pins`), so that the field
         singularity sits on a lattice vertex: fewer clusters of irregular vertices next to
         singularities (blobs at 10k quads, seeds 0-11: 600 -> 515 singular vertices; two
         singularities closer than a cell cannot both sit on one, and ``"all"`` loses on the
-        ellipsoid's pairs; docs/BENCHMARKS.md, session 8). None leaves the position field free
-        there (the previous pipeline).
+        ellipsoid's pairs; docs/BENCHMARKS.md, session 8). None (the default) leaves the
+        position field free there: ``"isolated"`` costs blobs' seed 0 its angle (3.39 -> 5.43
+        degrees, over the 5-degree target) and organic meshes Chamfer distance, so it is opt-in.
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.

@@ -3,7 +3,7 @@
 Not collected by pytest (a diagnosis, not a test). Run from the repository root:
 
     python tests/crossgen/bm_quad_singular.py [--shape blobs] [--seeds 0 1 2 3 4 5] [--list]
-        [--pins isolated|all|none]
+        [--pins none|isolated|all]
 
 For each seed, ``quad_mesh(V, F, u, target_faces=10_000, seed=s)`` on the analytic input of
 ``crossgen bench quad`` (60k triangles, cached classical field). Every field singularity
@@ -16,7 +16,7 @@ left without a vertex, and the surplus split into near (within 3 final edges, 1.
 of a field singularity) and far, with how many of the surplus lie in an adjacent 3-5 pair
 (opposite charges within 1.6 final edges) and the surplus's net charge. ``--list`` also prints
 each irregular vertex: valence, nearest field singularity, its index and the distance; ``--pins``
-sets ``quad_mesh``'s ``singular_pins`` (default: its default, ``isolated``).
+sets ``quad_mesh``'s ``singular_pins`` (default: its default, None).
 """
 
 from __future__ import annotations
@@ -82,7 +82,7 @@ def main() -> None:
     ap.add_argument("--shape", default="blobs")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--list", action="store_true")
-    ap.add_argument("--pins", default="isolated", choices=["isolated", "all", "none"])
+    ap.add_argument("--pins", default="none", choices=["none", "isolated", "all"])
     args = ap.parse_args()
     for name, _, V, F in _inputs(False, "analytic"):
         if name != args.shape:
