@@ -160,6 +160,52 @@ def _covariances(points, neighbors):
     return cov
 
 
+def _tree_order(tree: cKDTree, rows: np.ndarray) -> np.ndarray:
+    """Order of points of ``tree`` along its leaves, so that nearby queries follow each other.
+
+    A k-d tree query of points in the tree's own order costs about half of one in random
+    order and gives the same answers (a noisy 150k cloud, k = 32: 2.26 s -> 1.21 s CPU;
+    ``/tmp/s9n/qexp.py``, 17:45 UTC, load 5.1).
+
+    Parameters
+    ----------
+    tree : ``cKDTree``
+    rows : (q,) int64
+        Indices of the points into ``tree.data`` (for all of them, ``tree.indices`` is the order).
+
+    Returns
+    -------
+    (q,) int64
+        A permutation of ``range(q)``: ``rows[order]`` runs along the leaves.
+    """
+    rank = np.zeros(tree.n, dtype=np.int64)
+    rank[tree.indices] = np.arange(tree.n)
+    return np.argsort(rank[rows], kind="stable")
+
+
+def _query(
+    tree: cKDTree, x: np.ndarray, k: int, order: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(x, k, workers=-1)``, the queries taken in ``order`` (:func:`_tree_order`).
+
+    Parameters
+    ----------
+    tree : ``cKDTree``
+    x : (q, 3) float64
+    k : int
+    order : (q,) int64
+        A permutation of ``range(q)``, nearby points of ``x`` next to each other.
+
+    Returns
+    -------
+    dist, idx : (q, k) float64, int64 (``(q,)`` for ``k = 1``), as ``cKDTree.query``
+    """
+    d, i = tree.query(x[order], k=k, workers=-1)
+    dist, idx = np.zeros_like(d), np.zeros_like(i)
+    dist[order], idx[order] = d, i
+    return dist, idx
+
+
 def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> np.ndarray:
     """Consistently oriented, outward-pointing unit normals of a point cloud.
 
@@ -187,17 +233,16 @@ def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> 
     tree = cKDTree(p)
     k_pca = pca_size(p, tree, k) if adaptive else k
     if k_pca == k:
-        dist, idx = tree.query(p, k=k, workers=-1)
+        dist, idx = _query(tree, p, k, tree.indices)
         return _oriented(p, tree, dist, idx, pca_normals(p, idx))
-    dist, near = tree.query(p, k=min(max(k, FILTER_K), len(p)), workers=-1)
-    dist, idx = np.ascontiguousarray(dist[:, :k]), np.ascontiguousarray(near[:, :k])
     # noise fills k neighbours (step 1): spectral signs at the centres' scale held to the
     # inside/outside grid, or the spanning tree and thin-sheet check of the same normals
     # where that is clearly more consistent (walls as thin as the spacing look noisy too)
     # the signs are chosen on session 7's normals (the spanning tree flips whole branches
     # on small changes of its input); the sharper directions, filtered (step 7), take them
-    wide, sharper = _noisy_normals(p, tree, k_pca, k)
-    sharper = bilateral_normals(sharper, near[:, :FILTER_K])
+    wide, sharper, dist, near = _noisy_normals(p, tree, k_pca, k, max(k, FILTER_K))
+    dist, idx = np.ascontiguousarray(dist[:, :k]), np.ascontiguousarray(near[:, :k])
+    sharper = bilateral_normals(sharper, near[:, :FILTER_K], order=tree.indices)
     tree_signs = _oriented(p, tree, dist, idx, wide.copy())
     if inconsistent_share(p, tree_signs, idx) < inconsistent_share(p, wide, idx) - TREE_MARGIN:
         wide = tree_signs
@@ -222,7 +267,7 @@ def _oriented(
         _, sub = tree.query(centre, k=PROBE_POINTS)  # the patch keeps the sample density
         sub = np.sort(sub)
         q, q_tree = p[sub], cKDTree(p[sub])
-        _, q_idx = q_tree.query(q, k=k, workers=-1)
+        _, q_idx = _query(q_tree, q, k, q_tree.indices)
         q_thin = _thin_sheet_normals(q, q_tree)
         if inconsistent_share(q, q_thin, q_idx) >= inconsistent_share(q, normals[sub], q_idx):
             return normals
@@ -253,10 +298,11 @@ def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
         Between ``min(k, n)`` and ``min(max(k, MAX_PCA_K), n)``.
     """
     n = len(points)
-    probes = points[np.random.default_rng(0).choice(n, min(n, SCALE_PROBES), replace=False)]
+    rows = np.random.default_rng(0).choice(n, min(n, SCALE_PROBES), replace=False)
+    probes, order = points[rows], _tree_order(tree, rows)
 
     def variation(size: int) -> float:
-        _, idx = tree.query(probes, k=size, workers=-1)
+        _, idx = _query(tree, probes, size, order)
         w = np.linalg.eigvalsh(_covariances(points, idx.reshape(len(probes), -1)))
         return float(np.median(w[:, 0] / np.maximum(w.sum(1), 1e-300)))
 
@@ -269,9 +315,10 @@ def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
 
 
 def _noisy_normals(
-    p: np.ndarray, tree: cKDTree, k: int, k_base: int
-) -> tuple[np.ndarray, np.ndarray]:
-    """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours, twice.
+    p: np.ndarray, tree: cKDTree, k: int, k_base: int, k_near: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours, twice,
+    and the cloud's ``k_near``-nearest ``dist, near (n, min(k_near, n))`` (:func:`_nearest`).
 
     A wide neighbourhood hardly changes between nearby points, so the covariance is taken
     at a random ``k_base / k`` share of the points, the centres (each over its ``k`` nearest
@@ -291,14 +338,19 @@ def _noisy_normals(
     """
     n = len(p)
     m = max(min(n, COARSE_BLEND, k_base), int(np.ceil(n * k_base / k)))
-    c = p[np.sort(np.random.default_rng(0).choice(n, m, replace=False))]
-    dist, idx = tree.query(c, k=k, workers=-1)
-    cov = _covariances(p, idx)
+    rows = np.sort(np.random.default_rng(0).choice(n, m, replace=False))
+    c, c_order = p[rows], _tree_order(tree, rows)
+    # the centres' neighbourhoods in tree order (memory locality), results put back in place
+    dist, idx = tree.query(c[c_order], k=k, workers=-1)
+    cov = np.zeros((m, 3, 3))
+    cov[c_order] = _covariances(p, idx)
     frames = np.ascontiguousarray(np.linalg.eigh(cov)[1].transpose(0, 2, 1))  # rows: n, t1, t2
     c_normals = frames[:, 0].copy()
     c_tree = cKDTree(c)
-    c_dist, c_idx = c_tree.query(c, k=min(k_base, m), workers=-1)
-    quadrics, kurtosis, variance = _quadric_fits(p, c, frames, idx)
+    c_dist, c_idx = _query(c_tree, c, min(k_base, m), c_order)
+    quadrics, kurtosis, variance = np.zeros((m, 6)), np.zeros(m), np.zeros(m)
+    fits = _quadric_fits(p, c[c_order], np.ascontiguousarray(frames[c_order]), idx)
+    quadrics[c_order], kurtosis[c_order], variance[c_order] = fits
     two = two_sheet_centres(kurtosis, c_idx)
     radius = float(np.median(tree.query(p[:: max(1, n // 2000)], k=k_base)[0][:, -1]))
     reach = 2.0 * float(np.median(dist[:, -1]))
@@ -309,7 +361,7 @@ def _noisy_normals(
         prior = np.where(sure & ~two, c_signs, 0.0)
     signs, labels = spectral_signs(c, c_normals, c_idx, prior=prior)
     c_normals = _vote(c, c_normals * signs[:, None], np.maximum(c_dist[:, -1], 1e-12) ** 2, labels)
-    _, near = c_tree.query(p, k=min(COARSE_BLEND, m), workers=-1)
+    _, near = _query(c_tree, p, min(COARSE_BLEND, m), tree.indices)
     near = near.reshape(n, -1)
     normals = _smallest_eigenvectors(cov[near].mean(axis=1))
     first = near[:, 0]
@@ -330,14 +382,58 @@ def _noisy_normals(
     ratio = np.where(two[first], 0.0, variance[first] / np.median(variance))
     edge = np.flatnonzero(ratio > min(SHARP_GATE, SIGN_GATE))
     sharper = normals.copy()
+    k_near = min(k_near, n)
+    edge = edge[_tree_order(tree, edge)]  # tree order: memory locality, same results
+    k_edge = max(k_near, min(SHARP_LOCAL_K, n))
+    e_dist, e_near = tree.query(p[edge], k=k_edge, workers=-1)
+    e_dist, e_near = e_dist.reshape(len(edge), k_edge), e_near.reshape(len(edge), k_edge)
+    dist, near = _nearest(tree, k_near, edge, e_dist, e_near)
     if len(edge):
-        sharp = _sharp_normals(p[edge], tree, c, c_tree, frames, quadrics, variance)
+        pts = e_near[:, : min(SHARP_LOCAL_K, n)]
+        sharp = _sharp_normals(p[edge], p, pts, c, c_tree, frames, quadrics, variance)
         turn = np.einsum("ij,ij->i", sharp, normals[edge]) < 0
         sharp = np.where(turn[:, None], -sharp, sharp)
         for out, gate in ((sharper, SHARP_GATE), (normals, SIGN_GATE)):
             keep = ratio[edge] > gate
             out[edge[keep]] = sharp[keep]
-    return normals, sharper
+    return normals, sharper, dist, near
+
+
+def _nearest(
+    tree: cKDTree, k: int, rows: np.ndarray, r_dist: np.ndarray, r_near: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(tree.data, k)``, reusing a wider query already made at some of the points.
+
+    A row of the wider query whose first ``k + 1`` distances are strictly increasing holds
+    the ``k`` nearest points in the only order there is, so its first ``k`` columns are the
+    answer; the other points (ties: duplicate points) are queried anew.
+
+    Parameters
+    ----------
+    tree : ``cKDTree`` of the cloud, ``n`` points
+    k : int
+        Neighbours per point, at most ``n``.
+    rows : (q,) int64
+        Points queried already, ``r_dist, r_near (q, kr)`` their ``kr >= k`` nearest.
+
+    Returns
+    -------
+    dist, near : (n, k) float64, int64
+    """
+    n = tree.n
+    dist, near = np.zeros((n, k)), np.zeros((n, k), dtype=np.int64)
+    if r_dist.shape[1] == k:
+        sure = np.ones(len(rows), dtype=bool)
+    else:
+        sure = (np.diff(r_dist[:, : k + 1], axis=1) > 0).all(axis=1)
+    dist[rows[sure]], near[rows[sure]] = r_dist[sure, :k], r_near[sure, :k]
+    left = np.ones(n, dtype=bool)
+    left[rows[sure]] = False
+    left = np.flatnonzero(left)
+    left = left[_tree_order(tree, left)]
+    d, i = tree.query(tree.data[left], k=k, workers=-1)
+    dist[left], near[left] = d.reshape(len(left), k), i.reshape(len(left), k)
+    return dist, near
 
 
 def bilateral_normals(
@@ -345,6 +441,7 @@ def bilateral_normals(
     neighbors: np.ndarray,
     angle: float = FILTER_ANGLE,
     rounds: int = FILTER_ROUNDS,
+    order: np.ndarray | None = None,
 ) -> np.ndarray:
     """Normals filtered in normal space: faces that meet at an edge do not mix.
 
@@ -364,6 +461,9 @@ def bilateral_normals(
         Width of the angle weight, degrees, in (0, 90].
     rounds : int
         Filter rounds, >= 0.
+    order : (n,) int64, optional
+        Order in which to filter the points, a permutation (nearby points next to each other,
+        :func:`_tree_order`, reads memory in a better order); the result does not depend on it.
 
     Returns
     -------
@@ -372,16 +472,17 @@ def bilateral_normals(
     """
     width = 1.0 - np.cos(np.radians(angle))
     out = np.ascontiguousarray(normals, dtype=np.float64)
+    order = np.arange(len(out)) if order is None else np.asarray(order, dtype=np.int64)
     for _ in range(rounds):
-        out = _bilateral_round(out, np.ascontiguousarray(neighbors, dtype=np.int64), width)
+        out = _bilateral_round(out, np.ascontiguousarray(neighbors, dtype=np.int64), width, order)
     return out
 
 
 @numba.njit(cache=True)
-def _bilateral_round(n, idx, width):
-    """One round of :func:`bilateral_normals`: ``(n, 3)`` unit normals."""
+def _bilateral_round(n, idx, width, order):
+    """One round of :func:`bilateral_normals`, points taken in ``order``: ``(n, 3)`` normals."""
     out = np.empty_like(n)
-    for i in range(n.shape[0]):
+    for i in order:
         acc = np.zeros(3)
         for t in range(idx.shape[1]):
             j = idx[i, t]
@@ -398,7 +499,8 @@ def _bilateral_round(n, idx, width):
 
 def _sharp_normals(
     x: np.ndarray,
-    tree: cKDTree,
+    p: np.ndarray,
+    pts: np.ndarray,
     c: np.ndarray,
     c_tree: cKDTree,
     frames: np.ndarray,
@@ -417,8 +519,10 @@ def _sharp_normals(
     Parameters
     ----------
     x : (q, 3) float64
-        Points of the cloud.
-    tree : ``cKDTree`` of the cloud
+        Points of the cloud ``p (n, 3)``, best in the order of its k-d tree's leaves
+        (:func:`_tree_order`: memory locality; the result does not depend on it).
+    pts : (q, SHARP_LOCAL_K) int64
+        Each point's nearest points of the cloud (itself included).
     c : (m, 3) float64
         The centres (:func:`_noisy_normals`), ``c_tree`` their ``cKDTree``.
     frames, quadrics, variance : (m, 3, 3), (m, 6), (m,) float64
@@ -429,10 +533,10 @@ def _sharp_normals(
     (q, 3) float64
         Unit normals, signs arbitrary.
     """
-    q, p = len(x), tree.data
+    q = len(x)
     _, cand = c_tree.query(x, k=min(SHARP_CANDIDATES, len(c)), workers=-1)
-    _, pts = tree.query(x, k=min(SHARP_LOCAL_K, len(p)), workers=-1)
-    best = _best_quadric(p, pts.reshape(q, -1), cand.reshape(q, -1), c, frames, quadrics, variance)
+    pts = np.ascontiguousarray(pts)
+    best = _best_quadric(p, pts, cand.reshape(q, -1), c, frames, quadrics, variance)
     return _quadric_normals(x, best, c, frames, quadrics)
 
 
@@ -775,7 +879,7 @@ def _reflection(p, normals, rows, cols):
 
 def _thin_sheet_normals(p: np.ndarray, tree: cKDTree) -> np.ndarray:
     """Normals for thin walls: plane-weighted PCA, reflection-relation spanning tree, vote."""
-    dist, idx = tree.query(p, k=THIN_K, workers=-1)
+    dist, idx = _query(tree, p, THIN_K, tree.indices)
     normals = _reweighted_pca(p, pca_normals(p, idx), idx, dist[:, -1].copy(), THIN_WIDTH)
     for _ in range(THIN_PASSES - 1):
         normals = _reweighted_pca(p, normals, idx, dist[:, -1].copy(), THIN_WIDTH)

@@ -119,3 +119,42 @@ def test_bilateral_normals_keep_each_sign():
     same = normals.bilateral_normals(noisy, idx)
     np.testing.assert_allclose(out, same * signs[:, None], atol=1e-12)
     np.testing.assert_array_equal(normals.bilateral_normals(noisy, idx, rounds=0), noisy)
+
+
+def test_bilateral_normals_do_not_depend_on_the_order_of_the_points():
+    noisy, idx, _ = _noisy_fold(np.random.default_rng(9))
+    order = np.random.default_rng(10).permutation(len(noisy))
+    np.testing.assert_array_equal(
+        normals.bilateral_normals(noisy, idx, order=order), normals.bilateral_normals(noisy, idx)
+    )
+
+
+def _tied_cloud() -> tuple[np.ndarray, cKDTree]:
+    """Noisy sphere points, a quarter of them twice (ties in the distances), and their tree."""
+    rng = np.random.default_rng(11)
+    p = rng.normal(size=(3000, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    p = np.concatenate([p, p[:750]]) + 0.0
+    return p, cKDTree(p)
+
+
+def test_queries_in_tree_order_give_the_same_answers():
+    p, tree = _tied_cloud()
+    rows = np.random.default_rng(12).choice(len(p), 1000, replace=False)
+    order = normals._tree_order(tree, rows)
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(rows)))
+    dist, idx = normals._query(tree, p[rows], 24, order)
+    want_dist, want_idx = tree.query(p[rows], k=24)
+    np.testing.assert_array_equal(idx, want_idx)
+    np.testing.assert_array_equal(dist, want_dist)
+
+
+def test_nearest_reuses_a_wider_query_only_where_it_is_exact():
+    p, tree = _tied_cloud()
+    rows = np.arange(0, len(p), 2)  # every other point, duplicates among them
+    r_dist, r_near = tree.query(p[rows], k=40)
+    dist, near = normals._nearest(tree, 16, rows, r_dist, r_near)
+    want_dist, want_near = tree.query(p, k=16)
+    assert not np.array_equal(r_near[:, :16], want_near[rows])  # ties: the prefix differs
+    np.testing.assert_array_equal(near, want_near)
+    np.testing.assert_array_equal(dist, want_dist)
