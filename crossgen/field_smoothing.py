@@ -55,12 +55,6 @@ NOISE_PROBES, NOISE_K, NOISE_POINTS = 2000, 32, 30_000
 #: ``length * SPREAD_KNEE / definiteness``, at most ``SPREAD_MAX``. Chosen on training shapes
 #: with model 0.6 (docs/MODEL.md, "Spatially varying width (session 8)").
 SPREAD_KNEE, SPREAD_MAX, SPREAD_FLAT = 0.6, 0.14, 3.0
-#: :func:`confidence_widths` on a noisy cloud (:func:`noise_level` at least ``NOISE_KNEE``): a
-#: point on a curved part (:func:`normal_variation` at least ``SPREAD_FLAT``) whose cross
-#: averaged over ``AGREE_WIDE`` x the cloud's width turns more than ``AGREE_ANGLE`` radians
-#: from its cross at the cloud's width gets ``AGREE_NARROW`` x that width. Chosen on training
-#: shapes with model 0.6 (docs/MODEL.md, "Spatially varying width (session 8)", "Later").
-AGREE_WIDE, AGREE_ANGLE, AGREE_NARROW = 2.0, 0.12, 0.6
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -135,16 +129,9 @@ def normal_variation(
 
 
 def confidence_widths(
-    points: np.ndarray,
-    normals: np.ndarray,
-    definiteness: np.ndarray,
-    length: float,
-    u: np.ndarray | None = None,
-    noise: float = 0.0,
+    points: np.ndarray, normals: np.ndarray, definiteness: np.ndarray, length: float
 ) -> np.ndarray:
-    """Per-point averaging widths: ``length``, wider on flat parts where the model is unsure
-    and, on a noisy cloud, narrower on curved parts where the field turns between one width
-    and a wider one.
+    """Per-point averaging widths: ``length``, wider on flat parts where the model is unsure.
 
     Parameters
     ----------
@@ -152,17 +139,12 @@ def confidence_widths(
     definiteness : (n,) float >= 0, how sharply the head defines each direction (the
         runtime's ``cf_weight``; about sqrt(2) where it matches the teacher's tensor)
     length : the cloud's width (:func:`smoothing_length`)
-    u : (n, 3) float, the head's directions there (None: no narrowing)
-    noise : the cloud's :func:`noise_level`; below ``NOISE_KNEE`` no narrowing
 
     Returns
     -------
     (n,) float: where :func:`normal_variation` is below ``SPREAD_FLAT``,
     ``length * SPREAD_KNEE / definiteness`` clipped to ``[length, max(length, SPREAD_MAX)]``;
-    ``length`` elsewhere. Then, with ``u`` and ``noise >= NOISE_KNEE``, ``AGREE_NARROW *
-    length`` wherever :func:`smooth_cross_field` (weights ``definiteness ** 2``) at
-    ``AGREE_WIDE * length`` and at ``length`` differ by more than ``AGREE_ANGLE`` radians
-    and :func:`normal_variation` is at least ``SPREAD_FLAT``
+    ``length`` elsewhere
     """
     s = np.asarray(definiteness, dtype=np.float64)
     if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
@@ -172,27 +154,7 @@ def confidence_widths(
     if len(cand):
         curved = normal_variation(points, normals, cand) >= SPREAD_FLAT
         wide[cand[curved]] = length
-    if u is not None and noise >= NOISE_KNEE and length > 0 and len(points) > 1:
-        turn = _turn(
-            points, normals,
-            smooth_cross_field(points, normals, u, s**2, length),
-            smooth_cross_field(points, normals, u, s**2, AGREE_WIDE * length),
-        )  # fmt: skip
-        cand = np.flatnonzero(turn > AGREE_ANGLE)
-        if len(cand):  # curved parts only (a flat part's unsure points may have widened)
-            curved = normal_variation(points, normals, cand) >= SPREAD_FLAT
-            wide[cand[curved]] = AGREE_NARROW * length
     return wide
-
-
-def _turn(points, normals, a, b) -> np.ndarray:
-    """Angle (radians, in ``[0, pi / 4]``) between crosses ``a`` and ``b (n, 3)``, tangent
-    to ``normals``; rows with a zero normal read 0."""
-    n = np.asarray(normals, dtype=np.float64)
-    n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-    sin = np.einsum("ij,ij->i", np.cross(a, b), n)
-    phi = 4.0 * np.arctan2(sin, np.einsum("ij,ij->i", a, b))
-    return np.abs(np.angle(np.exp(1j * phi))) / 4.0
 
 
 @numba.njit(parallel=True, cache=True)

@@ -454,9 +454,7 @@ class Predictor:
         width of ``smoothing`` (:func:`crossgen.field_smoothing.smooth_cross_field`),
         weighted by the square of the head's definiteness when the graph outputs it; points
         of low definiteness on nearly flat parts average over a wider neighbourhood
-        (:func:`crossgen.field_smoothing.confidence_widths`) and, on a noisy cloud
-        (``state.noise``), points where the field turns between ``smoothing`` and twice
-        that average over a narrower one.
+        (:func:`crossgen.field_smoothing.confidence_widths`).
 
         Parameters
         ----------
@@ -498,7 +496,7 @@ class Predictor:
         if smoothing and len(pts) > 1:
             from crossgen.field_smoothing import confidence_widths, smooth_cross_field
 
-            widths = confidence_widths(pts, nrm, weight, smoothing, u, state.noise)
+            widths = confidence_widths(pts, nrm, weight, smoothing)
             u = smooth_cross_field(pts, nrm, u, weight**2, length=widths)
         return u
 

@@ -100,15 +100,14 @@ def _field(model, cloud, points, normals, at, queries, smoothing, device: str = 
     ``queries``, the width used at ``"smoothing"``)."""
     from training.model import reconstruct
 
-    noise = noise_level(cloud[0])
     if smoothing is None:
-        smoothing = smoothing_length(noise)
+        smoothing = smoothing_length(noise_level(cloud[0]))
     out = reconstruct(model, *cloud, points, queries, device=device)
     out["smoothing"] = smoothing
     a, strength = direction_np(out["cf"], normals)
     u = a
     if smoothing:  # the runtime's per-point widths (Predictor.cross_field)
-        widths = confidence_widths(points, normals, strength, smoothing, a, noise)
+        widths = confidence_widths(points, normals, strength, smoothing)
         u = smooth_cross_field(points, normals, a, strength**2, widths)
     return a[at], u[at], out
 

@@ -177,29 +177,6 @@ def test_confidence_widths_widen_unsure_points_on_flat_parts_only() -> None:
         confidence_widths(plane, up, -s, 0.05)
 
 
-def test_confidence_widths_narrow_where_a_noisy_field_turns_on_curved_parts() -> None:
-    from crossgen.field_smoothing import AGREE_NARROW, NOISE_KNEE, confidence_widths
-
-    _, p, nrm, d1, d2 = _cylinder(4000, 12)
-    p = p * [1 / 3, 1 / 3, 1]  # radius 0.1: curved; the cross turns 40 deg at z = 0
-    turn = np.where(p[:, 2] < 0, 0.0, np.radians(40.0))[:, None]
-    u = np.cos(turn) * d1 + np.sin(turn) * d2
-    s = np.full(4000, 1.4)
-    w = confidence_widths(p, nrm, s, 0.05, u, NOISE_KNEE)
-    narrowed = w < 0.05
-    assert narrowed.sum() > 20
-    np.testing.assert_allclose(w[narrowed], AGREE_NARROW * 0.05)
-    assert np.abs(p[narrowed, 2]).max() < 0.2  # only near the turn
-    assert np.all(w[np.abs(p[:, 2]) > 0.3] == 0.05)
-    assert np.all(confidence_widths(p, nrm, s, 0.05, u, NOISE_KNEE / 2) == 0.05)  # clean
-    assert np.all(confidence_widths(p, nrm, s, 0.05) == 0.05)  # no directions given
-    assert np.all(confidence_widths(p, nrm, s, 0.05, d1, NOISE_KNEE) == 0.05)  # no turn
-    flat = np.c_[p[:, 2], 3 * p[:, 0], np.zeros(4000)]  # the same turn on a plane
-    up = np.tile([0.0, 0.0, 1.0], (4000, 1))
-    v = np.cos(turn) * np.tile([1.0, 0.0, 0.0], (4000, 1)) + np.sin(turn) * [0.0, 1.0, 0.0]
-    assert np.all(confidence_widths(flat, up, s, 0.05, v, NOISE_KNEE) == 0.05)
-
-
 def test_wide_widths_reach_across_an_unsure_patch() -> None:
     from crossgen.field_smoothing import confidence_widths
 

@@ -135,7 +135,7 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
     # by default the field is averaged, weighted by the graph's definiteness output
     smooth = pred.cross_field(state, pts, nrm)
-    widths = confidence_widths(pts, nrm, strength, runtime.SMOOTHING_LENGTH, u_torch, state.noise)
+    widths = confidence_widths(pts, nrm, strength, runtime.SMOOTHING_LENGTH)
     ref = smooth_cross_field(pts, nrm, u_torch, strength**2, length=widths)
     ae = metrics.angular_error(smooth, ref, np.cross(nrm, ref))
     assert np.median(ae) < 1e-4 and ae.mean() < 1e-2
