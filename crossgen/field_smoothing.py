@@ -157,6 +157,30 @@ def confidence_widths(
     return wide
 
 
+def smooth_learned_field(
+    points: np.ndarray,
+    normals: np.ndarray,
+    u: np.ndarray,
+    definiteness: np.ndarray,
+    length: float,
+) -> np.ndarray:
+    """The runtime's smoothing of a learned cross field: :func:`smooth_cross_field` weighted
+    by ``definiteness ** 2`` over the per-point :func:`confidence_widths` of ``length``.
+
+    Parameters
+    ----------
+    points, normals, u : (n, 3) float, the head's directions ``u`` at ``points``
+    definiteness : (n,) float >= 0, the head's (all 1 for models without that output)
+    length : the cloud's width (:func:`smoothing_length`)
+
+    Returns
+    -------
+    (n, 3) float64 unit directions tangent to ``normals``
+    """
+    widths = confidence_widths(points, normals, definiteness, length)
+    return smooth_cross_field(points, normals, u, np.asarray(definiteness) ** 2, length=widths)
+
+
 @numba.njit(parallel=True, cache=True)
 def _carry(nbr, n_src, e1_src, n_dst, e1_dst, e2_dst, cos4, sin4, mirror):  # pragma: no cover
     """Per edge ``(i, nbr[i, t])``: ``exp(4 i rho)`` as ``cos4, sin4`` and whether the

@@ -454,7 +454,7 @@ class Predictor:
         width of ``smoothing`` (:func:`crossgen.field_smoothing.smooth_cross_field`),
         weighted by the square of the head's definiteness when the graph outputs it; points
         of low definiteness on nearly flat parts average over a wider neighbourhood
-        (:func:`crossgen.field_smoothing.confidence_widths`).
+        (:func:`crossgen.field_smoothing.smooth_learned_field`).
 
         Parameters
         ----------
@@ -494,10 +494,9 @@ class Predictor:
 
             smoothing = smoothing_length(state.noise)
         if smoothing and len(pts) > 1:
-            from crossgen.field_smoothing import confidence_widths, smooth_cross_field
+            from crossgen.field_smoothing import smooth_learned_field
 
-            widths = confidence_widths(pts, nrm, weight, smoothing)
-            u = smooth_cross_field(pts, nrm, u, weight**2, length=widths)
+            u = smooth_learned_field(pts, nrm, u, weight, smoothing)
         return u
 
     def extract_surface(

@@ -10,7 +10,7 @@ normals are the clean ones unless ``estimate_normals``, which takes them from
 - ``ae_pd_aniso``: the same against the principal directions ``(d1, n x d1)``
 - ``ae_teacher_aniso_head``: as ``ae_teacher_aniso`` for the head's own directions; the
   other AE figures are of the field the runtime returns, the head's directions at the input
-  and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_cross_field`
+  and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_learned_field`
   (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's;
   ``None``: the runtime's default, a width from the input cloud's estimated noise,
   :func:`crossgen.field_smoothing.smoothing_length`)
@@ -37,15 +37,9 @@ import json
 import numpy as np
 
 from crossgen import metrics, sparse
-from crossgen.field_smoothing import (
-    confidence_widths,
-    noise_level,
-    smooth_cross_field,
-    smoothing_length,
-)
+from crossgen.field_smoothing import noise_level, smooth_learned_field, smoothing_length
 from crossgen.runtime import tangent_unit
-from training import occupancy
-from training.data import family
+from training import data, occupancy
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
 FLAT_CURVATURE = 0.1
@@ -77,8 +71,8 @@ def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarra
     """
     by_shape = {sid: _mean(a[m]) for sid, a, m in zip(ids, ae, aniso, strict=True)}
     by_family: dict = {}
-    for fam in dict.fromkeys(family(s) for s in ids):
-        sel = [i for i, s in enumerate(ids) if family(s) == fam]
+    for fam in dict.fromkeys(data.family(s) for s in ids):
+        sel = [i for i, s in enumerate(ids) if data.family(s) == fam]
         pool = {k: np.concatenate([v[i] for i in sel]) for k, v in
                 {"ae": ae, "head": head, "aniso": aniso, "curved": curved}.items()}  # fmt: skip
         m, c = pool["aniso"], pool["curved"]
@@ -105,10 +99,7 @@ def _field(model, cloud, points, normals, at, queries, smoothing, device: str = 
     out = reconstruct(model, *cloud, points, queries, device=device)
     out["smoothing"] = smoothing
     a, strength = direction_np(out["cf"], normals)
-    u = a
-    if smoothing:  # the runtime's per-point widths (Predictor.cross_field)
-        widths = confidence_widths(points, normals, strength, smoothing)
-        u = smooth_cross_field(points, normals, a, strength**2, widths)
+    u = smooth_learned_field(points, normals, a, strength, smoothing) if smoothing else a
     return a[at], u[at], out
 
 
@@ -251,8 +242,6 @@ def evaluate_analytic(
 def parser() -> argparse.ArgumentParser:
     """The command line of :func:`main`; ``--data`` defaults to
     :data:`training.data.DEFAULT_CACHE`, the documented teacher."""
-    from training import data
-
     p = argparse.ArgumentParser(prog="python -m training.evaluate")
     p.add_argument("checkpoint")
     p.add_argument("--data", default=data.DEFAULT_CACHE, help="cache folder")
@@ -272,7 +261,6 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """``python -m training.evaluate CKPT [--data DIR] [--noise 0.01] [--analytic]
     [--smoothing L] [--split train]`` (:func:`parser`)."""
-    from training import data
     from training.model import load_model
 
     args = parser().parse_args(argv)

@@ -18,7 +18,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from crossgen import metrics, runtime, sparse
-from crossgen.field_smoothing import confidence_widths, smooth_cross_field
+from crossgen.field_smoothing import smooth_learned_field
 from export import onnx_export
 from export.__main__ import main as export_main
 from training.config import ModelConfig
@@ -135,8 +135,7 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
     # by default the field is averaged, weighted by the graph's definiteness output
     smooth = pred.cross_field(state, pts, nrm)
-    widths = confidence_widths(pts, nrm, strength, runtime.SMOOTHING_LENGTH)
-    ref = smooth_cross_field(pts, nrm, u_torch, strength**2, length=widths)
+    ref = smooth_learned_field(pts, nrm, u_torch, strength, runtime.SMOOTHING_LENGTH)
     ae = metrics.angular_error(smooth, ref, np.cross(nrm, ref))
     assert np.median(ae) < 1e-4 and ae.mean() < 1e-2
     assert metrics.angular_error(smooth, u, np.cross(nrm, u)).mean() > 1e-3  # it did average
