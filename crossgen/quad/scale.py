@@ -96,9 +96,12 @@ def _fit_rates(nf, f, g, d, delta, n, reg):
     return W
 
 
-def _rotation_rate(V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Per-face rotation-rate vector ``W (f, 3)`` of the cross field (tangent to each face)."""
-    E, _, ef, count = edge_table(F)
+def _rotation_rate(
+    V: np.ndarray, F: np.ndarray, u: np.ndarray, n: np.ndarray, table=None
+) -> np.ndarray:
+    """Per-face rotation-rate vector ``W (f, 3)`` of the cross field (tangent to each face);
+    ``table``: :func:`edge_table` of ``F``, if known."""
+    E, _, ef, count = edge_table(F) if table is None else table
     inner = np.flatnonzero(count == 2)
     f, g = ef[inner, 0], ef[inner, 1]
     delta, d, dd = _edge_rotations(V, F, u, n, E[inner], f, g)
@@ -246,7 +249,8 @@ def conformal_scale(
         The face normals and areas of ``V, F`` when the caller has them.
     """
     n = mesh.face_normals(V, F) if normals is None else normals
-    W = _rotation_rate(V, F, u, n)
+    table = edge_table(F)  # shared by the rotation rates and the paired zones
+    W = _rotation_rate(V, F, u, n, table)
     G = -np.cross(n, W)  # target gradient of phi per face
     D, area = gradient_matrix(V, F, normals=n, areas=areas)
     A3 = sp.diags(np.repeat(area, 3))
@@ -271,7 +275,7 @@ def conformal_scale(
         near = low[F].any(axis=1)
         ids, index = singularities(V, F[near], u[near])
         ids = ids[(index > 0) & low[ids]]
-        zone = paired_zones(V, F, low, ids, pair_distance, vert_area, pair_area)
+        zone = paired_zones(V, F, low, ids, pair_distance, vert_area, pair_area, edges=table[0])
         lower[zone] = -float(pair_clamp)
     return np.clip(phi, lower, clamp)
 
@@ -284,12 +288,14 @@ def paired_zones(
     distance: float,
     areas: np.ndarray | None = None,
     max_area: float = np.inf,
+    edges: np.ndarray | None = None,
 ) -> np.ndarray:
     """Vertices ``(n,) bool`` of the connected zones of ``mask`` that hold a vertex of
     ``points (s,)`` with another of ``points`` closer than ``distance``, and whose summed
     vertex ``areas (n,)`` is at most ``max_area`` (any size without ``areas``).
 
-    Zones are the components of the mesh edges ``F (f, 3)`` whose two ends are in ``mask``.
+    Zones are the components of the mesh edges ``F (f, 3)`` whose two ends are in ``mask``;
+    ``edges (e, 2)``: those edges (:func:`edge_table` of ``F``), if known.
     """
     zone = np.zeros(len(V), dtype=bool)
     if len(points) < 2:
@@ -300,7 +306,7 @@ def paired_zones(
     paired = points[(d < distance).any(axis=1) & mask[points]]
     if len(paired) == 0:
         return zone
-    E = edge_table(F)[0]
+    E = edge_table(F)[0] if edges is None else edges
     E = E[mask[E[:, 0]] & mask[E[:, 1]]]
     graph = sp.coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(len(V), len(V)))
     _, label = connected_components(graph, directed=False)

@@ -15,6 +15,13 @@ shape.
 (round ``r`` starts with tree ``r mod k``), so that a change of the machine's load hits every
 tree alike; a last column gives, per tree after the first, the median over the rounds of the
 first tree's CPU time over this tree's.
+
+``--stages``: instead, where the CPU time goes. Each tree's child wraps the stage functions that
+``quad_mesh`` looks up at call time (module attributes, :data:`STAGES`) with a CPU-time counter,
+makes the warm-up call, then ``--repeats`` calls, and prints one row per stage (median over the
+calls) and the whole call's median CPU and wall time, trees side by side per shape. Nested rows
+(``of it: ...``) are part of the row above them; the trees run one after the other, in turns
+that change shape by shape, so only large differences count at a varying load.
 """
 
 from __future__ import annotations
@@ -65,6 +72,100 @@ for line in sys.stdin:
     r = {"time": time.perf_counter() - t, "cpu": time.process_time() - c, "quads": len(Q)}
     print(json.dumps(r), flush=True)
 """
+
+
+# (label, module under crossgen.quad or "" for the package, attribute); "  of it" rows are part of
+# the row above them
+STAGES = [
+    ("conformal scale", "", "conformal_scale"),
+    ("refinement", "prepare", "refine_long_edges"),
+    ("hierarchy", "hierarchy", "build_hierarchy"),
+    ("position field", "position", "solve_positions"),
+    ("consistency", "", "_consistent_origins"),
+    ("  of it: offsets", "consistency", "consistent_offsets"),
+    ("  of it: min-cost flow", "consistency", "min_cost_flow"),
+    ("  of it: lattice relaxation", "lattice", "relax_lattice_points"),
+    ("extraction", "extract", "extract_graph"),
+    ("faces", "extract", "manifold_faces"),
+    ("topology cleanup", "topology", "reduce_irregular"),
+    ("polygon cuts and split", "cleanup", "cut_large_polygons"),
+    ("", "cleanup", "split_to_quads"),
+    ("surface projector", "smooth", "SurfaceProjector"),
+    ("local smoothing", "smooth", "smooth_and_project"),
+    ("tangential relaxation", "smooth", "relax_tangential"),
+    ("chord offset", "smooth", "chord_offset"),
+]
+
+_CHILD_STAGES = """
+import importlib, json, sys, time
+from collections import defaultdict
+import numpy as np
+import crossgen
+import crossgen.quad as cq
+acc = defaultdict(float)
+def wrap(mod, name, label):
+    f = getattr(mod, name)
+    def timed(*a, **k):
+        c = time.process_time()
+        try:
+            return f(*a, **k)
+        finally:
+            acc[label] += time.process_time() - c
+    setattr(mod, name, timed)
+labels = []
+for label, module, name in json.loads(sys.argv[3]):
+    label = label or labels[-1]  # a second function of the row above
+    mod = importlib.import_module("crossgen.quad" + ("." + module if module else ""))
+    if hasattr(mod, name):
+        wrap(mod, name, label)
+        if label not in labels:
+            labels.append(label)
+d = np.load(sys.argv[1])
+V, F, u = d["V"], d["F"], d["u"]
+cq.quad_mesh(V, F, u, target_faces=10_000, seed=0)
+rows, cpu, wall = [], [], []
+for _ in range(int(sys.argv[2])):
+    acc.clear()
+    t, c = time.perf_counter(), time.process_time()
+    cq.quad_mesh(V, F, u, target_faces=10_000, seed=0)
+    cpu.append(time.process_time() - c)
+    wall.append(time.perf_counter() - t)
+    rows.append(dict(acc))
+med = {k: float(np.median([r.get(k, 0.0) for r in rows])) for k in labels}
+print(json.dumps({"stages": med, "cpu": float(np.median(cpu)), "wall": float(np.median(wall)),
+                  "src": crossgen.__file__}))
+"""
+
+
+def _row(label: str, cells: list[str]) -> None:
+    print(f"| {label} | " + " | ".join(cells) + " |")
+
+
+def _stage_tables(trees: list[Path], inputs: dict, repeats: int, tmp: str) -> None:
+    """Per-stage median CPU s of each tree, one table per shape (rows: :data:`STAGES`)."""
+    for n, (shape, (path, faces)) in enumerate(inputs.items()):
+        before = os.getloadavg()[0]
+        results = {}
+        for k in range(len(trees)):
+            tree = trees[(n + k) % len(trees)]
+            env = dict(os.environ, PYTHONPATH=str(tree.resolve()))
+            out = subprocess.run(
+                [sys.executable, "-c", _CHILD_STAGES, str(path), str(repeats), json.dumps(STAGES)],
+                env=env, capture_output=True, text=True, check=True, cwd=tmp,
+            )  # fmt: skip
+            results[tree] = json.loads(out.stdout.strip().splitlines()[-1])
+            _check_source(tree, results[tree]["src"])
+        after = os.getloadavg()[0]
+        print(f"\n{shape} ({faces} faces, load {before:.1f}-{after:.1f}): median CPU s per stage")
+        print("| stage | " + " | ".join(str(t) for t in trees) + " |")
+        print("|---|" + "---|" * len(trees))
+        labels = [label for label, _, _ in STAGES if label]
+        for label in labels:
+            cells = [results[t]["stages"].get(label) for t in trees]
+            _row(label, ["-" if c is None else f"{c:.3f}" for c in cells])
+        _row("whole call, CPU", [f"{results[t]['cpu']:.2f}" for t in trees])
+        _row("whole call, wall", [f"{results[t]['wall']:.2f}" for t in trees])
+        sys.stdout.flush()
 
 
 def _check_source(tree: Path, src: str) -> None:
@@ -129,12 +230,16 @@ def main() -> None:
     parser.add_argument("trees", nargs="+", type=Path)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--interleave", action="store_true", help="trees take turns per call")
+    parser.add_argument("--stages", action="store_true", help="CPU per stage instead")
     parser.add_argument(
         "--shapes", nargs="+", default=["ellipsoid", "torus", "blobs", "superquadric"]
     )
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         inputs = _inputs(args.shapes, Path(tmp))
+        if args.stages:
+            _stage_tables(args.trees, {s: inputs[s] for s in args.shapes}, args.repeats, tmp)
+            return
         head = "| shape | input faces | " + " | ".join(
             f"{t}: quads, median s, min s, median CPU s (warm-up s)" for t in args.trees
         ) + " | load average |"  # fmt: skip

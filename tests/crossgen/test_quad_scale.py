@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from crossgen.field import singularities
+from crossgen.quad.edges import edge_table
 from crossgen.quad.scale import conformal_scale, paired_zones
 from tests.crossgen.quad_shapes import analytic_field
 
@@ -34,6 +35,15 @@ def test_paired_zones_keep_only_zones_with_a_close_pair():
     area = np.ones(len(V))  # each zone has six vertices: area 6
     assert np.array_equal(paired_zones(V, F, mask, points, 1.5, area, 6.0), zone)
     assert not paired_zones(V, F, mask, points, 1.5, area, 5.9).any()  # too large a zone
+    # the caller's edge table (conformal_scale shares its own) gives the same zones ...
+    E = edge_table(F)[0]
+    assert np.array_equal(paired_zones(V, F, mask, points, 1.5, edges=E), zone)
+    # ... and is what the zones are made of: without its edges vertex 2 is a zone of its own,
+    # which holds no pair
+    cut = E[~(E == 2).any(axis=1)]
+    expected = zone.copy()
+    expected[2] = False
+    assert np.array_equal(paired_zones(V, F, mask, points, 1.5, edges=cut), expected)
 
 
 def test_pair_clamp_deepens_the_scale_only_around_close_positive_pairs():
