@@ -42,6 +42,19 @@ CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather an
 # the same CPU time; arena off: 514 MiB but 40% more CPU)
 SMOOTHING_LENGTH = 0.05  # cross-field averaging width on clean clouds, unit cube (docs/MODEL.md)
 ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
+# test-time rotation ensemble (opt-in): proper rotations that permute and flip the axes, so
+# they map every voxel grid of the unit cube onto itself and the passes' cells line up; the
+# first is the identity, so one rotation is the plain pass (docs/MODEL.md, "Occupancy with
+# estimated normals (session 9)")
+ENSEMBLE_ROTATIONS = np.array(
+    [
+        [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        [[0, 1, 0], [0, 0, 1], [1, 0, 0]],
+        [[-1, 0, 0], [0, -1, 0], [0, 0, 1]],
+        [[0, 0, -1], [0, -1, 0], [-1, 0, 0]],
+    ],
+    dtype=np.float64,
+)
 _DEFAULT_DIRS = (
     Path(__file__).resolve().parents[1] / "models" / "default",  # source checkout
     Path(__file__).resolve().parent / "models" / "default",  # inside the package
@@ -213,6 +226,12 @@ class EncodedState:
     noise : estimated noise of the encoded cloud
         (:func:`crossgen.field_smoothing.noise_level`; 0 for decoded latent codes), which
         sets :meth:`Predictor.cross_field`'s default smoothing width
+    spawned : the last level's spawned cells ``(k, 3)`` and their occupancy logits ``(k,)``
+        (what the rotation ensemble votes on)
+    members : for a rotation ensemble (``Predictor.encode(..., rotations=r)``), the states
+        of its passes, each on the cloud rotated by its entry of ``rotations (r, 3, 3)``;
+        ``coords`` are then the cells they keep together (:func:`vote_occupancy`),
+        ``feats`` is empty and the heads average over the members
     """
 
     coords: np.ndarray
@@ -222,6 +241,9 @@ class EncodedState:
     seconds: dict = field(default_factory=dict)
     shell: EncodedState | None = None
     noise: float = 0.0
+    spawned: tuple[np.ndarray, np.ndarray] | None = None
+    members: list[EncodedState] | None = None
+    rotations: np.ndarray | None = None
 
 
 class Predictor:
@@ -280,7 +302,7 @@ class Predictor:
 
     # ------------------------------------------------------------------ encode
 
-    def encode(self, points: np.ndarray, normals: np.ndarray) -> EncodedState:
+    def encode(self, points: np.ndarray, normals: np.ndarray, rotations: int = 1) -> EncodedState:
         """Encode a point cloud and decode it to the final sparse feature grid.
 
         :meth:`encode_latent` followed by :meth:`decode_latent`.
@@ -289,6 +311,12 @@ class Predictor:
         ----------
         points : (n, 3) float, unit-cube frame [-0.5, 0.5]^3
         normals : (n, 3) float, outward normals at the points (normalised here)
+        rotations : passes of the test-time rotation ensemble (opt-in, at most 4): the cloud
+            is also encoded turned by the next entries of :data:`ENSEMBLE_ROTATIONS`, the
+            last level keeps the cells whose mean occupancy probability exceeds 1/2, the
+            SDF is the passes' mean and the cross field their mean in the power
+            representation (:func:`combine_crosses`); about ``rotations`` times the CPU of
+            the model's stages. 1 (the default) is the plain pass
 
         Returns
         -------
@@ -296,6 +324,9 @@ class Predictor:
         """
         from crossgen.field_smoothing import noise_level
 
+        rots = ensemble_rotations(rotations)
+        if len(rots) > 1:
+            return self._encode_ensemble(points, normals, rots)
         coords, mu, counts, seconds = self.encode_latent(points, normals)
         state = self.decode_latent(coords, mu)
         state.counts = {**counts, **state.counts}
@@ -410,7 +441,48 @@ class Predictor:
             counts=counts,
             seconds=seconds,
             shell=shell,
+            spawned=(child, logit.reshape(-1)),
         )
+
+    def _encode_ensemble(self, points, normals, rots: np.ndarray) -> EncodedState:
+        """:meth:`encode` with more than one rotation (``rots (r, 3, 3)``, the first the
+        identity): one plain pass per rotation, combined as :class:`EncodedState` says."""
+        from crossgen.field_smoothing import noise_level
+
+        pts = _check_points(points).astype(np.float64)
+        nrm = _check_normals(normals, len(pts)).astype(np.float64)
+        members = []
+        for i, r in enumerate(rots):  # signed permutations: the cube maps onto itself
+            cloud = (points, normals) if i == 0 else (np.clip(pts @ r.T, -0.5, 0.5), nrm @ r.T)
+            coords, mu, counts, seconds = self.encode_latent(*cloud)
+            member = self.decode_latent(coords, mu)
+            member.counts = {**counts, **member.counts}
+            member.seconds = {**seconds, **member.seconds}
+            members.append(member)
+        res = members[0].res
+        coords = vote_occupancy(
+            [cells_back(m.spawned[0], res, r) for m, r in zip(members, rots, strict=True)],
+            [m.spawned[1] for m in members],
+        ).astype(np.int32)
+        shells = [m.shell or m for m in members]
+        shell_cells = np.concatenate(
+            [cells_back(s.coords, res, r) for s, r in zip(shells, rots, strict=True)]
+        )
+        _, first = np.unique(sparse.keys(shell_cells), return_index=True)
+        empty = np.zeros((0, members[0].feats.shape[1]), dtype=np.float32)
+        seconds: dict[str, float] = {}
+        for m in members:
+            for k, v in m.seconds.items():
+                seconds[k] = seconds.get(k, 0.0) + v
+        counts = {**members[0].counts, "rotations": len(rots), "cells_voted": len(coords)}
+        shell = EncodedState(
+            coords=shell_cells[first].astype(np.int32), feats=empty, res=res,
+            members=shells, rotations=rots,
+        )  # fmt: skip
+        return EncodedState(
+            coords=coords, feats=empty, res=res, counts=counts, seconds=seconds, shell=shell,
+            noise=noise_level(points), members=members, rotations=rots,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------ heads
 
@@ -427,6 +499,16 @@ class Predictor:
         sdf : (n,) float32, NaN where no cell of the feature grid is near the point
         """
         pts = _check_points(points, limit=MAX_QUERIES)
+        if state.members:  # the mean over the passes that have a cell near the point
+            vals = np.stack([
+                self.sdf(m, np.clip(pts @ r.T, -0.5, 0.5))
+                for m, r in zip(state.members, state.rotations, strict=True)
+            ])  # fmt: skip
+            have = np.isfinite(vals)
+            total = np.where(have, vals, 0.0).sum(0, dtype=np.float64)
+            count = have.sum(0)
+            mean = total / np.maximum(count, 1)
+            return np.where(count > 0, mean, np.nan).astype(np.float32)
         out = np.zeros(len(pts), dtype=np.float32)
         for lo in range(0, len(pts), CHUNK):
             chunk = pts[lo : lo + CHUNK]
@@ -472,6 +554,29 @@ class Predictor:
         """
         pts = _check_points(points)
         nrm = _check_normals(normals, len(pts))
+        if state.members:
+            dirs, weights = [], []
+            for m, r in zip(state.members, state.rotations, strict=True):
+                u_r, w_r = self._cross_head(m, np.clip(pts @ r.T, -0.5, 0.5), nrm @ r.T)
+                dirs.append(u_r @ r)  # back to the input frame
+                weights.append(w_r)
+            u, weight = combine_crosses(np.stack(dirs), np.stack(weights), nrm)
+        else:
+            u, weight = self._cross_head(state, pts, nrm)
+        if smoothing is None:
+            from crossgen.field_smoothing import smoothing_length
+
+            smoothing = smoothing_length(state.noise)
+        if smoothing and len(pts) > 1:
+            from crossgen.field_smoothing import smooth_learned_field
+
+            u = smooth_learned_field(pts, nrm, u, weight, smoothing)
+        return u
+
+    def _cross_head(self, state: EncodedState, pts: np.ndarray, nrm: np.ndarray):
+        """The cross-field graph at ``pts (n, 3)`` with unit normals ``nrm (n, 3)`` over one
+        pass's grid: unit tangents ``(n, 3)`` and the head's definiteness ``(n,)`` (ones for
+        models exported before 0.4)."""
         raw = np.zeros((len(pts), 3), dtype=np.float64)
         weight = np.ones(len(pts))
         g = self._graphs["cross_field"]
@@ -488,16 +593,7 @@ class Predictor:
             raw[lo : lo + len(chunk)] = outs[0]
             if len(outs) > 1:  # models exported before 0.4 give directions only
                 weight[lo : lo + len(chunk)] = outs[1]
-        u = tangent_unit(raw, nrm)
-        if smoothing is None:
-            from crossgen.field_smoothing import smoothing_length
-
-            smoothing = smoothing_length(state.noise)
-        if smoothing and len(pts) > 1:
-            from crossgen.field_smoothing import smooth_learned_field
-
-            u = smooth_learned_field(pts, nrm, u, weight, smoothing)
-        return u
+        return tangent_unit(raw, nrm), weight
 
     def extract_surface(
         self, state: EncodedState, factor: int = 2
@@ -584,3 +680,81 @@ def tangent_unit(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
         u[bad] = axis - np.einsum("ij,ij->i", axis, nb)[:, None] * nb
         length[bad] = np.linalg.norm(u[bad], axis=1)
     return u / length[:, None]
+
+
+# ---------------------------------------------------------------------------- ensemble
+
+
+def ensemble_rotations(count: int) -> np.ndarray:
+    """The first ``count`` of :data:`ENSEMBLE_ROTATIONS`: ``(count, 3, 3)`` float64.
+
+    A pass of the ensemble runs on the cloud rotated by ``R`` (``points @ R.T``);
+    ``count = 1`` is the identity alone, the plain pass.
+    """
+    if not 1 <= int(count) <= len(ENSEMBLE_ROTATIONS):
+        raise ValueError(f"rotations must lie in [1, {len(ENSEMBLE_ROTATIONS)}], not {count}")
+    return ENSEMBLE_ROTATIONS[: int(count)]
+
+
+def cells_back(coords: np.ndarray, res: int, rotation: np.ndarray) -> np.ndarray:
+    """Cells ``coords (m, 3)`` of a pass on the cloud rotated by ``rotation (3, 3)`` (one of
+    :data:`ENSEMBLE_ROTATIONS`), as cells of the unrotated ``res^3`` grid: ``(m, 3) int64``.
+
+    The rotation permutes and flips the axes about the cube's centre, so every cell centre
+    lands exactly on a cell centre.
+    """
+    centred = np.asarray(coords, dtype=np.float64) + 0.5 - 0.5 * res  # (m, 3)
+    return np.rint(centred @ rotation + 0.5 * res - 0.5).astype(np.int64)
+
+
+def vote_occupancy(cells: list[np.ndarray], logits: list[np.ndarray]) -> np.ndarray:
+    """Cells the passes of an ensemble keep together.
+
+    Parameters
+    ----------
+    cells : per pass, ``(k_r, 3)`` int, its spawned cells of the last level in the
+        unrotated frame (:func:`cells_back`)
+    logits : per pass, ``(k_r,)`` their occupancy logits
+
+    Returns
+    -------
+    kept : ``(m, 3) int64`` cells, in :func:`crossgen.sparse.keys` order, whose occupancy
+        probability averaged over the passes (0 in a pass that did not spawn the cell)
+        exceeds 1/2
+    """
+    every = np.concatenate([np.asarray(c, dtype=np.int64) for c in cells])
+    union, first, where = np.unique(sparse.keys(every), return_index=True, return_inverse=True)
+    lg = np.concatenate([np.asarray(v, dtype=np.float64).reshape(-1) for v in logits])
+    prob = np.bincount(where.reshape(-1), 0.5 * (1.0 + np.tanh(0.5 * lg)), len(union))
+    return every[first[prob > 0.5 * len(cells)]]
+
+
+def combine_crosses(
+    u: np.ndarray, weight: np.ndarray, normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Average the crosses of an ensemble's passes in their power representation.
+
+    Parameters
+    ----------
+    u : (r, n, 3) unit tangent directions of the passes, rotated back to the input frame
+    weight : (r, n) their definiteness (how sharply each pass's head defines it)
+    normals : (n, 3) unit normals
+
+    Returns
+    -------
+    u : (n, 3) float64 unit tangents, the cross of ``sum_r w_r exp(4 i theta_r)`` (theta
+        in any tangent frame: the result does not depend on it)
+    weight : (n,) ``|sum_r w_r exp(4 i theta_r)| / r``: the passes' mean definiteness where
+        they agree, less where they do not
+    """
+    from crossgen.quad.prepare import tangent_frames
+
+    nrm = np.asarray(normals, dtype=np.float64)
+    e1, e2 = tangent_frames(nrm)
+    u = np.asarray(u, dtype=np.float64)
+    w = np.asarray(weight, dtype=np.float64)
+    theta = np.arctan2(np.einsum("rij,ij->ri", u, e2), np.einsum("rij,ij->ri", u, e1))
+    z = (w * np.exp(4j * theta)).sum(0) / len(u)  # (n,)
+    phi = np.angle(z)[:, None] / 4.0
+    out = tangent_unit(np.cos(phi) * e1 + np.sin(phi) * e2, nrm)
+    return out, np.abs(z)

@@ -38,7 +38,7 @@ import numpy as np
 
 from crossgen import metrics, sparse
 from crossgen.field_smoothing import noise_level, smooth_learned_field, smoothing_length
-from crossgen.runtime import tangent_unit
+from crossgen.runtime import combine_crosses, tangent_unit
 from training import data, occupancy
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
@@ -86,26 +86,32 @@ def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarra
     return by_family, by_shape
 
 
-def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu"):
+def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu",
+           rotations: int = 1):  # fmt: skip
     """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
     ``normals (k, 3)``), and the runtime's field there (the directions smoothed together,
     ``smoothing`` wide or, if None, as wide as the runtime makes it for ``cloud``); returns
     ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
-    ``queries``, the width used at ``"smoothing"``)."""
+    ``queries``, the width used at ``"smoothing"``). With ``rotations > 1`` the head's
+    directions are the passes' crosses combined by :func:`crossgen.runtime.combine_crosses`."""
     from training.model import reconstruct
 
     if smoothing is None:
         smoothing = smoothing_length(noise_level(cloud[0]))
-    out = reconstruct(model, *cloud, points, queries, device=device)
+    out = reconstruct(model, *cloud, points, queries, device=device, rotations=rotations)
     out["smoothing"] = smoothing
-    a, strength = direction_np(out["cf"], normals)
+    if "cf_passes" in out:
+        a, strength = zip(*(direction_np(raw, normals) for raw in out["cf_passes"]), strict=True)
+        a, strength = combine_crosses(np.stack(a), np.stack(strength), normals)
+    else:
+        a, strength = direction_np(out["cf"], normals)
     u = smooth_learned_field(points, normals, a, strength, smoothing) if smoothing else a
     return a[at], u[at], out
 
 
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
-    smoothing: float | None = None, estimate_normals: bool = False,
+    smoothing: float | None = None, estimate_normals: bool = False, rotations: int = 1,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -119,6 +125,8 @@ def evaluate(
     smoothing : width of the runtime's field averaging (0: none; None: the runtime's
         noise-adaptive width; ``"smoothing"`` reports the mean width over the shapes)
     estimate_normals : input normals estimated from the input points (else the clean ones)
+    rotations : passes of the test-time rotation ensemble (1: the plain pass;
+        :func:`training.model.reconstruct`)
 
     Returns
     -------
@@ -140,7 +148,7 @@ def evaluate(
         nrm = np.concatenate([cloud[1], item["cf_normals"]]).astype(np.float64)
         at = np.arange(len(cloud[0]), len(pts))
         head, a, out = _field(
-            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device)
+            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device), rotations
         )
         widths.append(out["smoothing"])
         ids.append(item["id"])
@@ -168,6 +176,7 @@ def evaluate(
         "shapes": len(ious),
         "noise": noise,
         "estimated_normals": estimate_normals,
+        "rotations": rotations,
         "smoothing": float(np.mean(widths)),
         "smoothing_adaptive": smoothing is None,
         "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
@@ -186,7 +195,7 @@ def evaluate(
 
 def evaluate_analytic(
     model, names=None, noise: float = 0.0, n_points: int = 30_000, n_eval: int = 4096,
-    seed: int = 0, baseline: bool = True, smoothing: float | None = None,
+    seed: int = 0, baseline: bool = True, smoothing: float | None = None, rotations: int = 1,
 ) -> dict:  # fmt: skip
     """AE against exact principal directions on :mod:`crossgen.analytic` shapes (never
     in the training data), side by side with libigl ``principal_curvature`` on the mesh.
@@ -201,6 +210,7 @@ def evaluate_analytic(
     n_points, n_eval : input points, and evaluated points among them
     smoothing : width of the runtime's field averaging over the input points (0: none;
         None: the runtime's noise-adaptive width)
+    rotations : passes of the test-time rotation ensemble (1: the plain pass)
 
     Returns
     -------
@@ -220,7 +230,9 @@ def evaluate_analytic(
         n_in = normals.estimate_normals(p_in) if noise > 0 else nrm
         sel = rng.choice(n_points, n_eval, replace=False)
         n_unit = n_in / np.linalg.norm(n_in, axis=1, keepdims=True)
-        head, a, _ = _field(model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing)
+        head, a, _ = _field(
+            model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing, "cpu", rotations
+        )
         k1, k2, d1, d2 = shape.principal(pts[sel])
         mask = metrics.anisotropic_mask(k1, k2)
         row = {
@@ -255,6 +267,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--smoothing", type=float, default=None, help=help)
     help = "cached shapes (train: to tune settings away from the validation shapes)"
     p.add_argument("--split", default="validation", choices=["validation", "train"], help=help)
+    help = "passes of the test-time rotation ensemble (1: the plain pass; at most 4)"
+    p.add_argument("--rotations", type=int, default=1, help=help)
     return p
 
 
@@ -266,7 +280,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     model = load_model(args.checkpoint)
     if args.analytic:
-        res = evaluate_analytic(model, noise=args.noise, smoothing=args.smoothing)
+        res = evaluate_analytic(
+            model, noise=args.noise, smoothing=args.smoothing, rotations=args.rotations
+        )
         print(json.dumps(res, indent=1))
         return 0
     split = json.loads(data.SPLIT_FILE.read_text())
@@ -280,6 +296,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.noise,
                 smoothing=args.smoothing,
                 estimate_normals=args.estimate_normals,
+                rotations=args.rotations,
             ),
             indent=1,
         )

@@ -292,6 +292,20 @@ def to_tensors(item: dict, device: str | torch.device = "cpu") -> dict:
     return {k: conv(v) for k, v in item.items()}
 
 
+def _rotate_raw(raw: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+    """A cross-field head output of a pass on the cloud rotated by ``rotation (3, 3)``, in
+    the unrotated frame: a vector ``(n, 3)`` as ``R^T m``, a tensor ``(n, 6)`` (xx, yy, zz,
+    xy, xz, yz) as ``R^T T R``."""
+    r = np.asarray(rotation, dtype=np.float64)
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.shape[1] == 3:
+        return raw @ r
+    xx, yy, zz, xy, xz, yz = raw.T
+    t = np.stack([np.stack(row, -1) for row in ((xx, xy, xz), (xy, yy, yz), (xz, yz, zz))], 1)
+    t = np.einsum("ji,njk,kl->nil", r, t, r)  # R^T T R, (n, 3, 3)
+    return np.stack([t[:, 0, 0], t[:, 1, 1], t[:, 2, 2], t[:, 0, 1], t[:, 0, 2], t[:, 1, 2]], 1)
+
+
 @torch.no_grad()
 def reconstruct(
     model: CrossGen,
@@ -300,6 +314,7 @@ def reconstruct(
     cf_points: np.ndarray,
     queries: np.ndarray,
     device: str = "cpu",
+    rotations: int = 1,
 ) -> dict[str, np.ndarray]:
     """Inference as the runtime does it: predicted pruning (logit > 0) per level.
 
@@ -308,16 +323,56 @@ def reconstruct(
     points, normals : (n, 3) input cloud, unit-cube frame
     cf_points : (a, 3) points where the cross field is wanted
     queries : (b, 3) points where the SDF is wanted
+    rotations : passes of the test-time rotation ensemble
+        (:func:`crossgen.runtime.ensemble_rotations`; 1, the default, is the plain pass)
 
     Returns
     -------
-    dict: ``coords (k, 3) int32`` final occupied voxels, ``cf (a, 3)`` raw directions,
-    ``sdf (b,)``, ``cf_missing (a,)`` / ``sdf_missing (b,)`` bool (no voxel corner).
+    dict: ``coords (k, 3) int32`` final occupied voxels, ``cf (a, 3 | 6)`` raw head output,
+    ``sdf (b,)``, ``cf_missing (a,)`` / ``sdf_missing (b,)`` bool (no voxel corner). With
+    ``rotations > 1``: ``coords`` are the cells the passes keep by
+    :func:`crossgen.runtime.vote_occupancy`, ``sdf`` the mean over the passes with a corner
+    (missing where none has one), ``cf`` the first (unrotated) pass's and ``cf_passes
+    (r, a, 3 | 6)`` every pass's raw output, rotated back (:func:`_rotate_raw`).
     """
-    from crossgen import sparse
+    from crossgen import runtime
+
+    passes = [
+        _reconstruct_pass(model, points, normals, cf_points, queries, device, rot)
+        for rot in runtime.ensemble_rotations(rotations)
+    ]
+    if len(passes) == 1:
+        return {k: v for k, v in passes[0].items() if not k.startswith("_")}
+    coords = runtime.vote_occupancy([p["_spawned"] for p in passes], [p["_logits"] for p in passes])
+    have = np.stack([~p["sdf_missing"] for p in passes])  # (r, b)
+    total = np.stack([np.where(h, p["sdf"], 0.0) for h, p in zip(have, passes, strict=True)])
+    count = have.sum(0)
+    sdf = np.where(count > 0, total.sum(0) / np.maximum(count, 1), 0.0).astype(np.float32)
+    return {
+        "coords": coords.astype(np.int32),
+        "cf": passes[0]["cf"],
+        "cf_passes": np.stack([p["_cf_back"] for p in passes]),
+        "cf_missing": np.logical_and.reduce([p["cf_missing"] for p in passes]),
+        "sdf": sdf,
+        "sdf_missing": count == 0,
+    }
+
+
+def _reconstruct_pass(model, points, normals, cf_points, queries, device, rotation) -> dict:
+    """One pass of :func:`reconstruct` on the cloud and points rotated by ``rotation (3, 3)``
+    (not touched by the identity). Returns :func:`reconstruct`'s keys in the rotated frame
+    plus ``_spawned`` (the last level's spawned cells in the unrotated frame), ``_logits``
+    and ``_cf_back`` (the raw cross-field output rotated back)."""
+    from crossgen import runtime, sparse
 
     cfg = model.cfg
     clip = 0.5 - 1e-6
+    turn = not np.array_equal(rotation, np.eye(3))
+    if turn:
+        points, normals, cf_points, queries = (
+            (np.asarray(a, dtype=np.float64) @ rotation.T).astype(np.float32)
+            for a in (points, normals, cf_points, queries)
+        )
 
     def t(a):
         return torch.from_numpy(np.ascontiguousarray(a)).to(device)
@@ -343,4 +398,7 @@ def reconstruct(
         )
         out[name] = head(x, t(idx), t(w)).cpu().numpy()
         out[f"{name}_missing"] = miss
+    out["_spawned"] = runtime.cells_back(child, res, rotation)
+    out["_logits"] = logit.cpu().numpy()
+    out["_cf_back"] = _rotate_raw(out["cf"], rotation) if turn else out["cf"]
     return out

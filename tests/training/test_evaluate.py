@@ -40,7 +40,7 @@ def test_iou_is_one_when_the_model_keeps_exactly_the_ground_truth(tmp_path, monk
 
     from training import model as model_mod
 
-    def oracle(m, points, normals, cf_points, queries, device="cpu"):
+    def oracle(m, points, normals, cf_points, queries, device="cpu", rotations=1):
         item = ds.draw(oracle.i, np.random.default_rng([0, 7, oracle.i]))
         oracle.i += 1
         k = len(cf_points), len(queries)
