@@ -27,6 +27,24 @@ number of rounds, so a point with a wide width sees the field averaged over a wi
 neighbourhood while its neighbours keep a narrow one. :func:`confidence_widths` widens
 the points on nearly flat parts where the model is unsure (low definiteness: flat faces,
 thin walls), which then take the direction of confident points further away.
+
+The runtime's smoothing (:func:`smooth_learned_field`) is instead one global solve of the
+teacher's kind of energy (:func:`solve_cross_field`, :mod:`crossgen.field`) on the same
+graph, without the point itself:
+
+    E(z) = sum_{i, j in N(i)} |z_i - carried(z_j)|^2 + lambda sum_i c_i |z_i - h_i|^2
+
+with ``h_i = exp(4 i alpha_i)`` the head's cross and ``c_i`` its confidence (the squared
+definiteness). Where ``c`` is high the solution stays near the head over a screened-Poisson
+length ``ell`` (``lambda = (k - 1) mean|p_j - p_i|^2 / ell^2``, so it does not depend on the
+density); where ``c`` is low it is the harmonic interpolation from confident points however
+far they are, as the teacher's field is on flat parts. Because a mirrored neighbour enters
+conjugated, ``E`` is not a complex-linear form; it is solved as a real quadratic form in
+``(re, im)`` pairs, ``H x = b`` with ``H`` symmetric positive definite (conjugate
+gradients). For each directed edge, ``|x_i - T_ij x_j|^2`` with ``T_ij`` the 2 x 2 rotation
+``[[c, -s], [s, c]]`` or mirror ``[[c, s], [s, -c]]`` of :func:`_operator` (both
+orthogonal), so ``H / 2 = diag(out + in degree) - B - B^T + lambda diag(c)`` per pair,
+``B`` the matrix of blocks ``T_ij``, and ``b = lambda c h``.
 """
 
 from __future__ import annotations
@@ -34,6 +52,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
 from crossgen.runtime import SMOOTHING_LENGTH, tangent_unit
@@ -55,6 +74,11 @@ NOISE_PROBES, NOISE_K, NOISE_POINTS = 2000, 32, 30_000
 #: ``length * SPREAD_KNEE / definiteness``, at most ``SPREAD_MAX``. Chosen on training shapes
 #: with model 0.6 (docs/MODEL.md, "Spatially varying width (session 8)").
 SPREAD_KNEE, SPREAD_MAX, SPREAD_FLAT = 0.6, 0.14, 3.0
+#: :func:`smooth_learned_field`: the global solve's screened-Poisson length is
+#: ``SOLVE_LENGTH`` times the cloud's width, and its confidence is the definiteness to the
+#: power ``SOLVE_POWER``. Chosen on training shapes 0-15 with model 0.6 (docs/MODEL.md,
+#: "Global field solve (session 9)").
+SOLVE_LENGTH, SOLVE_POWER = 0.7, 2.0
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -164,8 +188,8 @@ def smooth_learned_field(
     definiteness: np.ndarray,
     length: float,
 ) -> np.ndarray:
-    """The runtime's smoothing of a learned cross field: :func:`smooth_cross_field` weighted
-    by ``definiteness ** 2`` over the per-point :func:`confidence_widths` of ``length``.
+    """The runtime's smoothing of a learned cross field: :func:`solve_cross_field` with
+    confidence ``definiteness ** SOLVE_POWER`` over a length of ``SOLVE_LENGTH * length``.
 
     Parameters
     ----------
@@ -177,8 +201,10 @@ def smooth_learned_field(
     -------
     (n, 3) float64 unit directions tangent to ``normals``
     """
-    widths = confidence_widths(points, normals, definiteness, length)
-    return smooth_cross_field(points, normals, u, np.asarray(definiteness) ** 2, length=widths)
+    s = np.asarray(definiteness, dtype=np.float64)
+    if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
+        raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
+    return solve_cross_field(points, normals, u, s**SOLVE_POWER, SOLVE_LENGTH * length)
 
 
 @numba.njit(parallel=True, cache=True)
@@ -275,6 +301,63 @@ def smooth_cross_field(
     -------
     (n, 3) float64 unit directions tangent to ``normals``
     """
+    return _on_graph(
+        points, normals, u, weights, length, neighbours, max_points, _smooth, max_rounds
+    )
+
+
+def solve_cross_field(
+    points: np.ndarray,
+    normals: np.ndarray,
+    u: np.ndarray,
+    confidence: np.ndarray | None = None,
+    length: float = 0.035,
+    *,
+    neighbours: int = 16,
+    max_points: int = 40_000,
+    tolerance: tuple[float, int] = (1e-6, 2000),
+) -> np.ndarray:
+    """Cross field closest to ``u`` where it is confident and smooth elsewhere: the minimum
+    of the module docstring's ``E`` on the points' nearest-neighbour graph.
+
+    Where ``confidence`` is high the solution follows ``u`` up to a screened-Poisson length of
+    about ``length``; where it is low (or 0) the solution is the smooth (harmonic) fill from
+    the confident points around, however far. A constant field (parallel transport aside)
+    is reproduced exactly. Above ``max_points`` points the energy is written on grid cells
+    as in :func:`smooth_cross_field` (cell side ``length / 6`` or coarser; each cell's
+    confidence the mean of its points', its target their confidence-weighted mean cross),
+    and every point takes its cell's cross.
+
+    Parameters
+    ----------
+    points : (n, 3) float (unit-cube frame for the default length)
+    normals : (n, 3) float (signs do not matter; rows of zeros are left out and keep ``u``)
+    u : (n, 3) float, one direction of each target cross
+    confidence : (n,) float >= 0, the weight ``c`` of each target (default all 1); a
+        connected part of the graph without any keeps its own directions
+    length : float >= 0, the screened-Poisson length (units of ``points``); 0 returns ``u``
+        projected and normalised
+    neighbours : k of the graph (the point itself included, as in :func:`smooth_cross_field`)
+    max_points : cost bound (above)
+    tolerance : conjugate gradients' relative residual and iteration cap
+
+    Returns
+    -------
+    (n, 3) float64 unit directions tangent to ``normals``
+    """
+    if np.ndim(length) != 0:
+        raise ValueError("length must be one number")
+    return _on_graph(
+        points, normals, u, confidence, length, neighbours, max_points, _solve, tolerance
+    )
+
+
+def _on_graph(points, normals, u, weights, length, neighbours, max_points, kernel, extra):
+    """Shared driver of :func:`smooth_cross_field` and :func:`solve_cross_field`: checks,
+    zero normals, tangent frames, the grid-cell reduction above ``max_points`` points and
+    the directions back. ``kernel(p, nrm, e1, e2, w, m, k, lengths, extra, at)`` maps the
+    nodes' weighted crosses ``w = m exp(4 i alpha)`` (``(n,)`` complex) and weights
+    ``m (n,)`` to one complex cross per query, in node ``at[q]``'s frame."""
     p = np.asarray(points, dtype=np.float64)
     nrm = np.asarray(normals, dtype=np.float64)
     u = np.asarray(u, dtype=np.float64)
@@ -292,8 +375,8 @@ def smooth_cross_field(
         ok = size >= 1e-12
         out = tangent_unit(u, nrm)
         if ok.any():
-            out[ok] = smooth_cross_field(
-                p[ok], nrm[ok], u[ok], m[ok], lengths[ok], neighbours, max_points, max_rounds
+            out[ok] = _on_graph(
+                p[ok], nrm[ok], u[ok], m[ok], lengths[ok], neighbours, max_points, kernel, extra
             )
         return out
     nrm = nrm / size[:, None]
@@ -307,7 +390,7 @@ def smooth_cross_field(
     alpha = 4.0 * np.arctan2(np.einsum("ij,ij->i", cur, e2), np.einsum("ij,ij->i", cur, e1))
     w = m * np.exp(1j * alpha)  # weighted crosses, each in its own frame
     if len(p) <= max_points:
-        w = _smooth(p, nrm, e1, e2, w, k, lengths, max_rounds, np.arange(len(p)))
+        w = kernel(p, nrm, e1, e2, w, m, k, lengths, extra, np.arange(len(p)))
     else:  # averaged into grid cells, smoothed there, carried back to every point
         lo = p.min(axis=0)
         h = max(lengths[lengths > 0].min() / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
@@ -324,7 +407,8 @@ def smooth_cross_field(
             np.arange(len(p)), (nrm, e1), (rep[0][cell], rep[1][cell], rep[2][cell]), w
         )
         wc = (np.bincount(cell, into.real) + 1j * np.bincount(cell, into.imag)) / count
-        wc = _smooth(p[first], *rep, wc, k, lengths, max_rounds, cell)  # one per point
+        mc = np.bincount(cell, m) / count
+        wc = kernel(p[first], *rep, wc, mc, k, lengths, extra, cell)  # one per point
         w = _transport(np.arange(len(p)), (rep[0][cell], rep[1][cell]), (nrm, e1, e2), wc)
     a = np.where(np.abs(w) > 1e-150, np.angle(w), alpha) / 4.0
     return np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
@@ -340,10 +424,10 @@ def _transport(idx, src, dst, w) -> np.ndarray:
     return (c[:, 0] + 1j * s[:, 0]) * np.where(mirror[:, 0], np.conj(v), v)
 
 
-def _smooth(p, nrm, e1, e2, w, k, lengths, max_rounds, at) -> np.ndarray:
+def _smooth(p, nrm, e1, e2, w, m, k, lengths, max_rounds, at) -> np.ndarray:
     """The rounds of :func:`smooth_cross_field` on complex crosses ``w (n,)`` at nodes
     ``p (n, 3)``: per query ``q``, node ``at[q]``'s cross after the rounds of width
-    ``lengths[q]`` (``(q,)`` complex, in node ``at[q]``'s frame)."""
+    ``lengths[q]`` (``(q,)`` complex, in node ``at[q]``'s frame; ``m`` unused)."""
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
     step2 = max(float(np.mean(dist**2)), 1e-30)
     rounds = np.clip(np.rint(lengths**2 / step2), 1, max_rounds).astype(np.int64)
@@ -360,3 +444,22 @@ def _smooth(p, nrm, e1, e2, w, k, lengths, max_rounds, at) -> np.ndarray:
         out[q] = x[2 * at[q]] + 1j * x[2 * at[q] + 1]
         start = end
     return out
+
+
+def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
+    """The global solve of :func:`solve_cross_field` at nodes ``p (n, 3)`` with targets
+    ``w = m exp(4 i alpha)`` and confidences ``m``: node ``at[q]``'s cross per query."""
+    rtol, maxiter = extra
+    dist, nbr = cKDTree(p).query(p, k, workers=-1)
+    n, nb = len(p), nbr[:, 1:].astype(np.int64)  # the point itself adds nothing to E
+    B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
+    deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
+    ell = float(lengths.max())
+    lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / ell**2
+    d = np.repeat(deg + lam * m, 2)
+    H = (sp.diags(d) - B - B.T).tocsr()
+    b = np.zeros(2 * n)
+    b[0::2], b[1::2] = lam * w.real, lam * w.imag
+    jacobi = sp.diags(1.0 / np.maximum(H.diagonal(), 1e-30))  # a point among its duplicates
+    x, _ = spla.cg(H, b, rtol=rtol, maxiter=maxiter, M=jacobi)
+    return (x[0::2] + 1j * x[1::2])[at]

@@ -190,3 +190,107 @@ def test_wide_widths_reach_across_an_unsure_patch() -> None:
     uniform = err(smooth_cross_field(p, nrm, u, s**2, length=0.05))
     varying = err(smooth_cross_field(p, nrm, u, s**2, confidence_widths(p, nrm, s, 0.05)))
     assert varying < 0.5 * uniform, (uniform, varying)
+
+
+def _plane(n: int, seed: int, half: float = 0.5):
+    """Points on the square ``|x|, |y| < half`` of the plane z = 0, normals +z, frame x / y."""
+    rng = np.random.default_rng(seed)
+    p = np.c_[rng.uniform(-half, half, (n, 2)), np.zeros(n)]
+    nrm, d1, d2 = (np.tile(e, (n, 1)) for e in np.eye(3)[[2, 0, 1]])
+    return rng, p, nrm, d1, d2
+
+
+def _at(angle: float, n: int) -> np.ndarray:
+    return np.tile([np.cos(angle), np.sin(angle), 0.0], (n, 1))
+
+
+def test_solve_fills_an_unsure_inside_harmonically_from_a_confident_ring() -> None:
+    from crossgen.field_smoothing import solve_cross_field
+
+    rng, p, nrm, d1, d2 = _plane(6000, 10)
+    ring = np.abs(p[:, :2]).max(axis=1) > 0.42  # confident border, unsure inside (most points)
+    want = _at(0.3, len(p))
+    u = np.where(ring[:, None], want, _turned(rng, nrm, d1, d2, 2.0))
+    c = np.where(ring, 1.0, 0.0)
+    err = lambda a: metrics.angular_error(a, want, np.cross(nrm, want))[~ring]  # noqa: E731
+    got = solve_cross_field(p, nrm, u, c, length=0.03, tolerance=(1e-9, 5000))
+    assert err(got).max() < 1e-3  # the harmonic fill of a constant ring is that constant
+    # a local average of bounded width leaves the middle of the square as it was
+    local = smooth_cross_field(p, nrm, u, c, length=0.05)
+    middle = np.abs(p[~ring, :2]).max(axis=1) < 0.2
+    assert np.median(err(local)[middle]) > 0.1
+
+
+def test_solve_reproduces_a_constant_field_and_stays_near_confident_targets() -> None:
+    from crossgen.field_smoothing import solve_cross_field
+
+    rng, p, nrm, d1, d2 = _plane(3000, 11)
+    want = _at(0.7, len(p))
+    # any representative of the cross, and normals of either sign (mirrored neighbours)
+    turn = rng.integers(0, 4, len(p))
+    v = np.cross(nrm, want)
+    u = np.choose(turn[:, None], [want, v, -want, -v])
+    sign = np.where(rng.random(len(p)) < 0.5, -1.0, 1.0)[:, None]
+    c = rng.uniform(0.1, 2.0, len(p))
+    got = solve_cross_field(p, sign * nrm, u, c, 0.05, tolerance=(1e-10, 5000))
+    assert metrics.angular_error(got, want, v).max() < 1e-6
+    np.testing.assert_allclose(np.linalg.norm(got, axis=1), 1.0, atol=1e-12)
+    assert np.abs(np.einsum("ij,ij->i", got, nrm)).max() < 1e-12
+    # a short length keeps a confident field that varies slowly
+    wavy = np.c_[np.cos(p[:, 0]), np.sin(p[:, 0]), np.zeros(len(p))]
+    got = solve_cross_field(p, nrm, wavy, None, 0.02)
+    assert metrics.angular_error(got, wavy, np.cross(nrm, wavy)).mean() < 0.01
+
+
+def test_solve_carries_crosses_across_mirrored_neighbours() -> None:
+    from crossgen.field_smoothing import solve_cross_field
+
+    # a thin sheet: two close planes with opposite normals; the head is confident on the
+    # top side only; the bottom's cross must come over mirrored (conjugated), not rotated
+    rng, p, nrm, d1, d2 = _plane(4000, 12)
+    bottom = rng.random(len(p)) < 0.5
+    p[bottom, 2] = -0.004
+    nrm[bottom] *= -1.0
+    want = _at(0.3, len(p))
+    u = np.where(bottom[:, None], _turned(rng, nrm, d1, d2, 2.0), want)
+    c = np.where(bottom, 0.0, 1.0)
+    got = solve_cross_field(p, nrm, u, c, 0.05, tolerance=(1e-9, 5000))
+    assert metrics.angular_error(got, want, np.cross(nrm, want))[bottom].max() < 1e-3
+
+
+def test_solve_on_cells_of_a_dense_cloud_matches_the_full_one() -> None:
+    from crossgen.field_smoothing import solve_cross_field
+
+    rng, p, nrm, d1, d2 = _cylinder(12000, 13)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    c = rng.uniform(0.2, 2.0, len(p))
+    full = solve_cross_field(p, nrm, u, c, 0.15)
+    sub = solve_cross_field(p, nrm, u, c, 0.15, max_points=3000)
+    err = lambda a: metrics.angular_error(a, d1, d2).mean()  # noqa: E731
+    assert err(u) > 0.2 and err(full) < 0.04 and err(sub) < 0.04  # at most 3,000 cells
+    assert metrics.angular_error(sub, full, np.cross(nrm, full)).mean() < 0.04
+    # no confidence at all keeps the given directions; zero length too
+    none = solve_cross_field(p[:500], nrm[:500], d1[:500], np.zeros(500), 0.1)
+    assert metrics.angular_error(none, d1[:500], d2[:500]).max() < 1e-9
+    np.testing.assert_allclose(solve_cross_field(p, nrm, d1 + 0.5 * nrm, c, 0.0), d1, atol=1e-12)
+    with pytest.raises(ValueError, match="one number"):
+        solve_cross_field(p, nrm, u, c, np.full(len(p), 0.1))
+
+
+def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
+    from crossgen.field_smoothing import (
+        SOLVE_LENGTH,
+        SOLVE_POWER,
+        smooth_learned_field,
+        solve_cross_field,
+    )
+
+    rng, p, nrm, d1, d2 = _cylinder(3000, 14)
+    u = _turned(rng, nrm, d1, d2, 0.4)
+    s = rng.uniform(0.05, 1.4, len(p))
+    got = smooth_learned_field(p, nrm, u, s, 0.2)
+    ref = solve_cross_field(p, nrm, u, s**SOLVE_POWER, SOLVE_LENGTH * 0.2)
+    np.testing.assert_array_equal(got, ref)
+    assert metrics.angular_error(got, d1, d2).mean() < 0.3 * metrics.angular_error(u, d1, d2).mean()
+    with pytest.raises(ValueError, match="definiteness"):
+        smooth_learned_field(p, nrm, u, -s, 0.05)
