@@ -147,7 +147,14 @@ def run(
             report.model = model_info
 
         with clock("quad", 0.7):
-            quad_v, quads = extract_quads(surf_v, surf_f, u, options, report)
+            # meshes: the quad mesher's own field (the smoothest classical one, whose field lines
+            # bend least: squarer quads, fewer singularities), not the written curvature field
+            uq = u
+            if method == "classical" and options.target_faces > 0:
+                from crossgen.quad import quad_field
+
+                uq = quad_field(surf_v, surf_f)
+            quad_v, quads = extract_quads(surf_v, surf_f, uq, options, report)
 
         with clock("write", 0.9):
             sing_v, sing_idx = write_artifacts(

@@ -4,8 +4,10 @@ Inputs: the analytic shapes of :mod:`crossgen.analytic` at 60k triangles, and te
 of each category (organic, cad, 3dprint; chosen single-piece and welded, listed in
 :data:`SHARED`). Every method gets the same input (normalised to the unit cube) and the same quad
 count; each row is one timed run, with every figure of :func:`crossgen.metrics.quad_quality`.
-Our method takes the classical cross field; its time is not part of the quad time (the field is
-computed once per input and cached under the system temp folder).
+Our method takes the quad mesher's field (:func:`crossgen.quad.quad_field`: the smoothest
+classical field, ``QUAD_FIELD_OPTIONS``), and the ``field_sing`` column counts that field's own
+singularities; its time is not part of the quad time (the field is computed once per input and
+cached under the system temp folder).
 """
 
 from __future__ import annotations
@@ -64,24 +66,42 @@ SHARED = {
 MESHES = Path(__file__).resolve().parents[2].parent / "shared" / "meshes"
 
 
-def _input_cache(V: np.ndarray, F: np.ndarray) -> Path:
-    """Cache file of the field of ``V, F``, keyed by the mesh and the field's source code."""
+def _input_cache(V: np.ndarray, F: np.ndarray, options: dict | None = None) -> Path:
+    """Cache file of the field of ``V, F``, keyed by the mesh, the field's source code and the
+    ``classical_cross_field`` keyword ``options`` (none: the default field, the old key)."""
     from crossgen import field
 
     h = hashlib.sha1(np.ascontiguousarray(V).tobytes() + np.ascontiguousarray(F).tobytes())
     h.update(Path(field.__file__).read_bytes())
+    if options:
+        h.update(repr(sorted(options.items())).encode())
     folder = Path(tempfile.gettempdir()) / "crossgen-bench-fields"
     folder.mkdir(exist_ok=True)
     return folder / f"{h.hexdigest()[:20]}.npy"
 
 
-def _field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def _field(V: np.ndarray, F: np.ndarray, **options) -> np.ndarray:
+    """``u (f, 3)``: ``classical_cross_field(V, F, **options)``, cached on disk."""
     from crossgen import field
 
-    path = _input_cache(V, F)
+    path = _input_cache(V, F, options)
     if path.exists():
         return np.load(path)
-    u = field.classical_cross_field(V, F)
+    u = field.classical_cross_field(V, F, **options)
+    np.save(path, u)
+    return u
+
+
+def _quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``u (f, 3)``: :func:`crossgen.quad.quad_field` of ``V, F``, cached on disk like
+    :func:`_field` (keyed also by ``QUAD_FIELD_OPTIONS``)."""
+    from crossgen.quad import QUAD_FIELD_OPTIONS, quad_field
+
+    key = {"quad_field": repr(QUAD_FIELD_OPTIONS)}
+    path = _input_cache(V, F, key)
+    if path.exists():
+        return np.load(path)
+    u = quad_field(V, F)
     np.save(path, u)
     return u
 
@@ -207,11 +227,12 @@ def run(args: argparse.Namespace) -> list[dict]:
 
     warm = make_shape("torus", faces=2_000, seed=0)
     quad_mesh(warm.V, warm.F, field.classical_cross_field(warm.V, warm.F), target_faces=200)
+    field_of = _field if getattr(args, "field", "quad") == "classical" else _quad_field
     rows = []
     which = getattr(args, "inputs", "all")
     for shape, category, V, F in _inputs(getattr(args, "quick", False), which):
         closed = bool(len(mesh.boundary_edges(F)) == 0)
-        u = _field(V, F)
+        u = field_of(V, F)
         sing = len(field.singularities(V, F, u)[0])
         for method, fn in methods:
             t0 = time.perf_counter()

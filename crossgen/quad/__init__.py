@@ -44,9 +44,39 @@ from crossgen.quad import (
 )
 from crossgen.quad.scale import conformal_scale
 
-__all__ = ["quad_mesh"]
+__all__ = ["QUAD_FIELD_OPTIONS", "quad_field", "quad_mesh"]
 
 log = logging.getLogger(__name__)
+
+
+# The quad mesher's field (``crossgen bench quad``, ``crossgen run`` on meshes): the smoothest
+# classical field, with no pull towards the principal curvature directions (like Instant Meshes'
+# and QuadriFlow's own fields; feature and boundary edges still align it). Its field lines bend
+# least, so the grid's quads are closer to rectangles (JR) and it has fewer singularities;
+# ``classical_cross_field``'s default (curvature weight 30000) is tuned for the angular error
+# against curvature instead, and stays the field of ``cross_field.npz``. Where the smoothest
+# field has more singular vertices than that default one (a torus: the smoothest field of a
+# surface of revolution is a mix of degenerate eigenvectors, 12 singularities on the analytic
+# torus), the default is taken (:func:`quad_field`; docs/BENCHMARKS.md, "Field smoothness, JR
+# and singular vertices (session 9)").
+QUAD_FIELD_OPTIONS: dict = {"curvature_weight": 0.0}
+
+
+def quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``u (f, 3)``: the cross field the quad mesher takes for the triangle mesh ``V (n, 3)``,
+    ``F (f, 3)``: ``classical_cross_field(V, F, **QUAD_FIELD_OPTIONS)``, or the default
+    ``classical_cross_field(V, F)`` where that one has fewer singular vertices. The default is
+    not computed on a closed mesh whose smoothest field's singularities all have one sign (then
+    at the Poincare-Hopf minimum: no field on the mesh has fewer)."""
+    from crossgen import field
+    from crossgen.mesh import boundary_edges
+
+    u = field.classical_cross_field(V, F, **QUAD_FIELD_OPTIONS)
+    ids, index = field.singularities(V, F, u)
+    if len(boundary_edges(F)) == 0 and (np.all(index > 0) or np.all(index < 0)):
+        return u
+    w = field.classical_cross_field(V, F)
+    return w if len(field.singularities(V, F, w)[0]) < len(ids) else u
 
 
 def _validate(V, F, u) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

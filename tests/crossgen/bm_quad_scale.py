@@ -28,7 +28,7 @@ import time
 import numpy as np
 
 import crossgen.quad as cq
-from crossgen import metrics
+from crossgen import field, metrics
 from crossgen.bench.quad import _field, _inputs
 from crossgen.mesh import face_areas, face_normals
 from crossgen.quad import scale
@@ -99,23 +99,50 @@ def sweep(args) -> None:
                 print(json.dumps(row), flush=True)
 
 
+def ideal_jr(V: np.ndarray, F: np.ndarray, u: np.ndarray, quads: int = 10_000):
+    """``(ideal, equal)``: the mean JR of an ideal grid along the per-face field ``u (f, 3)`` on
+    its conformal scale at ``quads`` quads, and with equal-size quads (see the module doc)."""
+    n = face_normals(V, F)
+    u = cq._tangent_field(V, F, u, n)
+    fa = face_areas(V, F)
+    G = -np.cross(n, scale._rotation_rate(V, F, u, n))  # grad phi per face
+    v = np.cross(n, u)
+    rate = np.abs(np.einsum("ij,ij->i", G, u)) + np.abs(np.einsum("ij,ij->i", G, v))
+    phi = _CONFORMAL(V, F, u, normals=n, areas=fa)
+    va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
+    h0 = np.sqrt(fa.sum() / quads)
+    h = h0 * np.exp(phi[F].mean(axis=1)) * np.sqrt(np.sum(va * np.exp(-2 * phi)) / fa.sum())
+    w = fa / h**2
+    ideal = float(np.sum(w * np.exp(-h * rate)) / w.sum())
+    return ideal, float(np.sum(fa * np.exp(-h0 * rate)) / fa.sum())
+
+
 def bound(args) -> None:
     for name, _, V, F in _inputs(False, "analytic"):
-        n = face_normals(V, F)
-        u = cq._tangent_field(V, F, _field(V, F), n)
-        fa = face_areas(V, F)
-        G = -np.cross(n, scale._rotation_rate(V, F, u, n))  # grad phi per face
-        v = np.cross(n, u)
-        rate = np.abs(np.einsum("ij,ij->i", G, u)) + np.abs(np.einsum("ij,ij->i", G, v))
-        phi = _CONFORMAL(V, F, u, normals=n, areas=fa)
-        va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
-        h0 = np.sqrt(fa.sum() / args.quads)
-        h = h0 * np.exp(phi[F].mean(axis=1)) * np.sqrt(np.sum(va * np.exp(-2 * phi)) / fa.sum())
-        w = fa / h**2
-        print(
-            f"{name}: ideal JR {np.sum(w * np.exp(-h * rate)) / w.sum():.4f} "
-            f"(equal-size quads {np.sum(fa * np.exp(-h0 * rate)) / fa.sum():.4f})"
-        )
+        ideal, equal = ideal_jr(V, F, _field(V, F), args.quads)
+        print(f"{name}: ideal JR {ideal:.4f} (equal-size quads {equal:.4f})")
+
+
+def fields(args) -> None:
+    """Quad output and JR bound of fields of other ``curvature_weight`` / ``curvature_floor``."""
+    for name, _, V, F in _inputs(False, "analytic"):
+        if name not in args.shapes:
+            continue
+        for cw in args.curvature_weights:
+            for floor in args.floors:
+                options = {"curvature_weight": cw, "curvature_floor": floor}
+                u = _field(V, F, **options)
+                ideal, equal = ideal_jr(V, F, u)
+                label = {
+                    "shape": name, **options,
+                    "field_sing": len(field.singularities(V, F, u)[0]),
+                    "ideal_jr": round(ideal, 4), "equal_jr": round(equal, 4),
+                }  # fmt: skip
+                for adaptive in args.adaptive:
+                    for seed in args.seeds:
+                        row = _run({**label, "adaptive": adaptive}, V, F, u, seed,
+                                   adaptive_scale=adaptive)  # fmt: skip
+                        print(json.dumps(row), flush=True)
 
 
 def main() -> None:
@@ -128,8 +155,14 @@ def main() -> None:
     s.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     b = sub.add_parser("bound")
     b.add_argument("--quads", type=int, default=10_000)
+    f = sub.add_parser("fields")
+    f.add_argument("--curvature-weights", nargs="*", type=float, default=[30000.0])
+    f.add_argument("--floors", nargs="*", type=float, default=[0.0])
+    f.add_argument("--adaptive", nargs="*", type=lambda s: s == "1", default=[True])
+    f.add_argument("--shapes", nargs="*", default=["ellipsoid", "torus", "blobs", "superquadric"])
+    f.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     args = parser.parse_args()
-    (sweep if args.command == "sweep" else bound)(args)
+    {"sweep": sweep, "bound": bound, "fields": fields}[args.command](args)
 
 
 if __name__ == "__main__":

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from crossgen import io, metrics
+from crossgen import analytic, field, io, metrics
 from crossgen.mesh import face_normals
 from crossgen.normalize import Normalization
-from crossgen.quad import quad_mesh
+from crossgen.quad import QUAD_FIELD_OPTIONS, quad_field, quad_mesh
 from crossgen.quad.scale import conformal_scale
 from crossgen.quad.smooth import SurfaceProjector, chord_offset, relax_tangential
 from tests.crossgen.quad_shapes import torus, torus_grid
@@ -134,6 +134,43 @@ def test_torus_principal_field_gives_near_regular_grid(torus_result):
     assert len(np.unique(Q)) - len(E) + len(Q) == 0
     assert q["singular_vertices"] <= 0.03 * q["vertices"]
     assert q["jacobian_ratio"] > 0.85 and q["angle_distortion_deg"] < 10.0
+
+
+def test_quad_field_is_the_smoothest_field_and_gives_fewer_singular_vertices():
+    """Blobs: the quad mesher's field is the smoothest one (8 singularities, the
+    Poincare-Hopf minimum of a sphere, against the curvature field's 24), and its quads are
+    closed, manifold, oriented pure quads with fewer singular vertices and a higher JR."""
+    s = analytic.make_shape("blobs", faces=8000, seed=0)
+    V, F = np.asarray(s.V, np.float64), np.asarray(s.F)
+    u = quad_field(V, F)
+    assert np.array_equal(u, field.classical_cross_field(V, F, **QUAD_FIELD_OPTIONS))
+    default = field.classical_cross_field(V, F)
+    ids, index = field.singularities(V, F, u)
+    assert len(ids) == 8 and np.all(index == 1)
+    assert len(field.singularities(V, F, default)[0]) > 16
+    q, q0 = (
+        metrics.quad_quality(*quad_mesh(V, F, w, target_faces=1500, seed=0), V, F)
+        for w in (u, default)
+    )
+    assert q["quad_share"] == 1.0 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
+    assert q["orientation_consistency"] == 1.0
+    assert q["singular_vertices"] < q0["singular_vertices"]
+    assert q["jacobian_ratio"] > q0["jacobian_ratio"]
+
+
+def test_quad_field_on_a_torus_falls_back_to_the_curvature_field():
+    """A torus's smoothest field has singularities (degenerate eigenvectors); the quad field
+    is then the default one, without any, and the quad mesh a regular grid."""
+    V, F, _ = torus(nu=90, nv=36)
+    smoothest = field.classical_cross_field(V, F, **QUAD_FIELD_OPTIONS)
+    assert len(field.singularities(V, F, smoothest)[0]) > 0
+    u = quad_field(V, F)
+    assert np.array_equal(u, field.classical_cross_field(V, F))
+    assert len(field.singularities(V, F, u)[0]) == 0
+    QV, Q = quad_mesh(V, F, u, target_faces=800, seed=0)
+    q = metrics.quad_quality(QV, Q)
+    assert q["quad_share"] == 1.0 and q["open_edges"] == 0 and q["non_manifold_edges"] == 0
+    assert q["singular_vertices"] == 0
 
 
 def test_quad_edges_follow_the_field(torus_result):
