@@ -153,7 +153,7 @@ def run(
             if method == "classical" and options.target_faces > 0:
                 from crossgen.quad import quad_field
 
-                uq = quad_field(surf_v, surf_f)
+                uq = quad_field(surf_v, surf_f, default=u)
             quad_v, quads = extract_quads(surf_v, surf_f, uq, options, report)
 
         with clock("write", 0.9):

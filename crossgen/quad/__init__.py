@@ -62,12 +62,13 @@ log = logging.getLogger(__name__)
 QUAD_FIELD_OPTIONS: dict = {"curvature_weight": 0.0}
 
 
-def quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+def quad_field(V: np.ndarray, F: np.ndarray, default: np.ndarray | None = None) -> np.ndarray:
     """``u (f, 3)``: the cross field the quad mesher takes for the triangle mesh ``V (n, 3)``,
     ``F (f, 3)``: ``classical_cross_field(V, F, **QUAD_FIELD_OPTIONS)``, or the default
     ``classical_cross_field(V, F)`` where that one has fewer singular vertices. The default is
-    not computed on a closed mesh whose smoothest field's singularities all have one sign (then
-    at the Poincare-Hopf minimum: no field on the mesh has fewer)."""
+    not needed on a closed mesh whose smoothest field's singularities all have one sign (then
+    at the Poincare-Hopf minimum: no field on the mesh has fewer). ``default (f, 3)``: that
+    default field if the caller has it (``crossgen run`` does), else it is computed here."""
     from crossgen import field
     from crossgen.mesh import boundary_edges
 
@@ -75,7 +76,7 @@ def quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     ids, index = field.singularities(V, F, u)
     if len(boundary_edges(F)) == 0 and (np.all(index > 0) or np.all(index < 0)):
         return u
-    w = field.classical_cross_field(V, F)
+    w = field.classical_cross_field(V, F) if default is None else np.asarray(default)
     return w if len(field.singularities(V, F, w)[0]) < len(ids) else u
 
 

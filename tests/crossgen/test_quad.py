@@ -167,6 +167,8 @@ def test_quad_field_on_a_torus_falls_back_to_the_curvature_field():
     u = quad_field(V, F)
     assert np.array_equal(u, field.classical_cross_field(V, F))
     assert len(field.singularities(V, F, u)[0]) == 0
+    # a given default field is the one compared (not as few singularities: the smoothest stays)
+    assert np.array_equal(quad_field(V, F, default=smoothest), smoothest)
     QV, Q = quad_mesh(V, F, u, target_faces=800, seed=0)
     q = metrics.quad_quality(QV, Q)
     assert q["quad_share"] == 1.0 and q["open_edges"] == 0 and q["non_manifold_edges"] == 0
