@@ -133,11 +133,19 @@ def test_runtime_matches_torch_end_to_end(tiny_export, tiny_model) -> None:
     assert np.abs(u[sound] - u_torch[sound]).max() <= ATOL
     assert np.abs(u[good] - u_torch[good]).max() <= 10 * ATOL
     np.testing.assert_allclose(np.einsum("ij,ij->i", u, nrm), 0.0, atol=1e-9)
-    # by default the field is averaged, weighted by the graph's definiteness output
+    # by default the field is smoothed, weighted by the graph's definiteness output
     smooth = pred.cross_field(state, pts, nrm)
-    ref = smooth_learned_field(pts, nrm, u_torch, strength, runtime.SMOOTHING_LENGTH)
+    u_rt, w_rt = pred._cross_head(state, pts, nrm)
+    assert np.abs(w_rt[sound] - strength[sound]).max() <= ATOL * max(1.0, strength.max())
+    # the smoothing is global (a solve), so the points without a kept cell, where the
+    # runtime reads the nearest cell and torch nothing, take the runtime's head in the
+    # reference; everywhere else the reference starts from torch's head
+    u_in = np.where(good[:, None], u_torch, u_rt)
+    ref = smooth_learned_field(
+        pts, nrm, u_in, np.where(good, strength, w_rt), runtime.SMOOTHING_LENGTH
+    )
     ae = metrics.angular_error(smooth, ref, np.cross(nrm, ref))
-    assert np.median(ae) < 1e-4 and ae.mean() < 1e-2
+    assert np.median(ae) < 1e-5 and ae.mean() < 1e-3
     assert metrics.angular_error(smooth, u, np.cross(nrm, u)).mean() > 1e-3  # it did average
     # the one-shot wrapper and the cached loader give the same field
     assert runtime.load_predictor(tiny_export) is runtime.load_predictor(tiny_export)
