@@ -212,12 +212,13 @@ def test_cross_field_far_points_use_the_nearest_cell(tiny_export) -> None:
     far = np.array([[0.47, 0.43, 0.41], [-0.46, 0.013, 0.44]])  # no ties between cells
     far_n = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
     assert np.isnan(pred.sdf(state, far)).all()  # no cell near: SDF undefined
-    u = pred.cross_field(state, far, far_n)
+    u = pred.cross_field(state, far, far_n, smoothing=0)  # the head, not the solve
     np.testing.assert_allclose(np.linalg.norm(u, axis=1), 1.0)
     # equals the field of a point at the nearest cell's centre
     centers = sparse.voxel_centers(state.coords, state.res)
     nearest = centers[np.argmin(((centers[:, None] - far[None]) ** 2).sum(-1), axis=0)]
-    np.testing.assert_allclose(u, pred.cross_field(state, nearest, far_n), atol=1e-5)
+    np.testing.assert_allclose(u, pred.cross_field(state, nearest, far_n, 0), atol=1e-5)
+    assert np.isfinite(pred.cross_field(state, far, far_n)).all()  # and smoothed
 
 
 def test_bench_full_pass_reports_every_stage(tiny_export) -> None:
