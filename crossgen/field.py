@@ -47,7 +47,7 @@ conjugate gradients started at the targets (:mod:`crossgen._pcg`; linear memory,
 unlike a sparse LU whose fill grows fast on large meshes). A connected component
 without any alignment target gets the smoothest field instead: the eigenvector
 of ``L`` with the smallest eigenvalue, by inverse iteration with a sparse LU
-(of the equivalent real system).
+(complex, unpivoted in SuperLU's symmetric mode).
 Finally ``alpha_f = arg(z_f) / 4`` and ``u_f = cos(alpha_f) e1_f + sin(alpha_f) e2_f``.
 
 Faces are first oriented consistently per component (:func:`crossgen.mesh.orient_faces`);
@@ -277,27 +277,60 @@ def classical_cross_field(
     return u
 
 
-def _fill_unconstrained(M, z, diag, f, g, nf) -> np.ndarray:
-    """Smoothest field (inverse iteration) on components that have no target."""
+def _fill_unconstrained(
+    M: sp.csr_matrix, z: np.ndarray, diag: np.ndarray, f: np.ndarray, g: np.ndarray, nf: int
+) -> np.ndarray:
+    """Smoothest field on the connected components that have no alignment target.
+
+    Parameters
+    ----------
+    M : (nf, nf) complex128 sparse
+        ``L + A + eps I`` (Hermitian positive definite, ``eps > 0``).
+    z : (nf,) complex128
+        The solved field; entries of components without a target are replaced.
+    diag : (nf,) float64
+        Alignment weights ``a_f``; a component has a target where one of them is ``> 0``.
+    f, g : (m,) int
+        The two faces of every manifold edge (the face adjacency).
+    nf : int
+        Number of faces.
+
+    Returns
+    -------
+    z : (nf,) complex128
+        A copy of ``z`` with the free components set to the eigenvector of ``L``
+        (restricted to them) with the smallest eigenvalue, by 30 steps of inverse
+        iteration from a seeded random start. ``M`` is Hermitian positive definite, so
+        SuperLU factors the complex matrix without pivoting in symmetric mode (one
+        minimum-degree ordering of ``M + M^T``, the factors stay symmetric in pattern):
+        at 60k faces that is about 4x faster than the pivoting LU of the equivalent
+        real ``2n x 2n`` system and gives the same iterates (docs/BENCHMARKS.md,
+        "Smoothest field speed (session 9)").
+    """
     adj = sp.coo_matrix((np.ones(len(f)), (f, g)), shape=(nf, nf))
     ncomp, label = sp.csgraph.connected_components(adj, directed=False)
     has_target = np.bincount(label, weights=diag, minlength=ncomp) > 0
     free = np.flatnonzero(~has_target[label])
     if not len(free):
         return z
-    sub = M[free][:, free]
-    # real form [[Re, -Im], [Im, Re]]: SuperLU is several times faster on it than on complex
-    real = sp.bmat([[sub.real, -sub.imag], [sub.imag, sub.real]]).tocsc()
+    sub = M[free][:, free].tocsc()
     # SuperLU's BLAS calls are small: with OpenBLAS's default threads they cost more in
     # thread hand-offs than they gain, most on a busy machine (docs/BENCHMARKS.md, field)
     with threadpool_limits(limits=1, user_api="blas"):
-        lu = spla.splu(real, permc_spec="MMD_AT_PLUS_A")
+        lu = spla.splu(
+            sub,
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+        # the start of the former real-form iteration, [Re; Im], so the iterates match it
         x = np.random.default_rng(0).standard_normal(2 * len(free))
+        x = x[: len(free)] + 1j * x[len(free) :]
         for _ in range(30):
             x = lu.solve(x)
             x /= np.linalg.norm(x)
     z = z.copy()
-    z[free] = x[: len(free)] + 1j * x[len(free) :]
+    z[free] = x
     return z
 
 

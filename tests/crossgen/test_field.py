@@ -283,3 +283,42 @@ def test_curvature_floor_must_be_finite_and_non_negative():
     for bad in (-0.1, np.nan, np.inf):
         with pytest.raises(ValueError, match="curvature_floor"):
             field.classical_cross_field(V, F, curvature_floor=bad)
+
+
+def _spy_fill_unconstrained(monkeypatch) -> list[tuple]:
+    """Record ``(M, z)`` of every :func:`field._fill_unconstrained` call: input matrix, output."""
+    calls = []
+    real_fill = field._fill_unconstrained
+
+    def spy(M, z, diag, f, g, nf):
+        out = real_fill(M, z, diag, f, g, nf)
+        calls.append((M, out))
+        return out
+
+    monkeypatch.setattr(field, "_fill_unconstrained", spy)
+    return calls
+
+
+@pytest.mark.parametrize("name", ["ellipsoid", "superquadric"])
+def test_smoothest_field_is_the_lowest_eigenvector(monkeypatch, name):
+    # a closed shape without any target: the whole mesh is one free component
+    import scipy.sparse.linalg as spla
+
+    calls = _spy_fill_unconstrained(monkeypatch)
+    s = analytic.make_shape(name, faces=2000, seed=0)
+    field.classical_cross_field(s.V, s.F, curvature_weight=0.0)
+    ((M, z),) = calls
+    x = z / np.linalg.norm(z)
+    Mx = M @ x
+    rayleigh = np.vdot(x, Mx).real
+    lowest = spla.eigsh(M, k=1, sigma=0.0, which="LM", return_eigenvectors=False)[0]
+    assert lowest <= rayleigh <= 1.01 * lowest
+    assert np.linalg.norm(Mx - rayleigh * x) < 0.02 * rayleigh
+    # the same iterates as the former pivoting LU of the real 2n x 2n form
+    real = sp.bmat([[M.real, -M.imag], [M.imag, M.real]]).tocsc()
+    lu = spla.splu(real, permc_spec="MMD_AT_PLUS_A")
+    y = np.random.default_rng(0).standard_normal(2 * len(z))
+    for _ in range(30):
+        y = lu.solve(y)
+        y /= np.linalg.norm(y)
+    np.testing.assert_allclose(x, y[: len(z)] + 1j * y[len(z) :], atol=1e-8)
