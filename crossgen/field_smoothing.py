@@ -45,6 +45,18 @@ gradients). For each directed edge, ``|x_i - T_ij x_j|^2`` with ``T_ij`` the 2 x
 ``[[c, -s], [s, c]]`` or mirror ``[[c, s], [s, -c]]`` of :func:`_operator` (both
 orthogonal), so ``H / 2 = diag(out + in degree) - B - B^T + lambda diag(c)`` per pair,
 ``B`` the matrix of blocks ``T_ij``, and ``b = lambda c h``.
+
+Feature targets: near a sharp edge a point's neighbours' normals fall into two groups, and
+their tensor ``M = (1 / k) sum_j n_j n_j^T`` (sign-free) then has two clear eigenvalues and a
+third near 0, whose eigenvector is ``n_a x n_b``, the edge direction. A point whose second
+eigenvalue is at least ``FEATURE_SPREAD`` (normals about 30 degrees apart or more) and whose
+smallest is at most ``FEATURE_PLANAR`` times the second (the normals lie about one plane, so
+not a corner nor noise) gets that direction, projected to its tangent plane, as a second
+target of weight ``FEATURE_WEIGHT``, added as the teacher adds its targets:
+``c_i <- c_i + w_f`` and ``c_i h_i <- c_i h_i + w_f f_i``. On a strongly curved smooth part
+the same test passes and its direction is the principal direction of least curvature,
+which the teacher's curvature target aligns the cross with too. (Open boundaries, by the
+one-sided neighbourhood, did not help: docs/MODEL.md.)
 """
 
 from __future__ import annotations
@@ -79,6 +91,12 @@ SPREAD_KNEE, SPREAD_MAX, SPREAD_FLAT = 0.6, 0.14, 3.0
 #: power ``SOLVE_POWER``. Chosen on training shapes 0-15 with model 0.6 (docs/MODEL.md,
 #: "Global field solve (session 9)").
 SOLVE_LENGTH, SOLVE_POWER = 0.7, 2.0
+#: :func:`feature_targets`: the normal tensor's second eigenvalue at least ``FEATURE_SPREAD``
+#: and its smallest at most ``FEATURE_PLANAR`` times the second; :func:`smooth_learned_field`
+#: weights those targets ``FEATURE_WEIGHT`` (in units of ``c``, about 2 where the head is
+#: sure). Chosen on training shapes 0-15 with model 0.6 (docs/MODEL.md, "Feature targets in
+#: the solve (session 9)").
+FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -204,7 +222,43 @@ def smooth_learned_field(
     s = np.asarray(definiteness, dtype=np.float64)
     if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
         raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
-    return solve_cross_field(points, normals, u, s**SOLVE_POWER, SOLVE_LENGTH * length)
+    return solve_cross_field(
+        points, normals, u, s**SOLVE_POWER, SOLVE_LENGTH * length, feature_weight=FEATURE_WEIGHT
+    )
+
+
+def feature_targets(
+    points: np.ndarray, normals: np.ndarray, neighbours: int = 16
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sharp-edge directions of a cloud (module docstring, "Feature targets").
+
+    Parameters
+    ----------
+    points : (n, 3) float
+    normals : (n, 3) float, nonzero (signs do not matter)
+    neighbours : k of the neighbourhood (the point itself included)
+
+    Returns
+    -------
+    dirs : (n, 3) float64, unit directions tangent to ``normals`` (the edge direction where
+        ``found``, an arbitrary tangent elsewhere)
+    found : (n,) bool, the points next to a sharp edge
+    """
+    p = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or nrm.shape != p.shape:
+        raise ValueError("points and normals must be (n, 3) arrays of one length")
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    _, nbr = cKDTree(p).query(p, min(int(neighbours), len(p)), workers=-1)
+    return _features(nbr.reshape(len(p), -1), nrm)
+
+
+def _features(nbr: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`feature_targets` on a neighbour table ``nbr (n, k)`` and unit normals."""
+    nj = nrm[nbr]
+    lam, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nj, nj) / nbr.shape[1])
+    found = (lam[:, 1] >= FEATURE_SPREAD) & (lam[:, 0] <= FEATURE_PLANAR * lam[:, 1])
+    return tangent_unit(vec[:, :, 0], nrm), found
 
 
 @numba.njit(parallel=True, cache=True)
@@ -316,6 +370,7 @@ def solve_cross_field(
     neighbours: int = 16,
     max_points: int = 40_000,
     tolerance: tuple[float, int] = (1e-6, 2000),
+    feature_weight: float = 0.0,
 ) -> np.ndarray:
     """Cross field closest to ``u`` where it is confident and smooth elsewhere: the minimum
     of the module docstring's ``E`` on the points' nearest-neighbour graph.
@@ -340,6 +395,8 @@ def solve_cross_field(
     neighbours : k of the graph (the point itself included, as in :func:`smooth_cross_field`)
     max_points : cost bound (above)
     tolerance : conjugate gradients' relative residual and iteration cap
+    feature_weight : float >= 0, weight of the sharp-edge targets (:func:`feature_targets`,
+        found on the graph's nodes) added to ``confidence``; 0 (the default) adds none
 
     Returns
     -------
@@ -347,9 +404,10 @@ def solve_cross_field(
     """
     if np.ndim(length) != 0:
         raise ValueError("length must be one number")
-    return _on_graph(
-        points, normals, u, confidence, length, neighbours, max_points, _solve, tolerance
-    )
+    if not (np.isfinite(feature_weight) and feature_weight >= 0):
+        raise ValueError(f"feature_weight must be finite and >= 0, got {feature_weight}")
+    extra = (*tolerance, float(feature_weight))
+    return _on_graph(points, normals, u, confidence, length, neighbours, max_points, _solve, extra)
 
 
 def _on_graph(points, normals, u, weights, length, neighbours, max_points, kernel, extra):
@@ -448,10 +506,17 @@ def _smooth(p, nrm, e1, e2, w, m, k, lengths, max_rounds, at) -> np.ndarray:
 
 def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
     """The global solve of :func:`solve_cross_field` at nodes ``p (n, 3)`` with targets
-    ``w = m exp(4 i alpha)`` and confidences ``m``: node ``at[q]``'s cross per query."""
-    rtol, maxiter = extra
+    ``w = m exp(4 i alpha)`` and confidences ``m`` (plus the sharp-edge targets at the nodes
+    when ``extra``'s feature weight is positive): node ``at[q]``'s cross per query."""
+    rtol, maxiter, feature_weight = extra
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
     n, nb = len(p), nbr[:, 1:].astype(np.int64)  # the point itself adds nothing to E
+    if feature_weight > 0:  # the sharp-edge targets, added as the teacher adds its targets
+        t, found = _features(nbr, nrm)
+        wf = feature_weight * found
+        angle = np.arctan2(np.einsum("ij,ij->i", t, e2), np.einsum("ij,ij->i", t, e1))
+        w = w + wf * np.exp(4j * angle)
+        m = m + wf
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
     ell = float(lengths.max())

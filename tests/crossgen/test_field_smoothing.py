@@ -7,6 +7,7 @@ import pytest
 
 from crossgen import metrics
 from crossgen.field_smoothing import smooth_cross_field
+from crossgen.runtime import tangent_unit
 
 
 def _cylinder(n: int, seed: int):
@@ -279,6 +280,7 @@ def test_solve_on_cells_of_a_dense_cloud_matches_the_full_one() -> None:
 
 def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     from crossgen.field_smoothing import (
+        FEATURE_WEIGHT,
         SOLVE_LENGTH,
         SOLVE_POWER,
         smooth_learned_field,
@@ -289,8 +291,64 @@ def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     u = _turned(rng, nrm, d1, d2, 0.4)
     s = rng.uniform(0.05, 1.4, len(p))
     got = smooth_learned_field(p, nrm, u, s, 0.2)
-    ref = solve_cross_field(p, nrm, u, s**SOLVE_POWER, SOLVE_LENGTH * 0.2)
+    ref = solve_cross_field(
+        p, nrm, u, s**SOLVE_POWER, SOLVE_LENGTH * 0.2, feature_weight=FEATURE_WEIGHT
+    )
     np.testing.assert_array_equal(got, ref)
     assert metrics.angular_error(got, d1, d2).mean() < 0.3 * metrics.angular_error(u, d1, d2).mean()
     with pytest.raises(ValueError, match="definiteness"):
         smooth_learned_field(p, nrm, u, -s, 0.05)
+
+
+def _cube(n: int, seed: int):
+    """Points on the surface of the cube [-0.5, 0.5]^3 with their face normals."""
+    rng = np.random.default_rng(seed)
+    face = rng.integers(0, 6, n)
+    axis, side = face % 3, np.where(face < 3, 0.5, -0.5)
+    p = rng.uniform(-0.5, 0.5, (n, 3))
+    p[np.arange(n), axis] = side
+    nrm = np.zeros((n, 3))
+    nrm[np.arange(n), axis] = np.sign(side)
+    return rng, p, nrm, axis
+
+
+def test_feature_targets_find_a_cube_s_edges_and_their_directions() -> None:
+    from crossgen.field_smoothing import feature_targets
+
+    rng, p, nrm, axis = _cube(20000, 20)
+    near = np.sort(0.5 - np.abs(p), axis=1)[:, 1]  # distance to the nearest edge line
+    corner = np.sort(0.5 - np.abs(p), axis=1)[:, 2] < 0.06
+    sign = np.where(rng.random(len(p)) < 0.5, -1.0, 1.0)[:, None]  # normal signs do not matter
+    dirs, found = feature_targets(p, sign * nrm)
+    edge, flat = (near < 0.004) & ~corner, near > 0.08
+    assert found[edge].mean() > 0.95 and not found[flat].any()
+    # the edge's direction: the axis along which the point is farthest from the faces
+    along = np.argmax(0.5 - np.abs(p), axis=1)
+    assert np.abs(dirs[edge, along[edge]]).min() > 0.99
+    assert np.abs(np.einsum("ij,ij->i", dirs, nrm)).max() < 1e-12
+
+
+def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
+    from crossgen.field_smoothing import (
+        FEATURE_WEIGHT,
+        SOLVE_LENGTH,
+        smooth_learned_field,
+        solve_cross_field,
+    )
+
+    rng, p, nrm, axis = _cube(20000, 21)
+    near = np.sort(0.5 - np.abs(p), axis=1)[:, 1]
+    t1 = np.eye(3)[(axis + 1) % 3]  # the teacher's cross on a cube: the axes
+    u = tangent_unit(rng.normal(size=(len(p), 3)), nrm)  # a random head
+    s = np.full(len(p), 0.3)  # that is unsure
+    err = lambda a: metrics.angular_error(a, t1, np.cross(nrm, t1))  # noqa: E731
+    edge = near < 0.01
+    ell = SOLVE_LENGTH * 0.05
+    plain = solve_cross_field(p, nrm, u, s**2, ell)
+    got = smooth_learned_field(p, nrm, u, s, 0.05)
+    ref = solve_cross_field(p, nrm, u, s**2, ell, feature_weight=FEATURE_WEIGHT)
+    np.testing.assert_array_equal(got, ref)
+    assert err(got)[edge].mean() < 0.05 and err(plain)[edge].mean() > 0.15
+    assert err(got).mean() < 0.5 * err(plain).mean()  # the faces follow their edges
+    with pytest.raises(ValueError, match="feature_weight"):
+        solve_cross_field(p, nrm, u, s, 0.035, feature_weight=-1.0)
