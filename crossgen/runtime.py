@@ -532,18 +532,19 @@ class Predictor:
         """Cross-field direction at ``points``, tangent to ``normals``.
 
         Points with no cell of the feature grid around them use the nearest cell. The
-        head's directions are then averaged over the points' nearest neighbours, over a
-        width of ``smoothing`` (:func:`crossgen.field_smoothing.smooth_cross_field`),
-        weighted by the square of the head's definiteness when the graph outputs it; points
-        of low definiteness on nearly flat parts average over a wider neighbourhood
-        (:func:`crossgen.field_smoothing.smooth_learned_field`).
+        head's directions are then smoothed over the points' nearest-neighbour graph by one
+        global solve (:func:`crossgen.field_smoothing.smooth_learned_field`): smoothness
+        over a screened length tied to ``smoothing``, a pull to the head's cross weighted by
+        its definiteness when the graph outputs it, and a pull to the sharp edges found in
+        the points' normals. Points where the head is unsure take the field of confident
+        points around them, however far.
 
         Parameters
         ----------
         state : from :meth:`encode`
         points : (n, 3) float, unit-cube frame
         normals : (n, 3) float, surface normals at the points
-        smoothing : averaging width in the unit cube; 0 gives the head's own directions;
+        smoothing : smoothing width in the unit cube; 0 gives the head's own directions;
             None (the default) a width from the encoded cloud's estimated noise,
             :func:`crossgen.field_smoothing.smoothing_length` of ``state.noise``
             (:data:`SMOOTHING_LENGTH` for a clean cloud, wider for a noisy one)
