@@ -1,8 +1,9 @@
-"""field_smoothing.py: diffuse a cross field over the nearest-neighbour graph of its points.
+"""field_smoothing.py: smooth a cross field over the nearest-neighbour graph of its points.
 
 The learned field is predicted point by point, so its errors include a part that changes
-from one point to the next. A few rounds of averaging over each point's ``k`` nearest
-neighbours remove that part while keeping the field's large-scale layout.
+from one point to the next. Rounds of averaging over each point's ``k`` nearest neighbours
+(:func:`smooth_cross_field`) or one global solve on the same graph (:func:`solve_cross_field`,
+the runtime's, below) remove that part while keeping the field's large-scale layout.
 
 Averaging crosses: a cross ``{u, n x u, -u, -n x u}`` in the tangent frame ``(e1, e2)`` of
 a point is the unit complex number ``exp(4 i alpha)`` (``alpha`` the angle of ``u``), the
@@ -24,9 +25,7 @@ and a point whose neighbours disagree carries less in the next round. The direct
 
 The width may differ from point to point: every point reads its own cross after its own
 number of rounds, so a point with a wide width sees the field averaged over a wide
-neighbourhood while its neighbours keep a narrow one. :func:`confidence_widths` widens
-the points on nearly flat parts where the model is unsure (low definiteness: flat faces,
-thin walls), which then take the direction of confident points further away.
+neighbourhood while its neighbours keep a narrow one.
 
 The runtime's smoothing (:func:`smooth_learned_field`) is instead one global solve of the
 teacher's kind of energy (:func:`solve_cross_field`, :mod:`crossgen.field`) on the same
@@ -81,11 +80,6 @@ NOISE_KNEE, NOISE_SLOPE, MAX_LENGTH = 0.0015, 0.05 / 0.006, 0.12
 #: thinned to (so that the neighbourhood, and with it the estimate, does not shrink with
 #: the density; the validation protocol's clouds have 30k points).
 NOISE_PROBES, NOISE_K, NOISE_POINTS = 2000, 32, 30_000
-#: :func:`confidence_widths`: a point on a nearly flat part (:func:`normal_variation` below
-#: ``SPREAD_FLAT``, unit cube) whose definiteness is below ``SPREAD_KNEE`` gets the width
-#: ``length * SPREAD_KNEE / definiteness``, at most ``SPREAD_MAX``. Chosen on training shapes
-#: with model 0.6 (docs/MODEL.md, "Spatially varying width (session 8)").
-SPREAD_KNEE, SPREAD_MAX, SPREAD_FLAT = 0.6, 0.14, 3.0
 #: :func:`smooth_learned_field`: the global solve's screened-Poisson length is
 #: ``SOLVE_LENGTH`` times the cloud's width, and its confidence is the definiteness to the
 #: power ``SOLVE_POWER``. Chosen on training shapes 0-15 with model 0.6 (docs/MODEL.md,
@@ -140,63 +134,6 @@ def smoothing_length(noise: float) -> float:
         raise ValueError(f"noise must be a finite number >= 0, got {noise}")
     grown = SMOOTHING_LENGTH + NOISE_SLOPE * max(0.0, noise - NOISE_KNEE)
     return float(min(grown, MAX_LENGTH))
-
-
-def normal_variation(
-    points: np.ndarray, normals: np.ndarray, at: np.ndarray | None = None, k: int = 16
-) -> np.ndarray:
-    """How fast the normal turns around points: ``|n_j - n_i| / |p_j - p_i|``, root mean
-    square over the ``k - 1`` nearest other points (normal signs matched first), about
-    ``sqrt((k1^2 + k2^2) / 2)`` on a smooth surface.
-
-    Parameters
-    ----------
-    points : (n, 3) float
-    normals : (n, 3) float, unit (signs do not matter)
-    at : (m,) int, the points to read it at (default all)
-
-    Returns
-    -------
-    (m,) float >= 0, in 1 / the units of ``points``
-    """
-    p = np.asarray(points, dtype=np.float64)
-    nrm = np.asarray(normals, dtype=np.float64)
-    at = np.arange(len(p)) if at is None else np.asarray(at)
-    dist, nb = cKDTree(p).query(p[at], min(k, len(p)), workers=-1)
-    nj, ni = nrm[nb[:, 1:]], nrm[at]
-    sign = np.where(np.einsum("nkj,nj->nk", nj, ni) < 0, -1.0, 1.0)
-    diff = sign[..., None] * nj - ni[:, None, :]
-    rate = np.einsum("nkj,nkj->nk", diff, diff) / np.maximum(dist[:, 1:] ** 2, 1e-24)
-    return np.sqrt(rate.mean(axis=1)) if rate.shape[1] else np.zeros(len(at))
-
-
-def confidence_widths(
-    points: np.ndarray, normals: np.ndarray, definiteness: np.ndarray, length: float
-) -> np.ndarray:
-    """Per-point averaging widths: ``length``, wider on flat parts where the model is unsure.
-
-    Parameters
-    ----------
-    points, normals : (n, 3) float, where the field is smoothed (unit-cube frame)
-    definiteness : (n,) float >= 0, how sharply the head defines each direction (the
-        runtime's ``cf_weight``; about sqrt(2) where it matches the teacher's tensor)
-    length : the cloud's width (:func:`smoothing_length`)
-
-    Returns
-    -------
-    (n,) float: where :func:`normal_variation` is below ``SPREAD_FLAT``,
-    ``length * SPREAD_KNEE / definiteness`` clipped to ``[length, max(length, SPREAD_MAX)]``;
-    ``length`` elsewhere
-    """
-    s = np.asarray(definiteness, dtype=np.float64)
-    if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
-        raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
-    wide = np.clip(length * SPREAD_KNEE / np.maximum(s, 1e-12), length, max(length, SPREAD_MAX))
-    cand = np.flatnonzero(wide > length)  # only these can widen: the rest keep ``length``
-    if len(cand):
-        curved = normal_variation(points, normals, cand) >= SPREAD_FLAT
-        wide[cand[curved]] = length
-    return wide
 
 
 def smooth_learned_field(
@@ -346,7 +283,7 @@ def smooth_cross_field(
     weights : (n,) float >= 0, confidence of each direction (default all 1); a point whose
         neighbourhood carries no weight at all keeps its own direction
     length : float or (n,) float >= 0, width of the averaging, in the units of ``points``,
-        one for all points or one per point (e.g. :func:`confidence_widths`); all 0 returns
+        one for all points or one per point; all 0 returns
         ``u`` projected and normalised
     neighbours : k of the graph
     max_points, max_rounds : cost bounds (above)

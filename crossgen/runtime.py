@@ -11,10 +11,11 @@ tables, trilinear tables, occupancy pruning) happens here in numpy/numba
 3. per decoder level: spawn the 8 children of every cell, build their neighbour
    table, run the level's graph, keep children with occupancy logit > 0;
 4. heads: trilinear table of query points over the final cells, SDF head or
-   cross-field head; the cross field is then averaged over the query points' neighbours
-   (:func:`crossgen.field_smoothing.smooth_cross_field`, weighted by the head's
-   definiteness where the graph gives it, and wider on flat parts where it is low), which
-   removes the part of the error that changes from point to point.
+   cross-field head; the cross field is then smoothed over the query points' neighbour
+   graph by one global solve (:func:`crossgen.field_smoothing.smooth_learned_field`:
+   a pull to the head's cross weighted by its definiteness where the graph gives it, and
+   to sharp edges found in the normals), which removes the part of the error that changes
+   from point to point and fills the parts where the head is unsure.
 
 Points are in the normalised unit-cube frame (:mod:`crossgen.normalize`).
 This module never imports torch.

@@ -150,49 +150,6 @@ def test_per_point_widths_read_each_point_at_its_own_width() -> None:
         smooth_cross_field(p, nrm, u, length=lengths[:10])
 
 
-def test_normal_variation_reads_the_curvature() -> None:
-    from crossgen.field_smoothing import normal_variation
-
-    rng, p, nrm, d1, d2 = _cylinder(6000, 9)  # k1 = 1 / 0.3, k2 = 0
-    flip = np.where(rng.random(len(p)) < 0.5, -1.0, 1.0)[:, None]
-    var = normal_variation(p, flip * nrm)  # normal signs do not matter
-    assert abs(np.median(var) - np.sqrt((1 / 0.3) ** 2 / 2)) < 0.2, np.median(var)
-    plane = np.c_[rng.uniform(-0.5, 0.5, (2000, 2)), np.zeros(2000)]
-    assert normal_variation(plane, np.tile([0.0, 0.0, 1.0], (2000, 1))).max() < 1e-9
-
-
-def test_confidence_widths_widen_unsure_points_on_flat_parts_only() -> None:
-    from crossgen.field_smoothing import SPREAD_KNEE, SPREAD_MAX, confidence_widths
-
-    rng = np.random.default_rng(10)
-    plane = np.c_[rng.uniform(-0.5, 0.5, (600, 2)), np.zeros(600)]
-    up = np.tile([0.0, 0.0, 1.0], (600, 1))
-    s = np.resize([0.0, 0.1, SPREAD_KNEE / 2, SPREAD_KNEE, 1.0, 1.5], 600)
-    w = confidence_widths(plane, up, s, 0.05)
-    np.testing.assert_allclose(w[:6], [SPREAD_MAX, SPREAD_MAX, 0.1, 0.05, 0.05, 0.05])
-    assert np.all(confidence_widths(plane, up, s, 0.2) == 0.2)  # never below the cloud's
-    _, p, nrm, _, _ = _cylinder(600, 11)
-    thin = p * [1 / 3, 1 / 3, 1]  # radius 0.1: normal variation about 7, curved, not widened
-    assert np.all(confidence_widths(thin, nrm, s, 0.05) == 0.05)
-    with pytest.raises(ValueError, match="definiteness"):
-        confidence_widths(plane, up, -s, 0.05)
-
-
-def test_wide_widths_reach_across_an_unsure_patch() -> None:
-    from crossgen.field_smoothing import confidence_widths
-
-    rng = np.random.default_rng(8)  # a flat strip along x, unsure across |x| < 0.2
-    p = np.c_[rng.uniform(-1, 1, 8000), rng.uniform(-0.3, 0.3, 8000), np.zeros(8000)]
-    nrm, d1, d2 = (np.tile(e, (8000, 1)) for e in np.eye(3)[[2, 0, 1]])
-    patch = np.abs(p[:, 0]) < 0.2
-    u = np.where(patch[:, None], _turned(rng, nrm, d1, d2, 2.0), _turned(rng, nrm, d1, d2, 0.1))
-    s = np.where(patch, 0.1, 1.0)
-    err = lambda a: metrics.angular_error(a, d1, d2)[patch].mean()  # noqa: E731
-    uniform = err(smooth_cross_field(p, nrm, u, s**2, length=0.05))
-    varying = err(smooth_cross_field(p, nrm, u, s**2, confidence_widths(p, nrm, s, 0.05)))
-    assert varying < 0.5 * uniform, (uniform, varying)
-
-
 def _plane(n: int, seed: int, half: float = 0.5):
     """Points on the square ``|x|, |y| < half`` of the plane z = 0, normals +z, frame x / y."""
     rng = np.random.default_rng(seed)
