@@ -43,7 +43,7 @@ def relax_lattice_points(
     S: np.ndarray,
     t: np.ndarray,
     anchor: np.ndarray,
-    iterations: int = 500,
+    iterations: int = 200,
 ) -> np.ndarray:
     """Lattice points that agree with the offsets ``t``: Gauss-Seidel on
     ``sum_e |X_j - X_i - s (t_x q_i + t_y n_i x q_i)|^2 + sum_i anchor_i |X_i - O_i|^2``.
@@ -64,7 +64,10 @@ def relax_lattice_points(
         Weight that keeps each point at its origin: small (a dislocation's shift spreads over
         about ``anchor ** -0.5`` edges), large on constrained vertices.
     iterations : int
-        Gauss-Seidel sweeps.
+        Gauss-Seidel sweeps. Far from converged at 200 on 60k-vertex inputs, so the count acts
+        as a smoothing setting: 500 gave the same quality over seeds 0-5 on the analytic shapes
+        at 10k quads and took 0.15-0.46 s more (docs/BENCHMARKS.md, "Speed trades with the quad
+        field (session 9)").
 
     Returns
     -------

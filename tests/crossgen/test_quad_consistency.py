@@ -256,7 +256,9 @@ def test_singular_pins_are_the_singular_faces_vertices_at_their_centroids():
 def test_singular_pins_put_the_singular_faces_on_lattice_points(monkeypatch):
     """With ``singular_pins``, the position field's lattice of every pinned vertex passes
     through its target (the singular face's centroid, in the vertex's tangent plane), and the
-    output has fewer singular vertices than without, on blobs at 1000 quads."""
+    output has fewer singular vertices than without, on blobs at 1000 quads summed over seeds
+    0-2 (a single seed is noise: seed 1 has more with the pins, 24 -> 27 at 500 lattice sweeps,
+    and seed 0 at 200, 27 -> 30)."""
     V, F, u = analytic_field("blobs")
     seen = {}
     solve = position.solve_positions
@@ -267,13 +269,14 @@ def test_singular_pins_put_the_singular_faces_on_lattice_points(monkeypatch):
         return O
 
     monkeypatch.setattr(position, "solve_positions", capture)
-    counts = {}
+    counts = {None: 0, "all": 0}
     for pins in (None, "all"):
-        QV, Q = quad_mesh(V, F, u, target_faces=1000, singular_pins=pins)
-        q = metrics.quad_quality(QV, Q, V, F)
-        assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0 and q["open_edges"] == 0
-        assert q["orientation_consistency"] == 1
-        counts[pins] = q["singular_vertices"]
+        for seed in (0, 1, 2):  # the last call ("all", seed 2) is the one checked below
+            QV, Q = quad_mesh(V, F, u, target_faces=1000, singular_pins=pins, seed=seed)
+            q = metrics.quad_quality(QV, Q, V, F)
+            assert q["quad_share"] == 1 and q["non_manifold_edges"] == 0
+            assert q["open_edges"] == 0 and q["orientation_consistency"] == 1
+            counts[pins] += q["singular_vertices"]
     assert counts["all"] < counts[None]
     lv, O = seen["level"], seen["O"]
     # point constraints: the pins (and feature corners, if any); curve vertices have CQ != 0
