@@ -80,16 +80,22 @@ def _input_cache(V: np.ndarray, F: np.ndarray, options: dict | None = None) -> P
     return folder / f"{h.hexdigest()[:20]}.npy"
 
 
+def _cached(V: np.ndarray, F: np.ndarray, key: dict, compute) -> np.ndarray:
+    """``compute() -> u (f, 3)`` for ``V, F``, cached on disk under :func:`_input_cache`'s
+    file for ``key``."""
+    path = _input_cache(V, F, key)
+    if path.exists():
+        return np.load(path)
+    u = compute()
+    np.save(path, u)
+    return u
+
+
 def _field(V: np.ndarray, F: np.ndarray, **options) -> np.ndarray:
     """``u (f, 3)``: ``classical_cross_field(V, F, **options)``, cached on disk."""
     from crossgen import field
 
-    path = _input_cache(V, F, options)
-    if path.exists():
-        return np.load(path)
-    u = field.classical_cross_field(V, F, **options)
-    np.save(path, u)
-    return u
+    return _cached(V, F, options, lambda: field.classical_cross_field(V, F, **options))
 
 
 def _quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -98,12 +104,7 @@ def _quad_field(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     from crossgen.quad import QUAD_FIELD_OPTIONS, quad_field
 
     key = {"quad_field": repr(QUAD_FIELD_OPTIONS)}
-    path = _input_cache(V, F, key)
-    if path.exists():
-        return np.load(path)
-    u = quad_field(V, F)
-    np.save(path, u)
-    return u
+    return _cached(V, F, key, lambda: quad_field(V, F))
 
 
 @contextmanager
