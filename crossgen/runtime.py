@@ -505,10 +505,7 @@ class Predictor:
                 self.sdf(m, np.clip(pts @ r.T, -0.5, 0.5))
                 for m, r in zip(state.members, state.rotations, strict=True)
             ])  # fmt: skip
-            have = np.isfinite(vals)
-            total = np.where(have, vals, 0.0).sum(0, dtype=np.float64)
-            count = have.sum(0)
-            mean = total / np.maximum(count, 1)
+            mean, count = mean_over_passes(vals, np.isfinite(vals))
             return np.where(count > 0, mean, np.nan).astype(np.float32)
         out = np.zeros(len(pts), dtype=np.float32)
         for lo in range(0, len(pts), CHUNK):
@@ -707,6 +704,24 @@ def cells_back(coords: np.ndarray, res: int, rotation: np.ndarray) -> np.ndarray
     """
     centred = np.asarray(coords, dtype=np.float64) + 0.5 - 0.5 * res  # (m, 3)
     return np.rint(centred @ rotation + 0.5 * res - 0.5).astype(np.int64)
+
+
+def mean_over_passes(vals: np.ndarray, have: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per point, the mean of an ensemble's values over the passes that have one.
+
+    Parameters
+    ----------
+    vals : (r, n) float, each pass's value (anything where ``have`` is False)
+    have : (r, n) bool, where a pass has a value (a feature cell near the point)
+
+    Returns
+    -------
+    mean : (n,) float64, accumulated in float64 (0 where no pass has a value)
+    count : (n,) int, the passes that have one
+    """
+    count = have.sum(0)
+    total = np.where(have, vals, 0.0).sum(0, dtype=np.float64)
+    return total / np.maximum(count, 1), count
 
 
 def vote_occupancy(cells: list[np.ndarray], logits: list[np.ndarray]) -> np.ndarray:

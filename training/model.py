@@ -345,9 +345,8 @@ def reconstruct(
         return {k: v for k, v in passes[0].items() if not k.startswith("_")}
     coords = runtime.vote_occupancy([p["_spawned"] for p in passes], [p["_logits"] for p in passes])
     have = np.stack([~p["sdf_missing"] for p in passes])  # (r, b)
-    total = np.stack([np.where(h, p["sdf"], 0.0) for h, p in zip(have, passes, strict=True)])
-    count = have.sum(0)
-    sdf = np.where(count > 0, total.sum(0) / np.maximum(count, 1), 0.0).astype(np.float32)
+    mean, count = runtime.mean_over_passes(np.stack([p["sdf"] for p in passes]), have)
+    sdf = mean.astype(np.float32)  # 0 where no pass has a corner
     return {
         "coords": coords.astype(np.int32),
         "cf": passes[0]["cf"],
