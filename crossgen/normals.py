@@ -99,9 +99,11 @@ GRID_RES, MIN_INTERIOR_CELLS = 128, 125
 #: centres) below this holds two sheets (:func:`two_sheet_centres`).
 TWO_SHEET_KURTOSIS = 2.5
 #: A noisy cloud keeps the spanning tree's signs instead of the centres' only when that
-#: makes this share fewer points inconsistent (the share is 0.75-0.89 under 1 % noise
-#: either way; a tie must not let the tree, which flips whole branches, win).
-TREE_MARGIN = 0.01
+#: makes this share fewer of the centres inconsistent with their nearest centres (chords
+#: longer than the noise; among neighbouring points the share is 0.75-0.89 under 1 % noise
+#: either way, so it measures the noise). Chosen on training draws at 1 % noise (session 10):
+#: where the tree is right it wins by 0.24-0.26, elsewhere by at most 0.06.
+TREE_MARGIN = 0.1
 #: Sharp edges of noisy clouds (:func:`_sharp_normals`): a point whose nearest centre's quadric
 #: fits worse than ``SHARP_GATE`` x the median takes the best-fitting quadric among its
 #: ``SHARP_CANDIDATES`` nearest centres, judged on its ``SHARP_LOCAL_K`` nearest points (chosen
@@ -240,11 +242,13 @@ def estimate_normals(points: np.ndarray, k: int = 16, adaptive: bool = True) -> 
     # where that is clearly more consistent (walls as thin as the spacing look noisy too)
     # the signs are chosen on session 7's normals (the spanning tree flips whole branches
     # on small changes of its input); the sharper directions, filtered (step 7), take them
-    wide, sharper, dist, near = _noisy_normals(p, tree, k_pca, k, max(k, FILTER_K))
+    wide, sharper, dist, near, rows, c_idx = _noisy_normals(p, tree, k_pca, k, max(k, FILTER_K))
     dist, idx = np.ascontiguousarray(dist[:, :k]), np.ascontiguousarray(near[:, :k])
     sharper = bilateral_normals(sharper, near[:, :FILTER_K], order=tree.indices)
     tree_signs = _oriented(p, tree, dist, idx, wide.copy())
-    if inconsistent_share(p, tree_signs, idx) < inconsistent_share(p, wide, idx) - TREE_MARGIN:
+    c = p[rows]  # judged at the centres' scale, where the chords are longer than the noise
+    tree_share = inconsistent_share(c, np.ascontiguousarray(tree_signs[rows]), c_idx)
+    if tree_share < inconsistent_share(c, np.ascontiguousarray(wide[rows]), c_idx) - TREE_MARGIN:
         wide = tree_signs
     return np.where((np.einsum("ij,ij->i", sharper, wide) < 0)[:, None], -sharper, sharper)
 
@@ -316,9 +320,10 @@ def pca_size(points: np.ndarray, tree: cKDTree, k: int) -> int:
 
 def _noisy_normals(
     p: np.ndarray, tree: cKDTree, k: int, k_base: int, k_near: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Oriented normals ``(n, 3)`` of a noisy cloud from PCA over ``k`` neighbours, twice,
-    and the cloud's ``k_near``-nearest ``dist, near (n, min(k_near, n))`` (:func:`_nearest`).
+    the cloud's ``k_near``-nearest ``dist, near (n, min(k_near, n))`` (:func:`_nearest`), and
+    the centres: their rows of ``p`` ``(m,)`` and ``k_base``-nearest centres ``(m, k_base)``.
 
     A wide neighbourhood hardly changes between nearby points, so the covariance is taken
     at a random ``k_base / k`` share of the points, the centres (each over its ``k`` nearest
@@ -396,7 +401,7 @@ def _noisy_normals(
         for out, gate in ((sharper, SHARP_GATE), (normals, SIGN_GATE)):
             keep = ratio[edge] > gate
             out[edge[keep]] = sharp[keep]
-    return normals, sharper, dist, near
+    return normals, sharper, dist, near, rows, c_idx
 
 
 def _nearest(

@@ -249,3 +249,33 @@ def test_two_sheet_kurtosis_tells_one_noisy_sheet_from_two():
     _, kurtosis, _ = normals._quadric_fits(p, p[[0, 256]] * [1, 1, 0], frames, idx)
     assert kurtosis[0] > 2.6 and kurtosis[1] < 2.2  # one sheet ~3; two 4 noise std apart ~1.9
     assert list(normals.two_sheet_centres(kurtosis, np.array([[0], [1]]))) == [False, True]
+
+
+def _open_shell(n: int, t: float, seed: int, r: float = 0.3, cut: float = 0.1):
+    """``n`` points ``(n, 3)`` and outward normals ``(n, 3)`` of a spherical shell of radii
+    ``r -+ t``, open above ``z = cut`` (its rim there a flat annulus), area-uniform."""
+    rng = np.random.default_rng(seed)
+    ro, ri = r + t, r - t
+    area = [2 * np.pi * ro * (ro + cut), 2 * np.pi * ri * (ri + cut), np.pi * (ro**2 - ri**2)]
+    counts = rng.multinomial(n, np.array(area) / sum(area))
+    parts = []
+    for radius, m, side in ((ro, counts[0], 1.0), (ri, counts[1], -1.0)):
+        z, phi = rng.uniform(-radius, cut, m), rng.uniform(0, 2 * np.pi, m)
+        s = np.sqrt(radius**2 - z**2)
+        u = np.column_stack([s * np.cos(phi), s * np.sin(phi), z]) / radius
+        parts.append((radius * u, side * u))
+    rho = np.sqrt(rng.uniform(ri**2 - cut**2, ro**2 - cut**2, counts[2]))
+    phi = rng.uniform(0, 2 * np.pi, counts[2])
+    rim = np.column_stack([rho * np.cos(phi), rho * np.sin(phi), np.full(counts[2], cut)])
+    parts.append((rim, np.tile([0.0, 0.0, 1.0], (counts[2], 1))))
+    return np.concatenate([a for a, _ in parts]), np.concatenate([b for _, b in parts])
+
+
+def test_a_noisy_open_shell_keeps_the_centres_signs_over_the_spanning_tree():
+    # walls 0.05 thick, 1 % noise: the spanning tree flips whole branches. Judged by the
+    # inconsistent share among neighbouring points (0.75-0.89 under this noise either way)
+    # it won by more than 0.01 and gave 0.598; judged among the centres (chords longer
+    # than the noise) the centres' signs are kept: 0.870 (session 10)
+    points, ref = _open_shell(30_000, 0.025, seed=2)
+    est = normals.estimate_normals(_noisy(points, seed=102))
+    assert _sign_agreement(est, ref) >= 0.85
