@@ -42,6 +42,8 @@ from crossgen.quad import (
     smooth,
     topology,
 )
+from crossgen.quad import threads as threads_mod
+from crossgen.quad.edges import edge_table
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["QUAD_FIELD_OPTIONS", "quad_field", "quad_mesh"]
@@ -147,18 +149,24 @@ def _singular_pins(V, F, E, FE, N, Q, S, ptr, idx, cell: float, which: str):
     return verts, V[F[rows]].mean(axis=1)[first // 3]
 
 
-def _consistent_origins(V, F, E, FE, N, Q, O, S, ptr, idx, pinned, axes=None, cell=0.0):
+def _consistent_origins(
+    V, F, E, FE, N, Q, O, S, ptr, idx, pinned, axes=None, cell=0.0, combed=None, threads=1
+):  # fmt: skip
     """Lattice origins ``(n, 3)`` without position-field dislocations.
 
     The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
     points relaxed to agree with them, and each re-anchored at its lattice point nearest the
     vertex, as :func:`position.solve_positions` leaves them. ``pinned (n,)`` weights the
     vertices whose lattice is constrained (feature curves, singular pins): they hardly move.
+    ``combed``: ``consistency.comb(ptr, idx, N, Q)`` if the caller has it (it does not depend on
+    the origins); ``threads`` as in :func:`consistency.consistent_offsets`.
     """
-    Qc = consistency.comb(ptr, idx, N, Q)
+    Qc = consistency.comb(ptr, idx, N, Q) if combed is None else combed
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
     tracked = None if axes is None else _singular_axes(V, F, E, FE, r, cell, axes)
-    t, charged, remaining = consistency.consistent_offsets(F, FE, E, r, t, d, singular_axes=tracked)
+    t, charged, remaining = consistency.consistent_offsets(
+        F, FE, E, r, t, d, singular_axes=tracked, threads=threads
+    )  # fmt: skip
     log.debug("offsets: %d charged triangles, %d left", charged, remaining)
     X = lattice.relax_lattice_points(E, N, Qc, O, S, t, 1e-3 + 10.0 * pinned)
     T = np.cross(N, Qc)
@@ -199,6 +207,7 @@ def quad_mesh(
     pair_clamp: float | None = 1.2,
     singular_axes: str | None = None,
     singular_pins: str | None = None,
+    threads: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pure-quad mesh of a triangle mesh aligned with a per-face cross field.
 
@@ -258,6 +267,12 @@ def quad_mesh(
     parallel : bool
         Update the vertices of each colour in parallel (numba ``prange``) on large levels; the
         same result as the serial sweep, faster only when cores are free.
+    threads : int, optional
+        1 or 2: with 2 a helper thread takes part of the position field's colour phases, of the
+        surface projections and the conformal scale's factorisation (:mod:`crossgen.quad.threads`;
+        the output is the same as with 1). None: 2 where the process may run on two or more
+        CPUs and no other task is runnable on the second one when the call starts
+        (:func:`crossgen.quad.threads.resolve`): on a busy machine the helper only waits.
     reduce_defects : bool
         Cancel adjacent irregular vertices and faces of the extracted mesh by local collapses,
         edge removals and splits (:mod:`crossgen.quad.topology`).
@@ -280,6 +295,8 @@ def quad_mesh(
     for name, value in (("singular_axes", singular_axes), ("singular_pins", singular_pins)):
         if value not in (None, "all", "isolated"):
             raise ValueError(f"{name} must be None, 'all' or 'isolated', got {value!r}")
+    nthreads = threads_mod.resolve(threads)
+    log.debug("quad_mesh on %d thread(s)", nthreads)
     rng = np.random.default_rng(seed)
     V, F, keep = prepare.weld(V, F)
     if len(F) == 0:
@@ -293,17 +310,19 @@ def quad_mesh(
         count = target_faces if target_faces is not None else max(len(F) // 8, 100)
         scale = 2.0 * np.sqrt(area / count)
     S = np.full(len(V), scale)
+    table = edge_table(F)  # of the welded input: the scale's and the refinement's first pass
     if adaptive_scale:
         phi = conformal_scale(
             V, F, u, pair_clamp=pair_clamp, pair_distance=scale,
-            pair_area=_PAIR_ZONE_CELLS * scale**2, normals=fn, areas=fa,
+            pair_area=_PAIR_ZONE_CELLS * scale**2, normals=fn, areas=fa, threads=nthreads,
+            table=table,
         )  # fmt: skip
         va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2
         S = scale * np.exp(phi) * np.sqrt(np.sum(va * np.exp(-2.0 * phi)) / max(area, 1e-300))
 
     V, F, parent, S, (E, FE, ef, ecount) = prepare.refine_long_edges(
-        V, F, 0.5 * S, vertex_data=S, return_edges=True
+        V, F, 0.5 * S, vertex_data=S, return_edges=True, table=table
     )
     S = S[:, 0]
     u = u[parent]
@@ -331,10 +350,26 @@ def quad_mesh(
         np.zeros((0, 2), np.int64), Qv, CO, CQ, COw, S,
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
-    O = position.solve_positions(levels, maps, rng, parallel=parallel)
+    # the comb needs no origins: on the helper thread while this one solves the coarse levels
+    comb_job = (
+        threads_mod.submit(consistency.comb, ptr, idx, N, Qv)
+        if consistent and nthreads > 1
+        else None
+    )
+    O = position.solve_positions(levels, maps, rng, parallel=parallel, threads=nthreads)
 
     if consistent:
-        O = _consistent_origins(V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale)
+        combed = None if comb_job is None else comb_job.result()
+        O = _consistent_origins(
+            V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale, combed, nthreads
+        )  # fmt: skip
+    # the smoothing's projector needs only the refined mesh: built on the helper thread while
+    # this one extracts and cleans up the quads
+    projector_job = (
+        threads_mod.submit(smooth.SurfaceProjector, V, F, feat, 8, nthreads)
+        if nthreads > 1
+        else None
+    )
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)
     )
@@ -356,7 +391,10 @@ def quad_mesh(
     # merely touches a curve the field does not follow is left free)
     m = len(P)
     h = 0.5 * np.median(S)  # final edge length
-    projector = smooth.SurfaceProjector(V, F, feat)
+    if projector_job is None:
+        projector = smooth.SurfaceProjector(V, F, feat, threads=nthreads)
+    else:
+        projector = projector_job.result()
     near_curve = np.linalg.norm(projector.to_curves(QV) - QV, axis=1) < 0.25 * h
     on_curve = np.zeros(len(QV), dtype=bool)
     on_curve[:m] = pf
@@ -368,10 +406,15 @@ def quad_mesh(
         dist, near = cKDTree(corners).query(QV[:m])
         fixed[:m] = pc & (dist < 0.5 * h)
         QV[fixed] = corners[near[fixed[:m]]]
-    QV = smooth.smooth_and_project(QV, Q, projector, on_curve, fixed, smooth_iterations)
-    QV = smooth.relax_tangential(QV, Q, projector, ~on_curve & ~fixed, relax_rounds)
+    quad_edges = smooth._edges(Q)  # the three steps below share them
+    QV = smooth.smooth_and_project(
+        QV, Q, projector, on_curve, fixed, smooth_iterations, edges=quad_edges
+    )  # fmt: skip
+    QV = smooth.relax_tangential(
+        QV, Q, projector, ~on_curve & ~fixed, relax_rounds, edges=quad_edges
+    )  # fmt: skip
     if chord_fit > 0.0:
-        QV = smooth.chord_offset(QV, Q, projector, ~on_curve & ~fixed, chord_fit)
+        QV = smooth.chord_offset(QV, Q, projector, ~on_curve & ~fixed, chord_fit, edges=quad_edges)
     used = np.unique(Q)
     remap = np.full(len(QV), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))

@@ -40,6 +40,7 @@ from scipy.sparse.csgraph import dijkstra
 from crossgen.quad.edges import bucket_order
 from crossgen.quad.flow import min_cost_flow
 from crossgen.quad.position import compat_position_extrinsic_index_4
+from crossgen.quad.threads import submit
 
 _SCALE = 1000.0  # integer costs for the flow solver, in thousandths of a squared lattice unit
 _FALLBACK = 100_000  # cost of absorbing a unit of charge at the free node (always feasible)
@@ -74,7 +75,7 @@ def _best_turn(q0, q1, n1):
     return bk
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def comb(ptr, idx, N, Q):
     """Crosses turned by quarter turns so that every breadth-first tree edge has rotation 0.
 
@@ -323,62 +324,75 @@ def _slot_node(face, sign, turn, comp, free):
 def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
     """The flow's arcs of the offset changes: ``(tail, head, cost, var, delta)``.
 
-    Components 0 and 1 in turn, each with the changes +1 then -1, each over the interior
-    edges then the boundary edges (the slot and the free node) in edge order; an edge's
-    arc is left out where its two slots do not take opposite signs of the change, where both
-    faces are free, or where the offset would leave ``[-1, 1]``. The cost of a unit change is
-    ``max(rint(((res * direction + 1)^2 - res^2) * _SCALE), 1)`` for the residual ``res``.
+    Components 0 and 1 in turn (:func:`_offset_arcs_of`), each with the changes +1 then -1,
+    each over the interior edges then the boundary edges (the slot and the free node) in edge
+    order; an edge's arc is left out where its two slots do not take opposite signs of the
+    change, where both faces are free, or where the offset would leave ``[-1, 1]``. The cost of
+    a unit change is ``max(rint(((res * direction + 1)^2 - res^2) * _SCALE), 1)`` for the
+    residual ``res``.
     """
+    a = _offset_arcs_of(0, first, slot_face, slot_col, sign, turn, free, d, t, super_node)
+    b = _offset_arcs_of(1, first, slot_face, slot_col, sign, turn, free, d, t, super_node)
+    return (
+        np.concatenate((a[0], b[0])), np.concatenate((a[1], b[1])),
+        np.concatenate((a[2], b[2])), np.concatenate((a[3], b[3])),
+        np.concatenate((a[4], b[4])),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _offset_arcs_of(comp, first, slot_face, slot_col, sign, turn, free, d, t, super_node):
+    """The arcs of :func:`_offset_arcs` of offset component ``comp`` alone (independent of the
+    other component's: the two can be built on two threads and concatenated)."""
     ne = len(first) - 1
     size = 0
     for e in range(ne):
         if first[e + 1] - first[e] in (1, 2):
             size += 1
-    tail = np.zeros(4 * size, dtype=np.int64)
-    head = np.zeros(4 * size, dtype=np.int64)
-    cost = np.zeros(4 * size, dtype=np.int64)
-    var = np.zeros(4 * size, dtype=np.int64)
-    delta = np.zeros(4 * size, dtype=np.int64)
+    tail = np.zeros(2 * size, dtype=np.int64)
+    head = np.zeros(2 * size, dtype=np.int64)
+    cost = np.zeros(2 * size, dtype=np.int64)
+    var = np.zeros(2 * size, dtype=np.int64)
+    delta = np.zeros(2 * size, dtype=np.int64)
     m = 0
-    for comp in range(2):
-        for di in range(2):
-            direction = 1 - 2 * di
-            for boundary in range(2):
-                want = 1 if boundary else 2
-                for e in range(ne):
-                    if first[e + 1] - first[e] != want:
+    for di in range(2):
+        direction = 1 - 2 * di
+        for boundary in range(2):
+            want = 1 if boundary else 2
+            for e in range(ne):
+                if first[e + 1] - first[e] != want:
+                    continue
+                cur = t[e, comp]
+                if abs(cur + direction) > 1:
+                    continue
+                sa = first[e]
+                fa = slot_face[sa]
+                node_a, ga = _slot_node(fa, sign[fa, slot_col[sa]], turn[fa, slot_col[sa]],
+                                        comp, free)  # fmt: skip
+                if boundary:
+                    if free[fa]:
                         continue
-                    cur = t[e, comp]
-                    if abs(cur + direction) > 1:
+                    node_b = super_node
+                    sign_a = ga
+                else:
+                    fb = slot_face[sa + 1]
+                    node_b, gb = _slot_node(fb, sign[fb, slot_col[sa + 1]],
+                                            turn[fb, slot_col[sa + 1]], comp, free)  # fmt: skip
+                    sign_b = -ga if free[fb] else gb
+                    sign_a = -sign_b if free[fa] else ga
+                    if sign_a != -sign_b or (free[fa] and free[fb]):
                         continue
-                    sa = first[e]
-                    fa = slot_face[sa]
-                    node_a, ga = _slot_node(fa, sign[fa, slot_col[sa]], turn[fa, slot_col[sa]],
-                                            comp, free)  # fmt: skip
-                    if boundary:
-                        if free[fa]:
-                            continue
-                        node_b = super_node
-                        sign_a = ga
-                    else:
-                        fb = slot_face[sa + 1]
-                        node_b, gb = _slot_node(fb, sign[fb, slot_col[sa + 1]],
-                                                turn[fb, slot_col[sa + 1]], comp, free)  # fmt: skip
-                        sign_b = -ga if free[fb] else gb
-                        sign_a = -sign_b if free[fa] else ga
-                        if sign_a != -sign_b or (free[fa] and free[fb]):
-                            continue
-                    plus = node_a if sign_a > 0 else node_b
-                    minus = node_b if sign_a > 0 else node_a
-                    res = d[e, comp]
-                    grow = (res * direction + 1.0) ** 2 - res**2
-                    c = np.rint(grow * _SCALE)
-                    tail[m] = minus if direction == 1 else plus
-                    head[m] = plus if direction == 1 else minus
-                    cost[m] = np.int64(c) if c > 1.0 else 1
-                    var[m] = e * 2 + comp
-                    delta[m] = direction
-                    m += 1
+                plus = node_a if sign_a > 0 else node_b
+                minus = node_b if sign_a > 0 else node_a
+                res = d[e, comp]
+                grow = (res * direction + 1.0) ** 2 - res**2
+                c = np.rint(grow * _SCALE)
+                tail[m] = minus if direction == 1 else plus
+                head[m] = plus if direction == 1 else minus
+                cost[m] = np.int64(c) if c > 1.0 else 1
+                var[m] = e * 2 + comp
+                delta[m] = direction
+                m += 1
     return tail[:m], head[:m], cost[:m], var[:m], delta[:m]
 
 
@@ -391,6 +405,7 @@ def consistent_offsets(
     d: np.ndarray,
     constrain_junctions: bool = True,
     singular_axes: np.ndarray | None = None,
+    threads: int = 1,
 ) -> tuple[np.ndarray, int, int]:
     """Offsets corrected by the cheapest integer changes that cancel every charge.
 
@@ -415,6 +430,9 @@ def consistent_offsets(
         translation of its holonomy, every unit of change costing 1 for the first and
         ``_AXIS_COST`` for each further one per axis; by default (and for the others) a singular
         triangle is one node for both axes, through which flow passes at no cost.
+    threads : int
+        2: the two offset components' arcs are built on two threads
+        (:mod:`crossgen.quad.threads`); the same result.
 
     Returns
     -------
@@ -447,11 +465,18 @@ def consistent_offsets(
         return t.copy(), 0, 0
     nf = len(F)
     super_node = 2 * nf
-    tail, head, cost, var, delta = _offset_arcs(
+    args = (
         first, slot_face, slot_col, np.ascontiguousarray(sign), np.ascontiguousarray(turn),
         free & ~singular, np.ascontiguousarray(d, dtype=np.float64),
         np.ascontiguousarray(t, dtype=np.int64), super_node,
     )  # fmt: skip
+    if threads > 1:  # component 1's arcs on the helper thread, the same arrays
+        job = submit(_offset_arcs_of, 1, *args)
+        arcs = _offset_arcs_of(0, *args)
+        arcs = tuple(np.concatenate(pair) for pair in zip(arcs, job.result(), strict=True))
+        tail, head, cost, var, delta = arcs
+    else:
+        tail, head, cost, var, delta = _offset_arcs(*args)
     tails, heads, costs = [tail], [head], [cost]
     caps, var, delta = [np.ones(len(tail), dtype=np.int64)], [var], [delta]
     supply = np.zeros(2 * nf + 1, dtype=np.int64)

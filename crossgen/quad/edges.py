@@ -14,7 +14,7 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def bucket_order(key, n):
     """Stable order of ``key (h,)`` (values in ``[0, n)``) and the bucket offsets ``(n + 1,)``."""
     ptr = np.zeros(n + 1, dtype=np.int64)
@@ -30,7 +30,7 @@ def bucket_order(key, n):
     return order, ptr
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def sorted_pairs(src, dst, n):
     """The stable order of the pairs ``(src, dst)`` sorted by ``src`` then ``dst`` (``src`` in
     ``[0, n)``): ``np.argsort(src * n + dst, kind="stable")`` for non-negative ``dst``, by a
@@ -48,7 +48,7 @@ def sorted_pairs(src, dst, n):
     return order
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def unique_pairs(lo, hi, n):
     """Distinct pairs ``(lo, hi)`` (``lo`` in ``[0, n)``) in lexicographic order and the index of
     each input pair among them: ``np.unique(lo * m + hi, return_inverse=True)`` for any ``m``
@@ -67,7 +67,7 @@ def unique_pairs(lo, hi, n):
     return ends[: ne + 1].copy(), inverse
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _edge_table(F, n):
     nf = len(F)
     lo = np.zeros(3 * nf, dtype=np.int64)

@@ -13,6 +13,7 @@ import numba
 import numpy as np
 from numba import prange
 
+from crossgen.quad import threads as threads_mod
 from crossgen.quad.hierarchy import Level
 
 # Vectors are 3-tuples of floats inside the kernels: no allocation per link.
@@ -163,14 +164,20 @@ def _link_middles(V, N, ptr, idx):
     """:func:`middle_point` of every directed link ``(l, 3)``: it depends on the level's
     positions and normals only, so the sweeps read it instead of solving it again."""
     M = np.zeros((len(idx), 3))
-    for i in range(len(ptr) - 1):
+    _link_middles_part(V, N, ptr, idx, M, 0, len(ptr) - 1)
+    return M
+
+
+@numba.njit(cache=True, nogil=True)
+def _link_middles_part(V, N, ptr, idx, M, lo, hi):
+    """The rows of :func:`_link_middles` of the links of vertices ``lo .. hi - 1``, into ``M``."""
+    for i in range(lo, hi):
         for e in range(ptr[i], ptr[i + 1]):
             j = idx[e]
             m = middle_point(_vec(V, i), _vec(N, i), _vec(V, j), _vec(N, j))
             M[e, 0] = m[0]
             M[e, 1] = m[1]
             M[e, 2] = m[2]
-    return M
 
 
 @numba.njit(cache=True, inline="always")
@@ -222,11 +229,39 @@ def _sweep_parallel(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_id
             _update_vertex_called(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _sweep_serial(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_ptr, phase_idx, M):
     for c in range(len(phase_ptr) - 1):
         for t in range(phase_ptr[c], phase_ptr[c + 1]):
             _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
+
+
+@numba.njit(cache=True, nogil=True)
+def _sweep_part(V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, phase_idx, M, lo, hi):
+    """The updates of ``phase_idx[lo:hi]``, vertices of one colour (independent of each other):
+    a chunk of a colour phase for :func:`crossgen.quad.threads.run_chunks`."""
+    for t in range(lo, hi):
+        _update_vertex(phase_idx[t], V, N, Q, O, S, ptr, idx, w, CO, CQ, COw, M)
+
+
+# The smallest level whose colour phases two threads share (smaller levels: one call per sweep).
+_THREADED_LEVEL = 8000
+
+
+def _sweep_threaded(lv: Level, O: np.ndarray, M: np.ndarray, threads: int) -> None:
+    """One sweep of level ``lv``, each colour phase in chunks over ``threads`` threads: the
+    same updates as :func:`_sweep_serial` (a vertex reads only its neighbours, of other
+    colours)."""
+    for c in range(len(lv.phase_ptr) - 1):
+        a, b = int(lv.phase_ptr[c]), int(lv.phase_ptr[c + 1])
+
+        def part(lo: int, hi: int, a: int = a) -> None:
+            _sweep_part(
+                lv.V, lv.N, lv.Q, O, lv.S, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,
+                lv.phase_idx, M, a + lo, a + hi,
+            )  # fmt: skip
+
+        threads_mod.run_chunks(part, b - a, threads)
 
 
 def solve_positions(
@@ -236,11 +271,15 @@ def solve_positions(
     iterations: int = 6,
     final_iterations: int = 6,
     parallel: bool = False,
+    threads: int = 1,
 ) -> np.ndarray:
     """Solve the position field from the coarsest level to level 0.
 
     Vertices of one colour are independent; ``parallel=True`` updates them with ``prange``
-    (same result, faster on an idle multi-core machine, slower on an oversubscribed one).
+    (same result, faster on an idle multi-core machine, slower on an oversubscribed one);
+    ``threads = 2`` shares each colour phase of the levels of at least 8,000 vertices between
+    the caller and a helper thread in chunks (same result;
+    :func:`crossgen.quad.threads.run_chunks`).
 
     Returns
     -------
@@ -256,8 +295,19 @@ def solve_positions(
     for li in range(len(levels) - 1, -1, -1):
         lv = levels[li]
         sweeps = final_iterations if li == 0 else iterations
-        M = _link_middles(lv.V, lv.N, lv.ptr, lv.idx)
+        if threads > 1 and len(lv.V) >= _THREADED_LEVEL:
+            M = np.zeros((len(lv.idx), 3))
+
+            def middles(lo: int, hi: int, lv: Level = lv, M: np.ndarray = M) -> None:
+                _link_middles_part(lv.V, lv.N, lv.ptr, lv.idx, M, lo, hi)
+
+            threads_mod.run_chunks(middles, len(lv.V), threads)
+        else:
+            M = _link_middles(lv.V, lv.N, lv.ptr, lv.idx)
         for _ in range(sweeps):
+            if threads > 1 and not parallel and len(lv.V) >= _THREADED_LEVEL:
+                _sweep_threaded(lv, O, M, threads)
+                continue
             sweep = _sweep_parallel if parallel and len(lv.V) > 20_000 else _sweep_serial
             sweep(
                 lv.V, lv.N, lv.Q, O, lv.S, lv.ptr, lv.idx, lv.w, lv.CO, lv.CQ, lv.COw,

@@ -54,6 +54,7 @@ def refine_long_edges(
     max_faces: int = 1_500_000,
     vertex_data: np.ndarray | None = None,
     return_edges: bool = False,
+    table: tuple | None = None,
 ) -> tuple:
     """Split every edge longer than ``max_len`` at its midpoint until none is left.
 
@@ -70,6 +71,8 @@ def refine_long_edges(
         Refinement stops before exceeding this many faces.
     vertex_data : (n, k) float64, optional
         Per-vertex values, linearly interpolated onto new vertices.
+    table : tuple, optional
+        :func:`edge_table` of the input ``F``, if known (the first pass needs it).
 
     Returns
     -------
@@ -87,7 +90,7 @@ def refine_long_edges(
     data = None if vertex_data is None else np.asarray(vertex_data, np.float64).reshape(len(V), -1)
     parent = np.arange(len(F))
     while True:
-        table = edge_table(F)
+        table = edge_table(F) if table is None else table
         E, FE = table[0], table[1]
         length = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
         long_edge = length > np.minimum(limit[E[:, 0]], limit[E[:, 1]])
@@ -101,6 +104,7 @@ def refine_long_edges(
         if data is not None:
             data = np.vstack([data, 0.5 * (data[ea] + data[eb])])
         F, parent = _split_faces(F, mid[FE], parent)
+        table = None  # of the split faces: computed by the next pass
 
 
 def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -23,6 +23,8 @@ instead of one cluster of irregular vertices (docs/BENCHMARKS.md, session 6).
 
 from __future__ import annotations
 
+from functools import partial
+
 import numba
 import numpy as np
 import scipy.sparse as sp
@@ -32,9 +34,10 @@ from scipy.sparse.csgraph import connected_components
 from crossgen import mesh
 from crossgen.field import singularities
 from crossgen.quad.edges import edge_table
+from crossgen.quad.threads import submit
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _fit_rates(nf, f, g, d, delta, n, reg):
     """Per face, ``W`` minimising ``sum (d . W - delta)^2 + reg (|W|^2 + 1e3 (n . W)^2)`` over
     its inner edges, ``d`` projected into the face plane (a 3x3 solve per face).
@@ -109,7 +112,7 @@ def _rotation_rate(
     return _fit_rates(len(F), f, g, d, delta, n, reg)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _edge_rotations(V, F, u, n, E, f, g):
     """Per inner edge: the field's rotation ``delta`` from face ``f`` to ``g`` (reduced to
     (-45, 45] degrees), the centroid step ``d`` and ``d . d``, with the products and order of
@@ -224,6 +227,8 @@ def conformal_scale(
     pair_area: float = np.inf,
     normals: np.ndarray | None = None,
     areas: np.ndarray | None = None,
+    threads: int = 1,
+    table: tuple | None = None,
 ) -> np.ndarray:
     """Log-scale ``phi (n,)`` per vertex, zero mean by area, clamped to ``[-clamp, clamp]``.
 
@@ -247,24 +252,33 @@ def conformal_scale(
         lowering it there would resize that whole part.
     normals, areas : (f, 3) and (f,) float64, optional
         The face normals and areas of ``V, F`` when the caller has them.
+    threads : int
+        2: the sparse factorisation runs on a helper thread (:mod:`crossgen.quad.threads`)
+        while the caller fits the rotation rates; the same result.
+    table : tuple, optional
+        :func:`crossgen.quad.edges.edge_table` of ``F``, if known.
     """
     n = mesh.face_normals(V, F) if normals is None else normals
-    table = edge_table(F)  # shared by the rotation rates and the paired zones
-    W = _rotation_rate(V, F, u, n, table)
-    G = -np.cross(n, W)  # target gradient of phi per face
     D, area = gradient_matrix(V, F, normals=n, areas=areas)
     A3 = sp.diags(np.repeat(area, 3))
     L = (D.T @ A3 @ D).tocsc()
     vert_area = np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=len(V))
     eps = 1e-6 * float(L.diagonal().mean()) / max(float(vert_area.mean()), 1e-30)
-    rhs = D.T @ (A3 @ G.reshape(-1))
     # symmetric positive definite: a symmetric fill-reducing order without row pivoting
-    lu = spla.splu(
-        (L + eps * sp.diags(vert_area)).tocsc(),
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.0,
+    system = (L + eps * sp.diags(vert_area)).tocsc()
+    factor = partial(
+        spla.splu, system, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
         options={"SymmetricMode": True},
-    )
+    )  # fmt: skip
+    # the factorisation does not need the field: on the helper thread while this one fits the
+    # field's rotation rates
+    pending = submit(factor) if threads > 1 else None
+    if table is None:  # shared by the rotation rates and the paired zones
+        table = edge_table(F)
+    W = _rotation_rate(V, F, u, n, table)
+    G = -np.cross(n, W)  # target gradient of phi per face
+    rhs = D.T @ (A3 @ G.reshape(-1))
+    lu = factor() if pending is None else pending.result()
     phi = lu.solve(rhs)
     phi -= np.sum(phi * vert_area) / max(vert_area.sum(), 1e-30)
     lower = np.full(len(V), -float(clamp))

@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from crossgen.mesh import undirected_edges
 from crossgen.quad.edges import bucket_order
 from crossgen.quad.prepare import tangent_frames
+from crossgen.quad.threads import chunk_size, run_chunks
 
 
 @numba.njit(cache=True, inline="always")
@@ -73,7 +74,7 @@ def _closest_on_triangle(p, a, b, c):
     return _axpy(_axpy(a, vb * denom, ab), vc * denom, ac)
 
 
-@numba.njit(cache=True, error_model="numpy")
+@numba.njit(cache=True, error_model="numpy", nogil=True)
 def _project_triangles(points, cand, V, F, C, R):
     """Closest point of ``points (p, 3)`` on their candidate triangles ``cand (p, k)``.
 
@@ -110,7 +111,7 @@ def _project_triangles(points, cand, V, F, C, R):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _project_segments(points, cand, V, S):
     out = np.zeros_like(points)
     for i in range(len(points)):
@@ -127,7 +128,7 @@ def _project_segments(points, cand, V, S):
     return out
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_cells(P, origin, h, dims):
     """Cell ``(n,)`` of each point in the grid of ``dims`` cells of side ``h`` from ``origin``
     (points outside it go to the nearest cell), row-major."""
@@ -141,7 +142,7 @@ def _grid_cells(P, origin, h, dims):
     return cell
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _centroids_and_mean_area(V, F):
     """Triangle centroids ``(f, 3)`` (``V[F].mean(axis=1)``, same sums), each triangle's
     largest centroid-to-corner distance (``(f,)``, enlarged by a round-off margin) and the mean
@@ -165,7 +166,7 @@ def _centroids_and_mean_area(V, F):
     return C, R, total / max(len(F), 1)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _grid_knn(X, k, Ps, ids, start, origin, h, dims, max_ring):
     """Indices ``(p, k)`` of the ``k`` grid points nearest each row of ``X``, nearest first.
 
@@ -264,8 +265,9 @@ class PointGrid:
         self.origin, self.h, self.dims = lo, h, dims
         self._tree = None
 
-    def query(self, X: np.ndarray, k: int, max_ring: int = 3) -> np.ndarray:
-        """Indices ``(p, min(k, n))`` of the nearest points, nearest first."""
+    def query(self, X: np.ndarray, k: int, max_ring: int = 3, threads: int = 1) -> np.ndarray:
+        """Indices ``(p, min(k, n))`` of the nearest points, nearest first; ``threads = 2``
+        shares the queries with a helper thread (the same result)."""
         X = np.ascontiguousarray(X, dtype=np.float64).reshape(-1, 3)
         k = min(k, len(self.points))
         out = np.zeros((len(X), k), dtype=np.int64)
@@ -273,9 +275,17 @@ class PointGrid:
             return out
         # queries in cell order: neighbouring queries read the same cells
         order = np.argsort(_grid_cells(X, self.origin, self.h, self.dims))
-        out[order] = _grid_knn(
-            X[order], k, self.Ps, self.ids, self.start, self.origin, self.h, self.dims, max_ring
-        )
+        Xs = X[order]
+        near = np.zeros((len(X), k), dtype=np.int64)
+
+        def part(lo: int, hi: int) -> None:
+            near[lo:hi] = _grid_knn(
+                Xs[lo:hi], k, self.Ps, self.ids, self.start, self.origin, self.h, self.dims,
+                max_ring,
+            )  # fmt: skip
+
+        run_chunks(part, len(X), threads)
+        out[order] = near
         far = np.flatnonzero(out[:, 0] < 0)
         if len(far):
             if self._tree is None:
@@ -290,12 +300,16 @@ class SurfaceProjector:
 
     Candidates are the ``k`` triangles with the nearest centroids (a :class:`PointGrid`) and the
     ``k`` edges with the nearest midpoints (a k-d tree), so the mesh should have short edges
-    compared with the distances projected over (``prepare.refine_long_edges``).
+    compared with the distances projected over (``prepare.refine_long_edges``). ``threads = 2``
+    shares :meth:`to_surface`'s queries and projections with a helper thread (the same result).
     """
 
-    def __init__(self, V: np.ndarray, F: np.ndarray, feature_edges: np.ndarray, k: int = 8):
+    def __init__(
+        self, V: np.ndarray, F: np.ndarray, feature_edges: np.ndarray, k: int = 8,
+        threads: int = 1,
+    ):  # fmt: skip
         self.V, self.F, self.S = V, F, feature_edges
-        self.k = k
+        self.k, self.threads = k, threads
         centroids, self.radius, area = _centroids_and_mean_area(
             np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
         )
@@ -306,8 +320,20 @@ class SurfaceProjector:
 
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the triangles, ``(n, 3)``."""
-        cand = self.tri_grid.query(points, self.k)
-        return _project_triangles(points, cand, self.V, self.F, self.tri_grid.points, self.radius)
+        cand = self.tri_grid.query(points, self.k, threads=self.threads)
+        if self.threads < 2 or len(points) <= chunk_size(len(points)):
+            return _project_triangles(
+                points, cand, self.V, self.F, self.tri_grid.points, self.radius
+            )
+        out = np.zeros((len(points), 3))
+
+        def part(lo: int, hi: int) -> None:
+            out[lo:hi] = _project_triangles(
+                points[lo:hi], cand[lo:hi], self.V, self.F, self.tri_grid.points, self.radius
+            )
+
+        run_chunks(part, len(points), self.threads)
+        return out
 
     def to_curves(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the feature edges, ``(n, 3)``."""
@@ -355,7 +381,9 @@ def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
 
 
 def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts."""
+    """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts
+    ``(e,)``: the ``edges`` argument of :func:`smooth_and_project`, :func:`relax_tangential`
+    and :func:`chord_offset`."""
     edges, _, count = undirected_edges(Q, np.roll(Q, -1, axis=1))
     return edges, count
 
@@ -415,6 +443,7 @@ def relax_tangential(
     damping: float = 0.01,
     reach: float = 2.0,
     cg_rtol: float = 1e-10,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Free vertices moved to the harmonic equilibrium in their tangent planes, then reprojected.
 
@@ -441,12 +470,14 @@ def relax_tangential(
         Relative residual at which the rounds after the first stop: they run conjugate gradients
         preconditioned by the first round's sparse factorisation (the matrix changes only with
         the tangent planes), falling back to a fresh factorisation if they do not converge.
+    edges : ((e, 2), (e,)) int64, optional
+        :func:`_edges` of ``Q``, if known.
 
     Returns
     -------
     (m, 3) float64
     """
-    E, _ = _edges(Q)
+    E, _ = _edges(Q) if edges is None else edges
     m = len(P)
     ones = np.ones(len(E))
     A = sp.csr_matrix((ones, (E[:, 0], E[:, 1])), shape=(m, m))
@@ -512,6 +543,7 @@ def chord_offset(
     movable: np.ndarray,
     fraction: float = 0.7,
     cap: float = 0.1,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Vertices moved off the surface so that the quads straddle it instead of cutting chords.
 
@@ -532,6 +564,8 @@ def chord_offset(
         Vertices that may leave the surface (not on curves or corners); vertices on open edges
         of ``Q`` never move.
     fraction, cap : float
+    edges : ((e, 2), (e,)) int64, optional
+        :func:`_edges` of ``Q``, if known.
 
     Returns
     -------
@@ -549,7 +583,7 @@ def chord_offset(
     )
     elen /= np.maximum(cnt, 1.0)
     along = np.clip(fraction * along, -cap * elen, cap * elen)
-    E, count = _edges(Q)
+    E, count = _edges(Q) if edges is None else edges
     movable = movable.copy()
     movable[E[count == 1].ravel()] = False
     return np.where(movable[:, None], P + along[:, None] * N, P)
@@ -562,6 +596,7 @@ def smooth_and_project(
     on_curve: np.ndarray,
     fixed: np.ndarray,
     iterations: int = 3,
+    edges: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Smooth ``QV (m, 3)`` tangentially and reproject, keeping curve and corner vertices on them.
 
@@ -575,12 +610,14 @@ def smooth_and_project(
     fixed : (m,) bool
         Vertices that do not move (feature corners).
     iterations : int
+    edges : ((e, 2), (e,)) int64, optional
+        :func:`_edges` of ``Q``, if known.
 
     Returns
     -------
     (m, 3) float64
     """
-    E, _ = _edges(Q)
+    E, _ = _edges(Q) if edges is None else edges
     m = len(QV)
     P = QV.copy()
     curve_edge = on_curve[E[:, 0]] & on_curve[E[:, 1]]

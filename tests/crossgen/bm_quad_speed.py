@@ -4,7 +4,8 @@ Usage: ``python tests/crossgen/bm_quad_speed.py TREE [TREE ...] [--repeats 3] [-
 
 Each TREE is a folder holding a ``crossgen`` package (e.g. ``git archive REV crossgen | tar -x
 -C TREE``). The inputs are the analytic shapes of ``crossgen bench quad`` at 60k triangles with
-their cached classical field. For every shape, each tree runs in its own child process (the trees
+their cached classical field (``--field quad``: the bench's quad field, as ``crossgen bench
+quad`` meshes them). For every shape, each tree runs in its own child process (the trees
 interleaved shape by shape): one warm-up call (numba compilation or cache load, reported apart),
 then ``--repeats`` timed calls of ``quad_mesh(V, F, u, target_faces=10_000, seed=0)``; the
 median and the minimum wall time and the median CPU time of the process (``time.process_time``,
@@ -213,14 +214,17 @@ def _interleaved(trees: list[Path], path: Path, repeats: int, tmp: str) -> list[
     return cells + [" / ".join(f"{q:.2f}" for q in ratios)]
 
 
-def _inputs(shapes: list[str], folder: Path) -> dict[str, tuple[Path, int]]:
-    from crossgen.bench.quad import _field, _inputs
+def _inputs(shapes: list[str], folder: Path, field: str = "default") -> dict[str, tuple[Path, int]]:
+    """The analytic bench inputs named in ``shapes``, saved with their field (``"default"``:
+    the cached classical field; ``"quad"``: the bench's quad field) as ``folder/NAME.npz``."""
+    from crossgen.bench.quad import _field, _inputs, _quad_field
 
+    make = _quad_field if field == "quad" else _field
     out = {}
     for name, _, V, F in _inputs(False, "analytic"):
         if name in shapes:
             path = folder / f"{name}.npz"
-            np.savez(path, V=V, F=F, u=_field(V, F))
+            np.savez(path, V=V, F=F, u=make(V, F))
             out[name] = (path, len(F))
     return out
 
@@ -234,9 +238,13 @@ def main() -> None:
     parser.add_argument(
         "--shapes", nargs="+", default=["ellipsoid", "torus", "blobs", "superquadric"]
     )
+    parser.add_argument(
+        "--field", choices=["default", "quad"], default="default",
+        help="the cached classical field, or the bench's quad field (bench.quad._quad_field)",
+    )  # fmt: skip
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        inputs = _inputs(args.shapes, Path(tmp))
+        inputs = _inputs(args.shapes, Path(tmp), args.field)
         if args.stages:
             _stage_tables(args.trees, {s: inputs[s] for s in args.shapes}, args.repeats, tmp)
             return

@@ -404,3 +404,69 @@ def test_scatter_add_matches_add_at_bit_for_bit():
     got = scatter_add(index, values, 60)
     assert got.shape == (60, 3) and np.array_equal(got, want)
     assert (got[50:] == 0).all() and np.abs(got).max() > 1e6
+
+
+def test_two_threads_give_the_same_mesh(monkeypatch):
+    from crossgen.quad import position
+
+    calls = []
+    part = position._sweep_part
+    monkeypatch.setattr(position, "_sweep_part", lambda *a: calls.append(a[-2:]) or part(*a))
+    V, F, u = torus(nu=300, nv=80)  # 24k vertices: level 0's phases are shared
+    a = quad_mesh(V, F, u, target_faces=400, seed=1, threads=1)
+    assert not calls
+    b = quad_mesh(V, F, u, target_faces=400, seed=1, threads=2)
+    assert calls  # the threaded sweep ran
+    assert np.array_equal(a[1], b[1]) and np.array_equal(a[0], b[0])
+
+
+def test_threaded_projection_equals_the_serial_one():
+    V, F, _ = torus(nu=120, nv=48)
+    rng = np.random.default_rng(2)
+    X = V[rng.integers(0, len(V), 9000)] + rng.normal(0.0, 0.02, (9000, 3))
+    one = SurfaceProjector(V, F, np.zeros((0, 2), np.int64), threads=1)
+    two = SurfaceProjector(V, F, np.zeros((0, 2), np.int64), threads=2)
+    ref = one.to_surface(X)
+    assert np.array_equal(two.to_surface(X), ref)
+    assert np.array_equal(two.tri_grid.query(X, 8, threads=2), one.tri_grid.query(X, 8))
+    assert np.abs(ref - X).max() > 1e-3  # the points moved onto the surface
+
+
+def test_run_chunks_covers_every_item_once_and_raises_the_helpers_error():
+    from crossgen.quad.threads import resolve, run_chunks
+
+    for threads in (1, 2):
+        for n in (0, 100, 10_000, 12_345):
+            seen = np.zeros(n, dtype=np.int64)
+            parts = []
+
+            def add(lo, hi, seen=seen, parts=parts):
+                seen[lo:hi] += 1
+                parts.append(hi - lo)
+
+            run_chunks(add, n, threads)
+            assert (seen == 1).all()
+            assert len(parts) == (0 if n == 0 else 1 if n <= 256 else 16)
+
+    def fail(lo, hi):
+        if lo >= 5000:
+            raise RuntimeError("chunk failed")
+
+    with pytest.raises(RuntimeError, match="chunk failed"):
+        run_chunks(fail, 10_000, 2)
+    assert resolve(1) == 1 and resolve(8) == 2 and resolve(None) in (1, 2)
+    with pytest.raises(ValueError):
+        resolve(0)
+
+
+def test_default_threads_follow_the_free_cores(monkeypatch):
+    from crossgen.quad import threads
+
+    monkeypatch.setattr(threads, "available_cores", lambda: 2)
+    for busy, expected in ((0, 2), (1, 1), (3, 1), (None, 2)):
+        monkeypatch.setattr(threads, "other_runnable", lambda busy=busy: busy)
+        assert threads.resolve(None) == expected
+    monkeypatch.setattr(threads, "available_cores", lambda: 1)
+    monkeypatch.setattr(threads, "other_runnable", lambda: 0)
+    assert threads.resolve(None) == 1
+    assert threads.resolve(2) == 2  # an explicit count is kept

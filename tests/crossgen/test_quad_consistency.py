@@ -76,7 +76,7 @@ def _plane_lattice(rng, nx=14, ny=12, spacing=0.3):
     return V, F, N, Q, O, S
 
 
-def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired():
+def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired(monkeypatch):
     rng = np.random.default_rng(0)
     V, F, N, Q, O, S = _plane_lattice(rng)
     E, FE = unique_edges(F)
@@ -95,6 +95,13 @@ def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired():
     fixed, charged, remaining = consistency.consistent_offsets(F, FE, E, r, bad, d)
     assert charged == 2 and remaining == 0
     assert (fixed == t).all()  # the cheapest repair puts the offset back
+    # the two components' arcs built on two threads: the same repair
+    jobs = []
+    submit = consistency.submit
+    monkeypatch.setattr(consistency, "submit", lambda *a: jobs.append(a[1]) or submit(*a))
+    two = consistency.consistent_offsets(F, FE, E, r, bad, d, threads=2)
+    assert jobs == [1]  # component 1 went to the helper
+    assert np.array_equal(two[0], fixed) and two[1:] == (charged, remaining)
 
 
 def test_junctions_constrained_in_aligned_frames_on_an_uncombed_plane():
