@@ -9,7 +9,8 @@ result does not depend on the number of threads or on which thread does which pa
 
 Work is handed out in chunks from a shared counter: when the other core is busy (another
 process), the caller takes the chunks the helper thread does not get to, and it waits at the
-end only for a chunk the helper has started.
+end only for a chunk the helper has started; a whole job the helper has not started yet runs
+on the caller's thread (:class:`Job`). A forked child starts its own helper.
 """
 
 from __future__ import annotations
@@ -19,7 +20,15 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 
-__all__ = ["available_cores", "chunk_size", "other_runnable", "resolve", "run_chunks", "submit"]
+__all__ = [
+    "Job",
+    "available_cores",
+    "chunk_size",
+    "other_runnable",
+    "resolve",
+    "run_chunks",
+    "submit",
+]
 
 _POOL: ThreadPoolExecutor | None = None
 _POOL_LOCK = threading.Lock()
@@ -65,9 +74,35 @@ def _pool() -> ThreadPoolExecutor:
         return _POOL
 
 
-def submit(fn: Callable, *args) -> Future:
-    """``fn(*args)`` on the helper thread; its future."""
-    return _pool().submit(fn, *args)
+def _after_fork() -> None:
+    """In a forked child the parent's helper thread does not exist: start a new pool on need."""
+    global _POOL, _POOL_LOCK
+    _POOL, _POOL_LOCK = None, threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_after_fork)
+
+
+class Job:
+    """``fn(*args)`` handed to the helper thread; :meth:`result` runs it on the caller's thread
+    instead if the helper has not started it (busy with other work, or not scheduled), so the
+    caller never waits for a job that has not begun."""
+
+    def __init__(self, fn: Callable, args: tuple):
+        self._fn, self._args = fn, args
+        self._future: Future = _pool().submit(fn, *args)
+
+    def result(self):
+        """The value of ``fn(*args)`` (its exception, if it raised)."""
+        if self._future.cancel():
+            return self._fn(*self._args)
+        return self._future.result()
+
+
+def submit(fn: Callable, *args) -> Job:
+    """``fn(*args)`` on the helper thread (:class:`Job`)."""
+    return Job(fn, args)
 
 
 # A shared range is cut into about this many chunks (at least _LEAST items each): the caller's
@@ -100,5 +135,4 @@ def run_chunks(fn: Callable[[int, int], None], n: int, threads: int) -> None:
 
     helper = submit(take)
     take()
-    if not helper.cancel():  # not started: nothing left for it anyway
-        helper.result()
+    helper.result()  # not started: it finds no chunk left

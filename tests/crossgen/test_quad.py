@@ -459,6 +459,25 @@ def test_run_chunks_covers_every_item_once_and_raises_the_helpers_error():
         resolve(0)
 
 
+def test_a_job_the_helper_has_not_started_runs_on_the_caller():
+    import threading
+
+    from crossgen.quad import threads
+
+    gate = threading.Event()
+    busy = threads.submit(gate.wait, 10.0)  # holds the helper
+    waiting = threads.submit(threading.get_ident)
+    assert waiting.result() == threading.get_ident()  # run here, not on the helper
+    gate.set()
+    assert busy.result() is True
+    started = threads.submit(threading.get_ident)
+    assert started._future.result(timeout=10.0) != threading.get_ident()  # on the helper
+    assert started.result() == started._future.result()
+    threads._after_fork()  # as in a forked child: a new pool on need
+    assert threads._POOL is None
+    assert threads.submit(lambda: 7).result() == 7
+
+
 def test_default_threads_follow_the_free_cores(monkeypatch):
     from crossgen.quad import threads
 
