@@ -56,6 +56,18 @@ target of weight ``FEATURE_WEIGHT``, added as the teacher adds its targets:
 the same test passes and its direction is the principal direction of least curvature,
 which the teacher's curvature target aligns the cross with too. (Open boundaries, by the
 one-sided neighbourhood, did not help: docs/MODEL.md.)
+
+Curvature targets: at anisotropic points the teacher follows the principal curvature
+directions, which a clean cloud determines by itself. Each node fits a height quadric
+``h = a x^2 + b x y + c y^2 + d x + e y + f`` in its tangent frame to its nearest points among
+a fixed random subsample of the nodes (a wide neighbourhood at a quarter of the cost; the
+clouds' normals are the faces' of a tessellated mesh, so a narrow fit follows the facets), the
+neighbours whose normals point within about 45 degrees of its own only. The Hessian
+``[[2a, b], [b, 2c]]`` gives the principal direction and ``g = |k1 - k2|``; the target's
+confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, and a factor
+``1 / (1 + (noise / noise_0)^4)`` of the cloud's :func:`noise_level` (reaching 0 at
+``3 noise_0``) turns the targets off on noisy clouds, where a fit over this neighbourhood is
+worse than the head. They are added as the feature targets are.
 """
 
 from __future__ import annotations
@@ -91,6 +103,19 @@ SOLVE_LENGTH, SOLVE_POWER = 0.7, 2.0
 #: sure). Chosen on training shapes 0-15 with model 0.6 (docs/MODEL.md, "Feature targets in
 #: the solve (session 9)").
 FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
+#: :func:`curvature_targets`: each node fits a height quadric to its ``CURVATURE_NEIGHBOURS``
+#: nearest points among a fixed random ``1 / CURVATURE_THIN`` of the nodes, those whose normal
+#: is within ``arccos(CURVATURE_COS)`` of its own (signed: not the far side of a thin wall nor
+#: the other face of a sharp edge); the target's confidence is
+#: ``g^2 / (g^2 + CURVATURE_GAP^2)`` with ``g = |k1 - k2|`` (unit-cube curvature) times a fade
+#: in the cloud's :func:`noise_level`, about ``1 / (1 + (noise / CURVATURE_NOISE)^4)`` and 0
+#: from ``3 CURVATURE_NOISE`` (:func:`_noise_fade`), and
+#: :func:`smooth_learned_field` weights it ``CURVATURE_WEIGHT``. Chosen on training shapes
+#: 0-15 with model 0.6 (docs/MODEL.md, "Curvature targets in the solve (session 10)").
+CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 64, 4, 0.7
+CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 2.0
+#: A fit with fewer usable neighbours than this gives no target.
+CURVATURE_MIN_USED = 12
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -142,15 +167,20 @@ def smooth_learned_field(
     u: np.ndarray,
     definiteness: np.ndarray,
     length: float,
+    *,
+    noise: float | None = None,
 ) -> np.ndarray:
     """The runtime's smoothing of a learned cross field: :func:`solve_cross_field` with
-    confidence ``definiteness ** SOLVE_POWER`` over a length of ``SOLVE_LENGTH * length``.
+    confidence ``definiteness ** SOLVE_POWER`` over a length of ``SOLVE_LENGTH * length``,
+    sharp-edge targets of weight ``FEATURE_WEIGHT`` and curvature targets of weight
+    ``CURVATURE_WEIGHT`` that fade with the cloud's noise.
 
     Parameters
     ----------
     points, normals, u : (n, 3) float, the head's directions ``u`` at ``points``
     definiteness : (n,) float >= 0, the head's (all 1 for models without that output)
     length : the cloud's width (:func:`smoothing_length`)
+    noise : the cloud's :func:`noise_level`; None (the default) estimates it from ``points``
 
     Returns
     -------
@@ -159,8 +189,17 @@ def smooth_learned_field(
     s = np.asarray(definiteness, dtype=np.float64)
     if s.shape != (len(points),) or not np.all(np.isfinite(s)) or (s < 0).any():
         raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
+    if noise is None:
+        noise = noise_level(points)
     return solve_cross_field(
-        points, normals, u, s**SOLVE_POWER, SOLVE_LENGTH * length, feature_weight=FEATURE_WEIGHT
+        points,
+        normals,
+        u,
+        s**SOLVE_POWER,
+        SOLVE_LENGTH * length,
+        feature_weight=FEATURE_WEIGHT,
+        curvature_weight=CURVATURE_WEIGHT,
+        noise=noise,
     )
 
 
@@ -196,6 +235,116 @@ def _features(nbr: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     lam, vec = np.linalg.eigh(np.einsum("nki,nkj->nij", nj, nj) / nbr.shape[1])
     found = (lam[:, 1] >= FEATURE_SPREAD) & (lam[:, 0] <= FEATURE_PLANAR * lam[:, 1])
     return tangent_unit(vec[:, :, 0], nrm), found
+
+
+def curvature_targets(
+    points: np.ndarray, normals: np.ndarray, noise: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Principal curvature directions of a cloud and how well they are determined (module
+    docstring, "Curvature targets").
+
+    Parameters
+    ----------
+    points : (n, 3) float, unit-cube frame (the confidence's scales are in its units)
+    normals : (n, 3) float, nonzero; their signs matter only in that a neighbour whose normal
+        points away from a point's (the far side of a thin wall) is left out of its fit
+    noise : float >= 0, the cloud's :func:`noise_level`
+
+    Returns
+    -------
+    dirs : (n, 3) float64, unit directions tangent to ``normals``, one principal direction
+        (the other is ``n x dirs``, the same cross)
+    confidence : (n,) float64 in [0, 1), 0 where the fit is not determined
+    """
+    p = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or nrm.shape != p.shape:
+        raise ValueError("points and normals must be (n, 3) arrays of one length")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise must be finite and >= 0, got {noise}")
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    from crossgen.quad.prepare import tangent_frames
+
+    e1, e2 = tangent_frames(nrm)
+    theta, conf = _curvatures(p, nrm, e1, e2, float(noise))
+    return np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2, conf
+
+
+def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`curvature_targets` in given unit normals and frames ``(e1, e2)``: the angle of
+    the principal direction in each frame and the confidence, ``(n,)`` each."""
+    n = len(p)
+    conf = np.zeros(n)
+    fade = _noise_fade(noise)
+    if n < CURVATURE_MIN_USED or fade == 0:
+        return np.zeros(n), conf
+    rng = np.random.default_rng(0)
+    m = max(n // CURVATURE_THIN, min(n, CURVATURE_NEIGHBOURS))
+    sub = np.sort(rng.choice(n, m, replace=False))
+    k = min(CURVATURE_NEIGHBOURS, m)
+    _, nb = cKDTree(p[sub]).query(p, k, workers=-1)
+    nbr = sub[nb.reshape(n, k)].astype(np.int64)
+    s11, s12, s22 = np.zeros(n), np.zeros(n), np.zeros(n)
+    r2, used = np.zeros(n), np.zeros(n, dtype=np.int64)
+    _fit_quadrics(p, nrm, e1, e2, nbr, CURVATURE_COS, s11, s12, s22, r2, used)
+    gap2 = (s11 - s22) ** 2 + 4.0 * s12**2  # |k1 - k2|^2
+    ok = used >= CURVATURE_MIN_USED
+    conf[ok] = fade * gap2[ok] / (gap2[ok] + CURVATURE_GAP**2)
+    return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf
+
+
+def _noise_fade(noise: float) -> float:
+    """Factor of the curvature targets at a cloud's noise: ``1 / (1 + (noise / noise_0)^4)``
+    with ``noise_0 = CURVATURE_NOISE``, shifted and scaled to reach 0 at ``3 noise_0`` (1 at 0;
+    0.93 at ``noise_0 / 2``, 0.49 at ``noise_0``, 0 from ``3 noise_0``, so the fit is skipped)."""
+    end = 1.0 / (1.0 + 3.0**4)
+    return max(0.0, (1.0 / (1.0 + (noise / CURVATURE_NOISE) ** 4) - end) / (1.0 - end))
+
+
+@numba.njit(parallel=True, cache=True)
+def _fit_quadrics(p, nrm, e1, e2, nbr, cos_min, s11, s12, s22, r2, used):  # pragma: no cover
+    """Per point ``i``: least-squares height quadric ``h = a x^2 + b x y + c y^2 + d x + e y +
+    f`` over its neighbours ``nbr[i]`` whose normal ``n_j . n_i > cos_min``, in the frame
+    ``(e1_i, e2_i, n_i)`` (coordinates scaled by their RMS radius for conditioning; a ridge of
+    1e-6 there). Writes the Hessian ``s11 = 2a, s12 = b, s22 = 2c`` (the shape operator at a
+    level tangent plane), the RMS radius squared and the number of neighbours used."""
+    n, k = nbr.shape
+    for i in numba.prange(n):
+        xs, ys, hs = np.zeros(k), np.zeros(k), np.zeros(k)
+        cnt, acc = 0, 0.0
+        for t in range(k):
+            j = nbr[i, t]
+            if nrm[j, 0] * nrm[i, 0] + nrm[j, 1] * nrm[i, 1] + nrm[j, 2] * nrm[i, 2] <= cos_min:
+                continue
+            dx, dy, dz = p[j, 0] - p[i, 0], p[j, 1] - p[i, 1], p[j, 2] - p[i, 2]
+            x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+            y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+            xs[cnt], ys[cnt] = x, y
+            hs[cnt] = dx * nrm[i, 0] + dy * nrm[i, 1] + dz * nrm[i, 2]
+            acc += x * x + y * y
+            cnt += 1
+        used[i] = cnt
+        if cnt < 6 or acc <= 0.0:
+            continue
+        rr = acc / cnt
+        sc = 1.0 / np.sqrt(rr)
+        A = np.zeros((6, 6))
+        b = np.zeros(6)
+        v = np.zeros(6)
+        for t in range(cnt):
+            x, y = xs[t] * sc, ys[t] * sc
+            v[0], v[1], v[2], v[3], v[4], v[5] = x * x, x * y, y * y, x, y, 1.0
+            for r in range(6):
+                b[r] += v[r] * hs[t]
+                for c in range(r, 6):
+                    A[r, c] += v[r] * v[c]
+        for r in range(6):
+            A[r, r] += 1e-6
+            for c in range(r):
+                A[r, c] = A[c, r]
+        q = np.linalg.solve(A, b)
+        ss = sc * sc
+        s11[i], s12[i], s22[i], r2[i] = 2.0 * q[0] * ss, q[1] * ss, 2.0 * q[2] * ss, rr
 
 
 @numba.njit(parallel=True, cache=True)
@@ -308,6 +457,8 @@ def solve_cross_field(
     max_points: int = 40_000,
     tolerance: tuple[float, int] = (1e-6, 2000),
     feature_weight: float = 0.0,
+    curvature_weight: float = 0.0,
+    noise: float = 0.0,
 ) -> np.ndarray:
     """Cross field closest to ``u`` where it is confident and smooth elsewhere: the minimum
     of the module docstring's ``E`` on the points' nearest-neighbour graph.
@@ -334,6 +485,9 @@ def solve_cross_field(
     tolerance : conjugate gradients' relative residual and iteration cap
     feature_weight : float >= 0, weight of the sharp-edge targets (:func:`feature_targets`,
         found on the graph's nodes) added to ``confidence``; 0 (the default) adds none
+    curvature_weight : float >= 0, weight of the curvature targets (:func:`curvature_targets`
+        on the graph's nodes, times their confidence); 0 (the default) adds none
+    noise : float >= 0, the cloud's :func:`noise_level`, which fades the curvature targets
 
     Returns
     -------
@@ -341,9 +495,11 @@ def solve_cross_field(
     """
     if np.ndim(length) != 0:
         raise ValueError("length must be one number")
-    if not (np.isfinite(feature_weight) and feature_weight >= 0):
-        raise ValueError(f"feature_weight must be finite and >= 0, got {feature_weight}")
-    extra = (*tolerance, float(feature_weight))
+    for name, value in (("feature_weight", feature_weight), ("curvature_weight", curvature_weight),
+                        ("noise", noise)):  # fmt: skip
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"{name} must be finite and >= 0, got {value}")
+    extra = (*tolerance, float(feature_weight), float(curvature_weight), float(noise))
     return _on_graph(points, normals, u, confidence, length, neighbours, max_points, _solve, extra)
 
 
@@ -443,9 +599,9 @@ def _smooth(p, nrm, e1, e2, w, m, k, lengths, max_rounds, at) -> np.ndarray:
 
 def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
     """The global solve of :func:`solve_cross_field` at nodes ``p (n, 3)`` with targets
-    ``w = m exp(4 i alpha)`` and confidences ``m`` (plus the sharp-edge targets at the nodes
-    when ``extra``'s feature weight is positive): node ``at[q]``'s cross per query."""
-    rtol, maxiter, feature_weight = extra
+    ``w = m exp(4 i alpha)`` and confidences ``m`` (plus the sharp-edge and curvature targets
+    at the nodes when ``extra``'s weights are positive): node ``at[q]``'s cross per query."""
+    rtol, maxiter, feature_weight, curvature_weight, noise = extra
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
     n, nb = len(p), nbr[:, 1:].astype(np.int64)  # the point itself adds nothing to E
     if feature_weight > 0:  # the sharp-edge targets, added as the teacher adds its targets
@@ -454,6 +610,11 @@ def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
         angle = np.arctan2(np.einsum("ij,ij->i", t, e2), np.einsum("ij,ij->i", t, e1))
         w = w + wf * np.exp(4j * angle)
         m = m + wf
+    if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
+        theta, conf = _curvatures(p, nrm, e1, e2, noise)
+        wc = curvature_weight * conf
+        w = w + wc * np.exp(4j * theta)
+        m = m + wc
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
     ell = float(lengths.max())

@@ -237,9 +237,11 @@ def test_solve_on_cells_of_a_dense_cloud_matches_the_full_one() -> None:
 
 def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     from crossgen.field_smoothing import (
+        CURVATURE_WEIGHT,
         FEATURE_WEIGHT,
         SOLVE_LENGTH,
         SOLVE_POWER,
+        noise_level,
         smooth_learned_field,
         solve_cross_field,
     )
@@ -249,9 +251,18 @@ def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     s = rng.uniform(0.05, 1.4, len(p))
     got = smooth_learned_field(p, nrm, u, s, 0.2)
     ref = solve_cross_field(
-        p, nrm, u, s**SOLVE_POWER, SOLVE_LENGTH * 0.2, feature_weight=FEATURE_WEIGHT
+        p,
+        nrm,
+        u,
+        s**SOLVE_POWER,
+        SOLVE_LENGTH * 0.2,
+        feature_weight=FEATURE_WEIGHT,
+        curvature_weight=CURVATURE_WEIGHT,
+        noise=noise_level(p),
     )
     np.testing.assert_array_equal(got, ref)
+    given = smooth_learned_field(p, nrm, u, s, 0.2, noise=noise_level(p))
+    np.testing.assert_array_equal(given, ref)
     assert metrics.angular_error(got, d1, d2).mean() < 0.3 * metrics.angular_error(u, d1, d2).mean()
     with pytest.raises(ValueError, match="definiteness"):
         smooth_learned_field(p, nrm, u, -s, 0.05)
@@ -309,3 +320,84 @@ def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
     assert err(got).mean() < 0.5 * err(plain).mean()  # the faces follow their edges
     with pytest.raises(ValueError, match="feature_weight"):
         solve_cross_field(p, nrm, u, s, 0.035, feature_weight=-1.0)
+
+
+def _ellipsoid_cloud(n: int, noise: float, seed: int):
+    """A cloud sampled from the analytic ellipsoid's mesh (unit-cube frame, the mesh's face
+    normals, as the training draws have), optionally with Gaussian noise on the points, and
+    the exact principal curvatures and directions at the clean points."""
+    from crossgen import analytic, normalize, sample
+
+    shape = analytic.make_shape("ellipsoid", faces=30_000, seed=seed)
+    norm = normalize.Normalization.fit(shape.V)
+    pts, nrm, _ = sample.sample_surface(shape.V, shape.F, n, seed=seed)
+    k1, k2, d1, d2 = shape.principal(pts)
+    rng = np.random.default_rng(seed)
+    return norm.apply(pts) + rng.normal(scale=noise, size=pts.shape), nrm, k1, k2, d1, d2
+
+
+def test_curvature_targets_recover_an_ellipsoid_s_principal_directions() -> None:
+    from crossgen.field_smoothing import curvature_targets, noise_level
+
+    p, nrm, k1, k2, d1, d2 = _ellipsoid_cloud(30_000, 0.0, 3)
+    dirs, conf = curvature_targets(p, nrm, noise_level(p))
+    assert np.abs(np.einsum("ij,ij->i", dirs, nrm)).max() < 1e-9
+    assert conf.min() >= 0 and conf.max() < 1
+    err = metrics.angular_error(dirs, d1, d2)
+    aniso = metrics.anisotropic_mask(k1, k2)
+    sure = aniso & (conf > 0.5)
+    assert aniso.mean() > 0.5 and sure.sum() > 0.7 * aniso.sum()
+    assert np.median(err[sure]) < 0.02 and err[sure].mean() < 0.03  # random: 0.27
+    # near the umbilics (|k1 - k2| small against the fit's scale) the confidence is low
+    ratio = np.abs(k1 - k2) / (np.abs(k1) + np.abs(k2))
+    assert conf[ratio < 0.03].mean() < 0.5 * conf[ratio > 0.3].mean()
+    # the far side of a thin wall (normals pointing away) is left out of each fit
+    top = p.copy()
+    top[:, 2] += 0.004  # a second sheet 0.004 away, its normals flipped
+    both = np.concatenate([p, top[::-1]]), np.concatenate([nrm, -nrm[::-1]])
+    d2s, c2s = curvature_targets(*both, noise_level(p))
+    e2s = metrics.angular_error(d2s[: len(p)], d1, d2)
+    assert e2s[sure].mean() < 0.05 and np.median(c2s[: len(p)][sure]) > 0.5
+
+
+def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() -> None:
+    from crossgen.field_smoothing import (
+        CURVATURE_NOISE,
+        CURVATURE_WEIGHT,
+        FEATURE_WEIGHT,
+        SOLVE_LENGTH,
+        curvature_targets,
+        noise_level,
+        smooth_learned_field,
+        solve_cross_field,
+    )
+
+    clean = _ellipsoid_cloud(30_000, 0.0, 4)
+    noisy = _ellipsoid_cloud(30_000, 0.01, 4)
+    _, c_clean = curvature_targets(clean[0], clean[1], noise_level(clean[0]))
+    _, c_noisy = curvature_targets(noisy[0], noisy[1], noise_level(noisy[0]))
+    assert np.median(c_clean) > 0.6 and not c_noisy.any()  # 1 % noise: off
+    # an unsure, partly random head is pulled to the principal directions on the clean cloud
+    p, nrm, k1, k2, d1, d2 = clean
+    rng = np.random.default_rng(5)
+    n_unit = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    u = tangent_unit(_turned(rng, n_unit, d1, d2, 0.6), n_unit)
+    s = np.full(len(p), 0.5)
+    aniso = metrics.anisotropic_mask(k1, k2)
+    err = lambda a: metrics.angular_error(a, d1, d2)[aniso].mean()  # noqa: E731
+    plain = solve_cross_field(p, nrm, u, s**2, 0.035)
+    with_curv = solve_cross_field(
+        p, nrm, u, s**2, 0.035, curvature_weight=CURVATURE_WEIGHT, noise=noise_level(p)
+    )
+    assert err(with_curv) < 0.3 * err(plain) and err(with_curv) < 0.02
+    # on the noisy cloud the runtime's field is the solve without them, though a fit there
+    # (the cloud taken as clean) would have moved it
+    q, qn = noisy[0], noisy[1]
+    faded = smooth_learned_field(q, qn, u, s, 0.1)
+    as_clean = smooth_learned_field(q, qn, u, s, 0.1, noise=0.0)
+    none = solve_cross_field(q, qn, u, s**2, SOLVE_LENGTH * 0.1, feature_weight=FEATURE_WEIGHT)
+    np.testing.assert_array_equal(faded, none)
+    assert metrics.angular_error(as_clean, none, np.cross(qn, none)).mean() > 0.02
+    # half-way noise fades the targets part-way
+    _, c_half = curvature_targets(clean[0], clean[1], 0.5 * CURVATURE_NOISE)
+    assert 0.8 * c_clean.mean() < c_half.mean() < 0.97 * c_clean.mean()
