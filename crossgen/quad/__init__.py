@@ -43,7 +43,6 @@ from crossgen.quad import (
     topology,
 )
 from crossgen.quad import threads as threads_mod
-from crossgen.quad.edges import edge_table
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["QUAD_FIELD_OPTIONS", "quad_field", "quad_mesh"]
@@ -310,12 +309,12 @@ def quad_mesh(
         count = target_faces if target_faces is not None else max(len(F) // 8, 100)
         scale = 2.0 * np.sqrt(area / count)
     S = np.full(len(V), scale)
-    table = edge_table(F)  # of the welded input: the scale's and the refinement's first pass
+    table = None  # the welded input's edge table: the scale's and the refinement's first pass
     if adaptive_scale:
-        phi = conformal_scale(
+        phi, table = conformal_scale(
             V, F, u, pair_clamp=pair_clamp, pair_distance=scale,
             pair_area=_PAIR_ZONE_CELLS * scale**2, normals=fn, areas=fa, threads=nthreads,
-            table=table,
+            return_table=True,
         )  # fmt: skip
         va = np.bincount(F.ravel(), weights=np.repeat(fa / 3.0, 3), minlength=len(V))
         # same cell count as the uniform lattice: sum(area / S^2) = area / scale^2

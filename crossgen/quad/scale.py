@@ -229,7 +229,8 @@ def conformal_scale(
     areas: np.ndarray | None = None,
     threads: int = 1,
     table: tuple | None = None,
-) -> np.ndarray:
+    return_table: bool = False,
+) -> np.ndarray | tuple[np.ndarray, tuple]:
     """Log-scale ``phi (n,)`` per vertex, zero mean by area, clamped to ``[-clamp, clamp]``.
 
     Parameters
@@ -257,6 +258,8 @@ def conformal_scale(
         while the caller fits the rotation rates; the same result.
     table : tuple, optional
         :func:`crossgen.quad.edges.edge_table` of ``F``, if known.
+    return_table : bool
+        Return ``(phi, table)``: the edge table too (computed during the factorisation).
     """
     n = mesh.face_normals(V, F) if normals is None else normals
     D, area = gradient_matrix(V, F, normals=n, areas=areas)
@@ -291,7 +294,8 @@ def conformal_scale(
         ids = ids[(index > 0) & low[ids]]
         zone = paired_zones(V, F, low, ids, pair_distance, vert_area, pair_area, edges=table[0])
         lower[zone] = -float(pair_clamp)
-    return np.clip(phi, lower, clamp)
+    phi = np.clip(phi, lower, clamp)
+    return (phi, table) if return_table else phi
 
 
 def paired_zones(

@@ -195,6 +195,12 @@ def test_conformal_scale_on_torus_is_log_radius():
     assert abs(slope - 1.0) < 0.05
     rotated = conformal_scale(V, F, np.cross(face_normals(V, F), u))  # another representative
     assert np.allclose(rotated, phi, atol=1e-8)
+    # the factorisation on the helper thread, and the edge table handed back: the same
+    from crossgen.quad.edges import edge_table
+
+    two, table = conformal_scale(V, F, u, threads=2, return_table=True)
+    assert np.array_equal(two, phi)
+    assert all(np.array_equal(a, b) for a, b in zip(table, edge_table(F), strict=True))
 
 
 def test_deterministic_given_seed():
