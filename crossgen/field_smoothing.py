@@ -64,7 +64,9 @@ a fixed random subsample of the nodes (a wide neighbourhood at a quarter of the 
 clouds' normals are the faces' of a tessellated mesh, so a narrow fit follows the facets), the
 neighbours whose normals point within about 45 degrees of its own only. The Hessian
 ``[[2a, b], [b, 2c]]`` gives the principal direction and ``g = |k1 - k2|``; the target's
-confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, and a factor
+confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, a factor
+``1 / (1 + (sigma / (beta g r^2))^2)`` (``sigma`` the fit's RMS height residual, ``r`` its
+radius) lowers it where a quadric does not fit, and a factor
 ``1 / (1 + (noise / noise_0)^4)`` of the cloud's :func:`noise_level` (reaching 0 at
 ``3 noise_0``) turns the targets off on noisy clouds, where a fit over this neighbourhood is
 worse than the head. They are added as the feature targets are.
@@ -114,6 +116,10 @@ FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: 0-15 with model 0.6 (docs/MODEL.md, "Curvature targets in the solve (session 10)").
 CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 64, 4, 0.7
 CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 2.0
+#: ... and times ``1 / (1 + (sigma / (CURVATURE_RESIDUAL g r^2))^2)``, ``sigma`` the fit's RMS
+#: height residual and ``r`` its RMS radius: a quadric that does not fit (a fillet narrower than
+#: the neighbourhood, an edge, facets) counts less.
+CURVATURE_RESIDUAL = 0.2
 #: A fit with fewer usable neighbours than this gives no target.
 CURVATURE_MIN_USED = 12
 
@@ -285,11 +291,13 @@ def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray]:
     _, nb = cKDTree(p[sub]).query(p, k, workers=-1)
     nbr = sub[nb.reshape(n, k)].astype(np.int64)
     s11, s12, s22 = np.zeros(n), np.zeros(n), np.zeros(n)
-    r2, used = np.zeros(n), np.zeros(n, dtype=np.int64)
-    _fit_quadrics(p, nrm, e1, e2, nbr, CURVATURE_COS, s11, s12, s22, r2, used)
+    r2, res2, used = np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int64)
+    _fit_quadrics(p, nrm, e1, e2, nbr, CURVATURE_COS, s11, s12, s22, r2, res2, used)
     gap2 = (s11 - s22) ** 2 + 4.0 * s12**2  # |k1 - k2|^2
-    ok = used >= CURVATURE_MIN_USED
-    conf[ok] = fade * gap2[ok] / (gap2[ok] + CURVATURE_GAP**2)
+    scale2 = CURVATURE_RESIDUAL**2 * gap2 * r2**2  # (beta g r^2)^2
+    ok = (used >= CURVATURE_MIN_USED) & (scale2 > 0)
+    fit = 1.0 / (1.0 + res2[ok] / scale2[ok])
+    conf[ok] = fade * fit * gap2[ok] / (gap2[ok] + CURVATURE_GAP**2)
     return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf
 
 
@@ -302,12 +310,13 @@ def _noise_fade(noise: float) -> float:
 
 
 @numba.njit(parallel=True, cache=True)
-def _fit_quadrics(p, nrm, e1, e2, nbr, cos_min, s11, s12, s22, r2, used):  # pragma: no cover
+def _fit_quadrics(p, nrm, e1, e2, nbr, cos_min, s11, s12, s22, r2, res2, used):  # pragma: no cover
     """Per point ``i``: least-squares height quadric ``h = a x^2 + b x y + c y^2 + d x + e y +
     f`` over its neighbours ``nbr[i]`` whose normal ``n_j . n_i > cos_min``, in the frame
     ``(e1_i, e2_i, n_i)`` (coordinates scaled by their RMS radius for conditioning; a ridge of
     1e-6 there). Writes the Hessian ``s11 = 2a, s12 = b, s22 = 2c`` (the shape operator at a
-    level tangent plane), the RMS radius squared and the number of neighbours used."""
+    level tangent plane), the RMS radius squared, the mean square height residual (over
+    ``used - 6`` degrees of freedom) and the number of neighbours used."""
     n, k = nbr.shape
     for i in numba.prange(n):
         xs, ys, hs = np.zeros(k), np.zeros(k), np.zeros(k)
@@ -343,8 +352,14 @@ def _fit_quadrics(p, nrm, e1, e2, nbr, cos_min, s11, s12, s22, r2, used):  # pra
             for c in range(r):
                 A[r, c] = A[c, r]
         q = np.linalg.solve(A, b)
+        sq = 0.0
+        for t in range(cnt):
+            x, y = xs[t] * sc, ys[t] * sc
+            e = hs[t] - (q[0] * x * x + q[1] * x * y + q[2] * y * y + q[3] * x + q[4] * y + q[5])
+            sq += e * e
         ss = sc * sc
         s11[i], s12[i], s22[i], r2[i] = 2.0 * q[0] * ss, q[1] * ss, 2.0 * q[2] * ss, rr
+        res2[i] = sq / max(cnt - 6, 1)
 
 
 @numba.njit(parallel=True, cache=True)

@@ -398,6 +398,9 @@ def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() 
     none = solve_cross_field(q, qn, u, s**2, SOLVE_LENGTH * 0.1, feature_weight=FEATURE_WEIGHT)
     np.testing.assert_array_equal(faded, none)
     assert metrics.angular_error(as_clean, none, np.cross(qn, none)).mean() > 0.02
+    # a fit that does not fit its points counts less, even where the noise estimate says clean
+    _, c_rough = curvature_targets(noisy[0], noisy[1], 0.0)
+    assert np.median(c_rough) < 0.5 * np.median(c_clean)
     # half-way noise fades the targets part-way
     _, c_half = curvature_targets(clean[0], clean[1], 0.5 * CURVATURE_NOISE)
     assert 0.8 * c_clean.mean() < c_half.mean() < 0.97 * c_clean.mean()
