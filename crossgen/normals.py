@@ -107,16 +107,18 @@ TREE_MARGIN = 0.1
 #: Sharp edges of noisy clouds (:func:`_sharp_normals`): a point whose nearest centre's quadric
 #: fits worse than ``SHARP_GATE`` x the median takes the best-fitting quadric among its
 #: ``SHARP_CANDIDATES`` nearest centres, judged on its ``SHARP_LOCAL_K`` nearest points (chosen
-#: on training draws at 1 % noise, with the filter below: 1.0, about half the points; session 7
-#: had 1.3 without the filter, where 1.2 already cost smooth shapes 0.1-0.2 degrees;
-#: docs/MODEL.md, "Noisy normals at sharp edges").
-SHARP_CANDIDATES, SHARP_GATE, SHARP_LOCAL_K = 16, 1.0, 64
+#: on training draws at 1 % noise, with the filter below: session 8 1.0, about half the points;
+#: session 7 had 1.3 without the filter, where 1.2 already cost smooth shapes 0.1-0.2 degrees;
+#: session 10 0.7, with the filter over 64 points, by occupancy IoU: docs/MODEL.md, "Noisy
+#: normals at sharp edges" and "Estimated normals and IoU (session 10)").
+SHARP_CANDIDATES, SHARP_GATE, SHARP_LOCAL_K = 16, 0.7, 64
 #: The normals on which a noisy cloud's signs are decided take the sharp-edge step only where
 #: the fit is worse than this x the median (session 7's setting, so the signs are its signs).
 SIGN_GATE = 1.3
 #: Bilateral filter of noisy clouds' normals (:func:`bilateral_normals`): rounds, nearest points
-#: per point and the angle width in degrees (chosen on training draws at 1 % noise, session 8).
-FILTER_ROUNDS, FILTER_K, FILTER_ANGLE = 2, 32, 30.0
+#: per point and the angle width in degrees (chosen on training draws at 1 % noise, session 8;
+#: 32 -> 64 nearest in session 10, with ``SHARP_GATE`` 0.7).
+FILTER_ROUNDS, FILTER_K, FILTER_ANGLE = 2, 64, 30.0
 
 
 def pca_normals(points: np.ndarray, neighbors: np.ndarray) -> np.ndarray:

@@ -29,24 +29,27 @@ def test_a_noisy_cube_keeps_its_edges_sharper():
     # 40k points, 1 % noise (PCA over 64 points). Mean angle to the face normal with the
     # normals of 17d8a03 (the wide fit alone; one-off measurement): 16.1 degrees at 0.02-0.05
     # from an edge, 2.60 beyond 0.1; with the offset quadrics (721f461) 14.2 and 2.68; with
-    # them at more points and the bilateral filter (session 8) 14.4 and 1.55
+    # them at more points and the bilateral filter (session 8) 14.4 and 1.55; with gate 0.7
+    # and the filter over the 64 nearest (session 10) 12.6 and 1.17
     noisy, ref, edge = _noisy_cube(40_000)
     assert normals.pca_size(noisy, cKDTree(noisy), 16) > 16  # the noisy code path
     a = _angles(normals.estimate_normals(noisy), ref)
-    assert a[(edge >= 0.02) & (edge < 0.05)].mean() < 15.2
-    assert a[edge >= 0.1].mean() < 2.0
+    assert a[(edge >= 0.02) & (edge < 0.05)].mean() < 13.5
+    assert a[edge >= 0.1].mean() < 1.4
     assert (a < 90).mean() > 0.999  # signs
 
 
 def test_a_smooth_noisy_sphere_keeps_the_wide_fit():
     # radius 0.25, 30k points, 1 % noise: no sharp edge, so the wide fit should stay about as
     # good (one-off: 3.801 degrees with the normals of 17d8a03, 3.803 at 721f461, 3.858 with
-    # session 8's quadrics at half the points and the filter: a small loss on this sphere)
+    # session 8's quadrics at half the points and the filter: a small loss on this sphere;
+    # 3.985 with session 10's gate 0.7 and the filter over the 64 nearest: per-point noise,
+    # which the model does not mind, docs/MODEL.md, "Estimated normals and IoU (session 10)")
     u = np.random.default_rng(3).normal(size=(30_000, 3))
     u /= np.linalg.norm(u, axis=1, keepdims=True)
     noisy = 0.25 * u + np.random.default_rng(4).normal(scale=0.01, size=u.shape)
     a = _angles(normals.estimate_normals(noisy), u)
-    assert a.mean() < 3.9 and (a < 90).all()
+    assert a.mean() < 4.05 and (a < 90).all()
 
 
 def test_the_quadric_normal_is_that_of_the_paraboloid():
