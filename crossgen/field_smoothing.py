@@ -60,7 +60,7 @@ one-sided neighbourhood, did not help: docs/MODEL.md.)
 Curvature targets: at anisotropic points the teacher follows the principal curvature
 directions, which a clean cloud determines by itself. Each node fits a height quadric
 ``h = a x^2 + b x y + c y^2 + d x + e y + f`` in its tangent frame to its nearest points among
-a fixed random subsample of the nodes (a wide neighbourhood at a quarter of the cost; the
+a fixed random subsample of the nodes (a wide neighbourhood at half the cost; the
 clouds' normals are the faces' of a tessellated mesh, so a narrow fit follows the facets), the
 neighbours whose normals point within about 45 degrees of its own only. The Hessian
 ``[[2a, b], [b, 2c]]`` gives the principal direction and ``g = |k1 - k2|``; the target's
@@ -113,9 +113,11 @@ FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: in the cloud's :func:`noise_level`, about ``1 / (1 + (noise / CURVATURE_NOISE)^4)`` and 0
 #: from ``3 CURVATURE_NOISE`` (:func:`_noise_fade`), and
 #: :func:`smooth_learned_field` weights it ``CURVATURE_WEIGHT``. Chosen on training shapes
-#: 0-15 with model 0.6 (docs/MODEL.md, "Curvature targets in the solve (session 10)").
-CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 64, 4, 0.7
-CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 2.0
+#: 0-15 with model 0.6 (docs/MODEL.md, "Curvature targets in the solve (session 10)"); the
+#: 96 nearest of a half at weight 4 replaced the 64 nearest of a quarter at weight 2
+#: (docs/MODEL.md, "Multi-scale curvature targets (session 10)").
+CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 96, 2, 0.7
+CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 4.0
 #: ... and times ``1 / (1 + (sigma / (CURVATURE_RESIDUAL g r^2))^2)``, ``sigma`` the fit's RMS
 #: height residual and ``r`` its RMS radius: a quadric that does not fit (a fillet narrower than
 #: the neighbourhood, an edge, facets) counts less.

@@ -360,6 +360,29 @@ def test_curvature_targets_recover_an_ellipsoid_s_principal_directions() -> None
     assert e2s[sure].mean() < 0.05 and np.median(c2s[: len(p)][sure]) > 0.5
 
 
+def test_curvature_fit_over_more_points_finds_the_directions_better(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The shipped fit (96 nearest of a half of the nodes) against session 10's first one (64
+    nearest of a quarter, about the same radius over half the points): on a clean ellipsoid its
+    confidence-weighted error at anisotropic points is clearly lower."""
+    import crossgen.field_smoothing as fs
+
+    p, nrm, k1, k2, d1, d2 = _ellipsoid_cloud(30_000, 0.0, 3)
+    aniso = metrics.anisotropic_mask(k1, k2)
+
+    def weighted_error() -> float:
+        dirs, conf = fs.curvature_targets(p, nrm, 0.0)
+        err = metrics.angular_error(dirs, d1, d2)
+        return float((err * conf)[aniso].sum() / conf[aniso].sum())
+
+    shipped = weighted_error()
+    monkeypatch.setattr(fs, "CURVATURE_NEIGHBOURS", 64)
+    monkeypatch.setattr(fs, "CURVATURE_THIN", 4)
+    quarter = weighted_error()
+    assert shipped < 0.85 * quarter and shipped < 0.006
+
+
 def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() -> None:
     from crossgen.field_smoothing import (
         CURVATURE_NOISE,
