@@ -69,7 +69,9 @@ confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, a f
 radius) lowers it where a quadric does not fit, and a factor
 ``1 / (1 + (noise / noise_0)^4)`` of the cloud's :func:`noise_level` (reaching 0 at
 ``3 noise_0``) turns the targets off on noisy clouds, where a fit over this neighbourhood is
-worse than the head. They are added as the feature targets are.
+worse than the head. They are added as the feature targets are. Where the fit finds a plane
+(no target: a flat face, a coarse mesh's facet) the head's ``lambda c`` is scaled down to
+``FLAT_WEIGHT``, so the field there follows the edges around over a longer length.
 """
 
 from __future__ import annotations
@@ -124,6 +126,14 @@ CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 4.0
 CURVATURE_RESIDUAL = 0.2
 #: A fit with fewer usable neighbours than this gives no target.
 CURVATURE_MIN_USED = 12
+#: Where the fit finds a plane (a flat part, a coarse mesh's facet) and so no target, the
+#: solve trusts the head less: the node's data weight ``lambda c`` is scaled by
+#: ``1 - (1 - FLAT_WEIGHT) (fade - conf) flat``, ``flat = 1 / (1 + (k1^2 + k2^2) /
+#: FLAT_CURVATURE^2)`` with ``k1, k2`` the fit's curvatures (unit cube), ``conf`` its target's
+#: confidence and ``fade`` the noise fade, so the field averages over a longer length there
+#: and not on curved parts nor on noisy clouds. Chosen on training shapes 0-15 with model 0.6
+#: (docs/MODEL.md, "3D-print meshes in the solve (session 10)").
+FLAT_WEIGHT, FLAT_CURVATURE = 0.5, 2.0**0.5
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -274,18 +284,19 @@ def curvature_targets(
     from crossgen.quad.prepare import tangent_frames
 
     e1, e2 = tangent_frames(nrm)
-    theta, conf = _curvatures(p, nrm, e1, e2, float(noise))
+    theta, conf, _ = _curvatures(p, nrm, e1, e2, float(noise))
     return np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2, conf
 
 
-def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray]:
+def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`curvature_targets` in given unit normals and frames ``(e1, e2)``: the angle of
-    the principal direction in each frame and the confidence, ``(n,)`` each."""
+    the principal direction in each frame, the confidence and how flat the fit is
+    (``1 / (1 + (k1^2 + k2^2) / FLAT_CURVATURE^2)``, 0 where not determined), ``(n,)`` each."""
     n = len(p)
-    conf = np.zeros(n)
+    conf, flat = np.zeros(n), np.zeros(n)
     fade = _noise_fade(noise)
     if n < CURVATURE_MIN_USED or fade == 0:
-        return np.zeros(n), conf
+        return np.zeros(n), conf, flat
     rng = np.random.default_rng(0)
     m = max(n // CURVATURE_THIN, min(n, CURVATURE_NEIGHBOURS))
     sub = np.sort(rng.choice(n, m, replace=False))
@@ -300,7 +311,10 @@ def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray]:
     ok = (used >= CURVATURE_MIN_USED) & (scale2 > 0)
     fit = 1.0 / (1.0 + res2[ok] / scale2[ok])
     conf[ok] = fade * fit * gap2[ok] / (gap2[ok] + CURVATURE_GAP**2)
-    return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf
+    det = used >= CURVATURE_MIN_USED
+    size2 = gap2[det] + (s11[det] + s22[det]) ** 2  # 2 (k1^2 + k2^2)
+    flat[det] = 1.0 / (1.0 + 0.5 * size2 / FLAT_CURVATURE**2)
+    return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf, flat
 
 
 def _noise_fade(noise: float) -> float:
@@ -627,19 +641,21 @@ def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
         angle = np.arctan2(np.einsum("ij,ij->i", t, e2), np.einsum("ij,ij->i", t, e1))
         w = w + wf * np.exp(4j * angle)
         m = m + wf
+    scale = 1.0  # the data weight's factor per node (FLAT_WEIGHT)
     if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
-        theta, conf = _curvatures(p, nrm, e1, e2, noise)
+        theta, conf, flat = _curvatures(p, nrm, e1, e2, noise)
         wc = curvature_weight * conf
         w = w + wc * np.exp(4j * theta)
         m = m + wc
+        scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(_noise_fade(noise) - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
     ell = float(lengths.max())
     lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / ell**2
-    d = np.repeat(deg + lam * m, 2)
+    d = np.repeat(deg + lam * scale * m, 2)
     H = (sp.diags(d) - B - B.T).tocsr()
     b = np.zeros(2 * n)
-    b[0::2], b[1::2] = lam * w.real, lam * w.imag
+    b[0::2], b[1::2] = lam * scale * w.real, lam * scale * w.imag
     jacobi = sp.diags(1.0 / np.maximum(H.diagonal(), 1e-30))  # a point among its duplicates
     x, _ = spla.cg(H, b, rtol=rtol, maxiter=maxiter, M=jacobi)
     return (x[0::2] + 1j * x[1::2])[at]

@@ -299,6 +299,7 @@ def test_feature_targets_find_a_cube_s_edges_and_their_directions() -> None:
 def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
     from crossgen.field_smoothing import (
         FEATURE_WEIGHT,
+        FLAT_WEIGHT,
         SOLVE_LENGTH,
         smooth_learned_field,
         solve_cross_field,
@@ -314,8 +315,10 @@ def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
     ell = SOLVE_LENGTH * 0.05
     plain = solve_cross_field(p, nrm, u, s**2, ell)
     got = smooth_learned_field(p, nrm, u, s, 0.05)
-    ref = solve_cross_field(p, nrm, u, s**2, ell, feature_weight=FEATURE_WEIGHT)
-    np.testing.assert_array_equal(got, ref)
+    # the faces are flat, so the curvature fit adds no target and the head's weight there is
+    # FLAT_WEIGHT times less: the feature solve at length ell / sqrt(FLAT_WEIGHT)
+    ref = solve_cross_field(p, nrm, u, s**2, ell / FLAT_WEIGHT**0.5, feature_weight=FEATURE_WEIGHT)
+    assert metrics.angular_error(got, ref, np.cross(nrm, ref)).max() < 1e-3
     assert err(got)[edge].mean() < 0.05 and err(plain)[edge].mean() > 0.15
     assert err(got).mean() < 0.5 * err(plain).mean()  # the faces follow their edges
     with pytest.raises(ValueError, match="feature_weight"):
@@ -427,3 +430,40 @@ def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() 
     # half-way noise fades the targets part-way
     _, c_half = curvature_targets(clean[0], clean[1], 0.5 * CURVATURE_NOISE)
     assert 0.8 * c_clean.mean() < c_half.mean() < 0.97 * c_clean.mean()
+
+
+def test_flat_parts_average_longer_where_the_curvature_fit_finds_no_target() -> None:
+    from crossgen.field_smoothing import (
+        CURVATURE_NOISE,
+        CURVATURE_WEIGHT,
+        FLAT_WEIGHT,
+        _curvatures,
+        solve_cross_field,
+    )
+    from crossgen.quad.prepare import tangent_frames
+
+    # a plane (a facet, a flat part): no curvature target, so the head's data weight is
+    # FLAT_WEIGHT times less: the same solve as without the fit at length / sqrt(FLAT_WEIGHT)
+    rng = np.random.default_rng(7)
+    p = np.c_[rng.uniform(0, 1, (6000, 2)), np.zeros(6000)]
+    nrm = np.tile([0.0, 0.0, 1.0], (6000, 1))
+    a = rng.normal(scale=0.5, size=6000)[:, None]
+    u = np.c_[np.cos(a), np.sin(a), 0 * a]
+    s = rng.uniform(0.2, 1.0, 6000)
+    e1, e2 = tangent_frames(nrm)
+    _, conf, flat = _curvatures(p, nrm, e1, e2, 0.0)
+    assert not conf.any() and np.allclose(flat, 1.0)
+    kw = {"curvature_weight": CURVATURE_WEIGHT, "noise": 0.0, "tolerance": (1e-10, 5000)}
+    fit = solve_cross_field(p, nrm, u, s, 0.05, **kw)
+    longer = solve_cross_field(p, nrm, u, s, 0.05 / FLAT_WEIGHT**0.5, tolerance=(1e-10, 5000))
+    plain = solve_cross_field(p, nrm, u, s, 0.05, tolerance=(1e-10, 5000))
+    assert metrics.angular_error(fit, longer, np.cross(nrm, longer)).max() < 1e-5
+    assert metrics.angular_error(fit, plain, np.cross(nrm, plain)).mean() > 0.01
+    # on a noisy cloud (fit skipped) nothing changes
+    noisy = solve_cross_field(p, nrm, u, s, 0.05, curvature_weight=4.0, noise=3 * CURVATURE_NOISE)
+    np.testing.assert_array_equal(noisy, solve_cross_field(p, nrm, u, s, 0.05))
+    # a curved part (sphere of radius 0.25, curvature 4) is hardly flat
+    q = rng.normal(size=(6000, 3))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    f1, f2 = tangent_frames(q)
+    assert np.median(_curvatures(0.25 * q, q, f1, f2, 0.0)[2]) < 0.1
