@@ -350,24 +350,19 @@ def quad_mesh(
     )  # fmt: skip
     levels, maps = hierarchy.build_hierarchy(base, rng)
     # the comb needs no origins: on the helper thread while this one solves the coarse levels
-    comb_job = (
-        threads_mod.submit(consistency.comb, ptr, idx, N, Qv)
-        if consistent and nthreads > 1
-        else None
-    )
+    if consistent:
+        comb_job = threads_mod.submit(consistency.comb, ptr, idx, N, Qv, threads=nthreads)
     O = position.solve_positions(levels, maps, rng, parallel=parallel, threads=nthreads)
 
     if consistent:
-        combed = None if comb_job is None else comb_job.result()
         O = _consistent_origins(
-            V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale, combed, nthreads
+            V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale, comb_job.result(),
+            nthreads,
         )  # fmt: skip
     # the smoothing's projector needs only the refined mesh: built on the helper thread while
     # this one extracts and cleans up the quads
-    projector_job = (
-        threads_mod.submit(smooth.SurfaceProjector, V, F, feat, 8, nthreads)
-        if nthreads > 1
-        else None
+    projector_job = threads_mod.submit(
+        smooth.SurfaceProjector, V, F, feat, 8, nthreads, threads=nthreads
     )
     P, PN, G, (pb, pf, pc) = extract.extract_graph(
         V, N, Qv, O, E, S, (boundary, on_feature, corner)
@@ -390,10 +385,7 @@ def quad_mesh(
     # merely touches a curve the field does not follow is left free)
     m = len(P)
     h = 0.5 * np.median(S)  # final edge length
-    if projector_job is None:
-        projector = smooth.SurfaceProjector(V, F, feat, threads=nthreads)
-    else:
-        projector = projector_job.result()
+    projector = projector_job.result()
     near_curve = np.linalg.norm(projector.to_curves(QV) - QV, axis=1) < 0.25 * h
     on_curve = np.zeros(len(QV), dtype=bool)
     on_curve[:m] = pf

@@ -320,8 +320,7 @@ def _slot_node(face, sign, turn, comp, free):
     return node, sg * sign
 
 
-@numba.njit(cache=True)
-def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
+def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node, threads=1):
     """The flow's arcs of the offset changes: ``(tail, head, cost, var, delta)``.
 
     Components 0 and 1 in turn (:func:`_offset_arcs_of`), each with the changes +1 then -1,
@@ -329,15 +328,14 @@ def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node)
     order; an edge's arc is left out where its two slots do not take opposite signs of the
     change, where both faces are free, or where the offset would leave ``[-1, 1]``. The cost of
     a unit change is ``max(rint(((res * direction + 1)^2 - res^2) * _SCALE), 1)`` for the
-    residual ``res``.
+    residual ``res``. With ``threads = 2`` component 1's arcs are built on the helper thread
+    (:mod:`crossgen.quad.threads`; the same arrays).
     """
-    a = _offset_arcs_of(0, first, slot_face, slot_col, sign, turn, free, d, t, super_node)
-    b = _offset_arcs_of(1, first, slot_face, slot_col, sign, turn, free, d, t, super_node)
-    return (
-        np.concatenate((a[0], b[0])), np.concatenate((a[1], b[1])),
-        np.concatenate((a[2], b[2])), np.concatenate((a[3], b[3])),
-        np.concatenate((a[4], b[4])),
-    )  # fmt: skip
+    args = (first, slot_face, slot_col, sign, turn, free, d, t, super_node)
+    other = submit(_offset_arcs_of, 1, *args) if threads > 1 else None
+    a = _offset_arcs_of(0, *args)
+    b = _offset_arcs_of(1, *args) if other is None else other.result()
+    return tuple(np.concatenate(pair) for pair in zip(a, b, strict=True))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -470,13 +468,7 @@ def consistent_offsets(
         free & ~singular, np.ascontiguousarray(d, dtype=np.float64),
         np.ascontiguousarray(t, dtype=np.int64), super_node,
     )  # fmt: skip
-    if threads > 1:  # component 1's arcs on the helper thread, the same arrays
-        job = submit(_offset_arcs_of, 1, *args)
-        arcs = _offset_arcs_of(0, *args)
-        arcs = tuple(np.concatenate(pair) for pair in zip(arcs, job.result(), strict=True))
-        tail, head, cost, var, delta = arcs
-    else:
-        tail, head, cost, var, delta = _offset_arcs(*args)
+    tail, head, cost, var, delta = _offset_arcs(*args, threads=threads)
     tails, heads, costs = [tail], [head], [cost]
     caps, var, delta = [np.ones(len(tail), dtype=np.int64)], [var], [delta]
     supply = np.zeros(2 * nf + 1, dtype=np.int64)

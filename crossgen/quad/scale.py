@@ -275,13 +275,13 @@ def conformal_scale(
     )  # fmt: skip
     # the factorisation does not need the field: on the helper thread while this one fits the
     # field's rotation rates
-    pending = submit(factor) if threads > 1 else None
+    pending = submit(factor, threads=threads)
     if table is None:  # shared by the rotation rates and the paired zones
         table = edge_table(F)
     W = _rotation_rate(V, F, u, n, table)
     G = -np.cross(n, W)  # target gradient of phi per face
     rhs = D.T @ (A3 @ G.reshape(-1))
-    lu = factor() if pending is None else pending.result()
+    lu = pending.result()
     phi = lu.solve(rhs)
     phi -= np.sum(phi * vert_area) / max(vert_area.sum(), 1e-30)
     lower = np.full(len(V), -float(clamp))

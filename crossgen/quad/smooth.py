@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from crossgen.mesh import undirected_edges
 from crossgen.quad.edges import bucket_order
 from crossgen.quad.prepare import tangent_frames
-from crossgen.quad.threads import chunk_size, run_chunks
+from crossgen.quad.threads import run_chunks
 
 
 @numba.njit(cache=True, inline="always")
@@ -321,11 +321,7 @@ class SurfaceProjector:
     def to_surface(self, points: np.ndarray) -> np.ndarray:
         """Closest points on the triangles, ``(n, 3)``."""
         cand = self.tri_grid.query(points, self.k, threads=self.threads)
-        if self.threads < 2 or len(points) <= chunk_size(len(points)):
-            return _project_triangles(
-                points, cand, self.V, self.F, self.tri_grid.points, self.radius
-            )
-        out = np.zeros((len(points), 3))
+        out = np.zeros_like(points)  # as _project_triangles writes it
 
         def part(lo: int, hi: int) -> None:
             out[lo:hi] = _project_triangles(

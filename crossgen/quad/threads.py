@@ -85,24 +85,26 @@ if hasattr(os, "register_at_fork"):
 
 
 class Job:
-    """``fn(*args)`` handed to the helper thread; :meth:`result` runs it on the caller's thread
-    instead if the helper has not started it (busy with other work, or not scheduled), so the
-    caller never waits for a job that has not begun."""
+    """``fn(*args)`` handed to the helper thread (``start``, else kept for later); :meth:`result`
+    runs it on the caller's thread instead if the helper has not started it (not handed over,
+    busy with other work, or not scheduled), so the caller never waits for a job that has not
+    begun."""
 
-    def __init__(self, fn: Callable, args: tuple):
+    def __init__(self, fn: Callable, args: tuple, start: bool = True):
         self._fn, self._args = fn, args
-        self._future: Future = _pool().submit(fn, *args)
+        self._future: Future | None = _pool().submit(fn, *args) if start else None
 
     def result(self):
         """The value of ``fn(*args)`` (its exception, if it raised)."""
-        if self._future.cancel():
+        if self._future is None or self._future.cancel():
             return self._fn(*self._args)
         return self._future.result()
 
 
-def submit(fn: Callable, *args) -> Job:
-    """``fn(*args)`` on the helper thread (:class:`Job`)."""
-    return Job(fn, args)
+def submit(fn: Callable, *args, threads: int = 2) -> Job:
+    """``fn(*args)`` on the helper thread where ``threads > 1``; with one thread it runs on the
+    caller's when :meth:`Job.result` is called (:class:`Job`)."""
+    return Job(fn, args, start=threads > 1)
 
 
 # A shared range is cut into about this many chunks (at least _LEAST items each): the caller's
