@@ -13,8 +13,9 @@ tables, trilinear tables, occupancy pruning) happens here in numpy/numba
 4. heads: trilinear table of query points over the final cells, SDF head or
    cross-field head; the cross field is then smoothed over the query points' neighbour
    graph by one global solve (:func:`crossgen.field_smoothing.smooth_learned_field`:
-   a pull to the head's cross weighted by its definiteness where the graph gives it, and
-   to sharp edges found in the normals), which removes the part of the error that changes
+   a pull to the head's cross weighted by its definiteness where the graph gives it, to
+   sharp edges found in the normals and, on clean clouds, to the principal curvature
+   directions fitted to the points), which removes the part of the error that changes
    from point to point and fills the parts where the head is unsure.
 
 Points are in the normalised unit-cube frame (:mod:`crossgen.normalize`).
@@ -533,9 +534,10 @@ class Predictor:
         head's directions are then smoothed over the points' nearest-neighbour graph by one
         global solve (:func:`crossgen.field_smoothing.smooth_learned_field`): smoothness
         over a screened length tied to ``smoothing``, a pull to the head's cross weighted by
-        its definiteness when the graph outputs it, and a pull to the sharp edges found in
-        the points' normals. Points where the head is unsure take the field of confident
-        points around them, however far.
+        its definiteness when the graph outputs it, a pull to the sharp edges found in
+        the points' normals and, on clouds with little noise, to the principal curvature
+        directions fitted to the points. Points where the head is unsure take the field of
+        confident points around them, however far.
 
         Parameters
         ----------
