@@ -329,12 +329,13 @@ def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node,
     change, where both faces are free, or where the offset would leave ``[-1, 1]``. The cost of
     a unit change is ``max(rint(((res * direction + 1)^2 - res^2) * _SCALE), 1)`` for the
     residual ``res``. With ``threads = 2`` component 1's arcs are built on the helper thread
-    (:mod:`crossgen.quad.threads`; the same arrays).
+    (:func:`crossgen.quad.threads.submit`; with 1 after component 0's, on this thread; the same
+    arrays).
     """
     args = (first, slot_face, slot_col, sign, turn, free, d, t, super_node)
-    other = submit(_offset_arcs_of, 1, *args) if threads > 1 else None
+    other = submit(_offset_arcs_of, 1, *args, threads=threads)
     a = _offset_arcs_of(0, *args)
-    b = _offset_arcs_of(1, *args) if other is None else other.result()
+    b = other.result()
     return tuple(np.concatenate(pair) for pair in zip(a, b, strict=True))
 
 

@@ -98,10 +98,19 @@ def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired(monkeypat
     # the two components' arcs built on two threads: the same repair
     jobs = []
     submit = consistency.submit
-    monkeypatch.setattr(consistency, "submit", lambda *a: jobs.append(a[1]) or submit(*a))
+
+    def recorded(fn, *a, threads):
+        jobs.append((a[0], threads))
+        return submit(fn, *a, threads=threads)
+
+    monkeypatch.setattr(consistency, "submit", recorded)
     two = consistency.consistent_offsets(F, FE, E, r, bad, d, threads=2)
-    assert jobs == [1]  # component 1 went to the helper
+    assert jobs == [(1, 2)]  # component 1 went to the helper
     assert np.array_equal(two[0], fixed) and two[1:] == (charged, remaining)
+    jobs.clear()
+    one = consistency.consistent_offsets(F, FE, E, r, bad, d, threads=1)
+    assert jobs == [(1, 1)]  # deferred: run on this thread at its result
+    assert np.array_equal(one[0], fixed) and one[1:] == (charged, remaining)
 
 
 def test_junctions_constrained_in_aligned_frames_on_an_uncombed_plane():
