@@ -148,19 +148,17 @@ def _singular_pins(V, F, E, FE, N, Q, S, ptr, idx, cell: float, which: str):
     return verts, V[F[rows]].mean(axis=1)[first // 3]
 
 
-def _consistent_origins(
-    V, F, E, FE, N, Q, O, S, ptr, idx, pinned, axes=None, cell=0.0, combed=None, threads=1
-):  # fmt: skip
+def _consistent_origins(V, F, E, FE, N, Qc, O, S, pinned, axes=None, cell=0.0, threads=1):
     """Lattice origins ``(n, 3)`` without position-field dislocations.
 
     The edge offsets are made consistent (:func:`consistency.consistent_offsets`), the lattice
     points relaxed to agree with them, and each re-anchored at its lattice point nearest the
-    vertex, as :func:`position.solve_positions` leaves them. ``pinned (n,)`` weights the
-    vertices whose lattice is constrained (feature curves, singular pins): they hardly move.
-    ``combed``: ``consistency.comb(ptr, idx, N, Q)`` if the caller has it (it does not depend on
-    the origins); ``threads`` as in :func:`consistency.consistent_offsets`.
+    vertex, as :func:`position.solve_positions` leaves them. ``Qc (n, 3)``: the vertex crosses
+    combed, ``consistency.comb(ptr, idx, N, Q)`` (it does not depend on the origins, so
+    :func:`quad_mesh` combs beside the position field). ``pinned (n,)`` weights the vertices
+    whose lattice is constrained (feature curves, singular pins): they hardly move. ``threads``
+    as in :func:`consistency.consistent_offsets`.
     """
-    Qc = consistency.comb(ptr, idx, N, Q) if combed is None else combed
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
     tracked = None if axes is None else _singular_axes(V, F, E, FE, r, cell, axes)
     t, charged, remaining = consistency.consistent_offsets(
@@ -356,9 +354,8 @@ def quad_mesh(
 
     if consistent:
         O = _consistent_origins(
-            V, F, E, FE, N, Qv, O, S, ptr, idx, COw, singular_axes, scale, comb_job.result(),
-            nthreads,
-        )  # fmt: skip
+            V, F, E, FE, N, comb_job.result(), O, S, COw, singular_axes, scale, nthreads
+        )
     # the smoothing's projector needs only the refined mesh: built on the helper thread while
     # this one extracts and cleans up the quads
     projector_job = threads_mod.submit(
