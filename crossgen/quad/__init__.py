@@ -43,6 +43,7 @@ from crossgen.quad import (
     topology,
 )
 from crossgen.quad import threads as threads_mod
+from crossgen.quad.edges import quad_edges
 from crossgen.quad.scale import conformal_scale
 
 __all__ = ["QUAD_FIELD_OPTIONS", "quad_field", "quad_mesh"]
@@ -394,15 +395,13 @@ def quad_mesh(
         dist, near = cKDTree(corners).query(QV[:m])
         fixed[:m] = pc & (dist < 0.5 * h)
         QV[fixed] = corners[near[fixed[:m]]]
-    quad_edges = smooth._edges(Q)  # the three steps below share them
+    shared = quad_edges(Q)  # the three steps below share them
     QV = smooth.smooth_and_project(
-        QV, Q, projector, on_curve, fixed, smooth_iterations, edges=quad_edges
-    )  # fmt: skip
-    QV = smooth.relax_tangential(
-        QV, Q, projector, ~on_curve & ~fixed, relax_rounds, edges=quad_edges
-    )  # fmt: skip
+        QV, Q, projector, on_curve, fixed, smooth_iterations, edges=shared
+    )
+    QV = smooth.relax_tangential(QV, Q, projector, ~on_curve & ~fixed, relax_rounds, edges=shared)
     if chord_fit > 0.0:
-        QV = smooth.chord_offset(QV, Q, projector, ~on_curve & ~fixed, chord_fit, edges=quad_edges)
+        QV = smooth.chord_offset(QV, Q, projector, ~on_curve & ~fixed, chord_fit, edges=shared)
     used = np.unique(Q)
     remap = np.full(len(QV), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))

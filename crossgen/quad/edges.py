@@ -5,13 +5,16 @@ The same edges, face-edge map and edge faces as :func:`crossgen.mesh.unique_edge
 vertex and each bucket (a vertex's few higher neighbours) is sorted in place, which gives the
 edges in the same lexicographic order. The quad pipeline builds this table several times per
 call (each refinement pass, the feature edges, the conformal scale); the hierarchy's links and
-CSR rows use the same two passes (:func:`unique_pairs`, :func:`sorted_pairs`).
+CSR rows use the same two passes (:func:`unique_pairs`, :func:`sorted_pairs`). The output
+quads' edges, which the three smoothing steps share, are :func:`quad_edges`.
 """
 
 from __future__ import annotations
 
 import numba
 import numpy as np
+
+from crossgen.mesh import undirected_edges
 
 
 @numba.njit(cache=True, nogil=True)
@@ -121,3 +124,22 @@ def edge_table(F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
         raise ValueError("faces contain negative vertex indices")
     n = int(F.max()) + 1 if len(F) else 0
     return _edge_table(F, n)
+
+
+def quad_edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edges of the quads ``Q (q, 4)`` and the quads on each.
+
+    ``quad_mesh`` builds them once for :func:`crossgen.quad.smooth.smooth_and_project`,
+    :func:`~crossgen.quad.smooth.relax_tangential` and :func:`~crossgen.quad.smooth.chord_offset`
+    (their ``edges`` argument). The corners are taken as four distinct vertices (the output of
+    :func:`crossgen.quad.cleanup.split_to_quads`).
+
+    Returns
+    -------
+    edges : (e, 2) int64
+        Each edge once, ``edges[:, 0] <= edges[:, 1]``, sorted lexicographically.
+    count : (e,) int64
+        Quads on each edge: 1 on a boundary, 2 inside a manifold mesh.
+    """
+    edges, _, count = undirected_edges(Q, np.roll(Q, -1, axis=1))
+    return edges, count

@@ -16,8 +16,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from scipy.spatial import cKDTree
 
-from crossgen.mesh import undirected_edges
-from crossgen.quad.edges import bucket_order
+from crossgen.quad.edges import bucket_order, quad_edges
 from crossgen.quad.prepare import tangent_frames
 from crossgen.quad.threads import run_chunks
 
@@ -376,14 +375,6 @@ def quad_vertex_normals(QV: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-30)
 
 
-def _edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unique undirected edges ``(e, 2)`` of the quads ``Q (q, 4)`` and their face counts
-    ``(e,)``: the ``edges`` argument of :func:`smooth_and_project`, :func:`relax_tangential`
-    and :func:`chord_offset`."""
-    edges, _, count = undirected_edges(Q, np.roll(Q, -1, axis=1))
-    return edges, count
-
-
 @numba.njit(cache=True)
 def _tangent_system(ptr, idx, val, fi, t1, t2, damping):
     """CSC arrays ``(data, rows int32, colptr)`` of the tangential system of
@@ -467,13 +458,13 @@ def relax_tangential(
         preconditioned by the first round's sparse factorisation (the matrix changes only with
         the tangent planes), falling back to a fresh factorisation if they do not converge.
     edges : ((e, 2), (e,)) int64, optional
-        :func:`_edges` of ``Q``, if known.
+        :func:`crossgen.quad.edges.quad_edges` of ``Q``, if known.
 
     Returns
     -------
     (m, 3) float64
     """
-    E, _ = _edges(Q) if edges is None else edges
+    E, _ = quad_edges(Q) if edges is None else edges
     m = len(P)
     ones = np.ones(len(E))
     A = sp.csr_matrix((ones, (E[:, 0], E[:, 1])), shape=(m, m))
@@ -561,7 +552,7 @@ def chord_offset(
         of ``Q`` never move.
     fraction, cap : float
     edges : ((e, 2), (e,)) int64, optional
-        :func:`_edges` of ``Q``, if known.
+        :func:`crossgen.quad.edges.quad_edges` of ``Q``, if known.
 
     Returns
     -------
@@ -579,7 +570,7 @@ def chord_offset(
     )
     elen /= np.maximum(cnt, 1.0)
     along = np.clip(fraction * along, -cap * elen, cap * elen)
-    E, count = _edges(Q) if edges is None else edges
+    E, count = quad_edges(Q) if edges is None else edges
     movable = movable.copy()
     movable[E[count == 1].ravel()] = False
     return np.where(movable[:, None], P + along[:, None] * N, P)
@@ -607,13 +598,13 @@ def smooth_and_project(
         Vertices that do not move (feature corners).
     iterations : int
     edges : ((e, 2), (e,)) int64, optional
-        :func:`_edges` of ``Q``, if known.
+        :func:`crossgen.quad.edges.quad_edges` of ``Q``, if known.
 
     Returns
     -------
     (m, 3) float64
     """
-    E, _ = _edges(Q) if edges is None else edges
+    E, _ = quad_edges(Q) if edges is None else edges
     m = len(QV)
     P = QV.copy()
     curve_edge = on_curve[E[:, 0]] & on_curve[E[:, 1]]

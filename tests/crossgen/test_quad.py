@@ -312,11 +312,11 @@ def test_relax_tangential_later_rounds_match_fresh_factorisations(monkeypatch):
 
 def test_quad_edges_match_lexicographic_unique():
     from crossgen.quad.cleanup import split_to_quads
-    from crossgen.quad.smooth import _edges
+    from crossgen.quad.edges import quad_edges
 
     _, _, _, Q, P = _grid_on_torus()
     Q = Q[np.random.default_rng(4).permutation(len(Q))]
-    E, count = _edges(Q)
+    E, count = quad_edges(Q)
     key = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], 2).reshape(-1, 2), axis=1)
     want, want_count = np.unique(key, axis=0, return_counts=True)
     assert np.array_equal(E, want) and np.array_equal(count, want_count)

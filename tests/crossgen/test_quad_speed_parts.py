@@ -406,11 +406,12 @@ def test_tangent_system_equals_the_scipy_blocks():
     import scipy.sparse as sp
 
     from crossgen.quad import quad_mesh, smooth
+    from crossgen.quad.edges import quad_edges
     from crossgen.quad.prepare import tangent_frames
 
     V, F, u = _blob_field()
     P, Q = quad_mesh(V, F, u, target_faces=400, seed=0)
-    E, _ = smooth._edges(Q)
+    E, _ = quad_edges(Q)
     m = len(P)
     A = sp.csr_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(m, m))
     A = A + A.T
