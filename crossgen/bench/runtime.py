@@ -3,12 +3,13 @@
 Input: ``samples/spot.obj`` normalised and sampled to 150,000 points (20,000 with
 ``--quick``). Model: :func:`crossgen.runtime.find_model_dir` (``CROSSGEN_MODEL_DIR``
 or the shipped ``models/default``). Rows: median wall seconds over ``--repeats``
-per stage (voxelize + tables, each graph, heads, marching cubes) with the median
-process CPU seconds (all threads; a view of the cost that other load on the machine
-does not inflate), the two end-to-end totals with their targets, the peak resident
-memory of a fresh process doing one full pass, and the classical field
-(:func:`crossgen.field.classical_cross_field`) on the same mesh side by side with the
-learned field on that mesh's faces.
+per stage (voxelize + tables, each graph, the cloud's noise estimate
+:func:`crossgen.field_smoothing.noise_level` as ``noise``, heads, marching cubes) with
+the median process CPU seconds (all threads; a view of the cost that other load on the
+machine does not inflate; the encode's own stages have wall seconds only), the two
+end-to-end totals with their targets, the peak resident memory of a fresh process doing
+one full pass, and the classical field (:func:`crossgen.field.classical_cross_field`) on
+the same mesh side by side with the learned field on that mesh's faces.
 """
 
 from __future__ import annotations

@@ -228,8 +228,9 @@ def test_bench_full_pass_reports_every_stage(tiny_export) -> None:
     pred = runtime.Predictor(tiny_export)
     out = full_pass(pred, pts, nrm)
     assert out["sdf mesh faces"][0] > 0
-    for key in ("tables_encoder", "encoder", "decoder_0", "decoder_1", "surface (all)"):
+    for key in ("tables_encoder", "encoder", "decoder_0", "decoder_1", "noise", "surface (all)"):
         assert out[key][0] >= 0.0
+    assert 0.0 < out["noise"][0] < out["encode"][0]  # the noise estimate is part of the encode
     wall, cpu = out["total: points -> cross field at points"]
     assert wall >= out["encoder"][0] and cpu > 0.0
 
