@@ -72,6 +72,9 @@ radius) lowers it where a quadric does not fit, and a factor
 worse than the head. They are added as the feature targets are. Where the fit finds a plane
 (no target: a flat face, a coarse mesh's facet) the head's ``lambda c`` is scaled down to
 ``FLAT_WEIGHT``, so the field there follows the edges around over a longer length.
+On a clean cloud, where these targets hold, :func:`smooth_learned_field` also halves the
+head's confidence and doubles the feature weight (``CLEAN_HEAD_WEIGHT``,
+``CLEAN_FEATURE_WEIGHT``), nearer the teacher, whose field follows its targets alone.
 """
 
 from __future__ import annotations
@@ -134,6 +137,14 @@ CURVATURE_MIN_USED = 12
 #: and not on curved parts nor on noisy clouds. Chosen on training shapes 0-15 with model 0.6
 #: (docs/MODEL.md, "3D-print meshes in the solve (session 10)").
 FLAT_WEIGHT, FLAT_CURVATURE = 0.5, 2.0**0.5
+#: On a clean cloud, where the curvature targets hold (the noise fade ``f`` of
+#: :func:`_noise_fade` is 1), :func:`smooth_learned_field` trusts the head less and the
+#: sharp edges more, as the teacher, which has no head, holds its field to its targets: the
+#: head's confidence is scaled by ``1 - (1 - CLEAN_HEAD_WEIGHT) f`` and the feature targets
+#: weigh ``FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) f``; noisy clouds (``f =
+#: 0``) keep ``FEATURE_WEIGHT`` and the head's full weight. Chosen on training shapes 0-15 with
+#: model 0.6 (docs/MODEL.md, "The solve on thin walls and the teacher's energy (session 11)").
+CLEAN_HEAD_WEIGHT, CLEAN_FEATURE_WEIGHT = 0.5, 4.0
 
 
 def noise_level(points: np.ndarray, seed: int = 0) -> float:
@@ -191,7 +202,9 @@ def smooth_learned_field(
     """The runtime's smoothing of a learned cross field: :func:`solve_cross_field` with
     confidence ``definiteness ** SOLVE_POWER`` over a length of ``SOLVE_LENGTH * length``,
     sharp-edge targets of weight ``FEATURE_WEIGHT`` and curvature targets of weight
-    ``CURVATURE_WEIGHT`` that fade with the cloud's noise.
+    ``CURVATURE_WEIGHT`` that fade with the cloud's noise. As the targets fade in (a clean
+    cloud), the head's confidence goes down to ``CLEAN_HEAD_WEIGHT`` times and the sharp-edge
+    weight up to ``CLEAN_FEATURE_WEIGHT``.
 
     Parameters
     ----------
@@ -209,13 +222,14 @@ def smooth_learned_field(
         raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
     if noise is None:
         noise = noise_level(points)
+    fade = _noise_fade(noise)  # 1 on a clean cloud, 0 from 3 CURVATURE_NOISE
     return solve_cross_field(
         points,
         normals,
         u,
-        s**SOLVE_POWER,
+        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * fade),
         SOLVE_LENGTH * length,
-        feature_weight=FEATURE_WEIGHT,
+        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * fade,
         curvature_weight=CURVATURE_WEIGHT,
         noise=noise,
     )

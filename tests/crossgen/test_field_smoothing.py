@@ -237,10 +237,13 @@ def test_solve_on_cells_of_a_dense_cloud_matches_the_full_one() -> None:
 
 def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     from crossgen.field_smoothing import (
+        CLEAN_FEATURE_WEIGHT,
+        CLEAN_HEAD_WEIGHT,
         CURVATURE_WEIGHT,
         FEATURE_WEIGHT,
         SOLVE_LENGTH,
         SOLVE_POWER,
+        _noise_fade,
         noise_level,
         smooth_learned_field,
         solve_cross_field,
@@ -250,13 +253,17 @@ def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     u = _turned(rng, nrm, d1, d2, 0.4)
     s = rng.uniform(0.05, 1.4, len(p))
     got = smooth_learned_field(p, nrm, u, s, 0.2)
+    # this sparse cylinder reads as slightly noisy (its bending over 32 neighbours), so the
+    # clean weights apply part-way, by the curvature targets' noise fade
+    fade = _noise_fade(noise_level(p))
+    assert 0.0 < fade < 0.5
     ref = solve_cross_field(
         p,
         nrm,
         u,
-        s**SOLVE_POWER,
+        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * fade),
         SOLVE_LENGTH * 0.2,
-        feature_weight=FEATURE_WEIGHT,
+        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * fade,
         curvature_weight=CURVATURE_WEIGHT,
         noise=noise_level(p),
     )
@@ -298,7 +305,8 @@ def test_feature_targets_find_a_cube_s_edges_and_their_directions() -> None:
 
 def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
     from crossgen.field_smoothing import (
-        FEATURE_WEIGHT,
+        CLEAN_FEATURE_WEIGHT,
+        CLEAN_HEAD_WEIGHT,
         FLAT_WEIGHT,
         SOLVE_LENGTH,
         smooth_learned_field,
@@ -316,8 +324,12 @@ def test_solve_aligns_a_random_unsure_head_with_sharp_edges() -> None:
     plain = solve_cross_field(p, nrm, u, s**2, ell)
     got = smooth_learned_field(p, nrm, u, s, 0.05)
     # the faces are flat, so the curvature fit adds no target and the head's weight there is
-    # FLAT_WEIGHT times less: the feature solve at length ell / sqrt(FLAT_WEIGHT)
-    ref = solve_cross_field(p, nrm, u, s**2, ell / FLAT_WEIGHT**0.5, feature_weight=FEATURE_WEIGHT)
+    # FLAT_WEIGHT times less: the feature solve at length ell / sqrt(FLAT_WEIGHT); the cloud is
+    # clean, so the head counts CLEAN_HEAD_WEIGHT and the edges CLEAN_FEATURE_WEIGHT
+    ref = solve_cross_field(
+        p, nrm, u, CLEAN_HEAD_WEIGHT * s**2, ell / FLAT_WEIGHT**0.5,
+        feature_weight=CLEAN_FEATURE_WEIGHT,
+    )  # fmt: skip
     assert metrics.angular_error(got, ref, np.cross(nrm, ref)).max() < 1e-3
     assert err(got)[edge].mean() < 0.05 and err(plain)[edge].mean() > 0.15
     assert err(got).mean() < 0.5 * err(plain).mean()  # the faces follow their edges
@@ -467,3 +479,58 @@ def test_flat_parts_average_longer_where_the_curvature_fit_finds_no_target() -> 
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     f1, f2 = tangent_frames(q)
     assert np.median(_curvatures(0.25 * q, q, f1, f2, 0.0)[2]) < 0.1
+
+
+def test_clean_clouds_trust_the_edges_more_than_a_confident_wrong_head() -> None:
+    from crossgen.field_smoothing import (
+        CLEAN_FEATURE_WEIGHT,
+        CLEAN_HEAD_WEIGHT,
+        CURVATURE_NOISE,
+        CURVATURE_WEIGHT,
+        FEATURE_WEIGHT,
+        SOLVE_LENGTH,
+        smooth_learned_field,
+        solve_cross_field,
+    )
+
+    # a clean cube whose head is sure of a cross turned 0.3 rad off the edges' everywhere
+    assert CLEAN_HEAD_WEIGHT < 1.0 and CLEAN_FEATURE_WEIGHT > FEATURE_WEIGHT
+    rng, p, nrm, axis = _cube(20000, 22)
+    t1 = np.eye(3)[(axis + 1) % 3]
+    t2 = np.cross(nrm, t1)
+    u = np.cos(0.3) * t1 + np.sin(0.3) * t2
+    s = np.full(len(p), 1.2)
+    near = np.sort(0.5 - np.abs(p), axis=1)[:, 1] < 0.02  # next to an edge
+    err = lambda a: metrics.angular_error(a, t1, t2)[near].mean()  # noqa: E731
+    got = smooth_learned_field(p, nrm, u, s, 0.05)
+    # the same solve with the noisy clouds' weights (the head's full confidence, edges 2)
+    full = solve_cross_field(
+        p, nrm, u, s**2, SOLVE_LENGTH * 0.05, feature_weight=FEATURE_WEIGHT,
+        curvature_weight=CURVATURE_WEIGHT, noise=0.0,
+    )  # fmt: skip
+    assert err(got) < 0.6 * err(full) and err(full) < err(u)  # 0.060 against 0.141 and 0.28
+    # a noisy cloud (the curvature targets off) keeps them: the head's full weight, edges 2
+    noisy = smooth_learned_field(p, nrm, u, s, 0.05, noise=3 * CURVATURE_NOISE)
+    plain = solve_cross_field(p, nrm, u, s**2, SOLVE_LENGTH * 0.05, feature_weight=FEATURE_WEIGHT)
+    np.testing.assert_array_equal(noisy, plain)
+
+
+def test_solve_keeps_the_sides_of_a_plate_apart_unless_closer_than_the_neighbours() -> None:
+    from crossgen.field_smoothing import solve_cross_field
+
+    # two parallel squares with opposite normals (a plate's two sides), each sure of its own
+    # cross, 0.4 rad apart: four neighbour spacings apart the k = 16 graph does not join
+    # them, so each keeps its cross (three: 0.004 AE, two: 0.08); a sheet thinner than the
+    # spacing mixes the two (0.16 each)
+    rng, p, nrm, d1, d2 = _plane(6000, 23)
+    bottom = np.arange(len(p)) % 2 == 1
+    nrm[bottom] *= -1.0
+    want = np.where(bottom[:, None], _at(0.4, len(p)), _at(0.0, len(p)))
+    err = lambda a, side: metrics.angular_error(a, want, np.cross(nrm, want))[side]  # noqa: E731
+    spacing = 1.0 / np.sqrt(len(p) / 2)
+    for thickness, apart in ((4 * spacing, True), (0.1 * spacing, False)):
+        q = p.copy()
+        q[bottom, 2] = -thickness
+        got = solve_cross_field(q, nrm, want, np.ones(len(p)), 0.05, tolerance=(1e-9, 5000))
+        worst = max(err(got, bottom).mean(), err(got, ~bottom).mean())
+        assert (worst < 1e-3) if apart else (worst > 0.1)
