@@ -279,8 +279,11 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
         else:
             pts = verts
             nrm = shape.normals if shape.normals is not None else normals.estimate_normals(pts)
+    # estimated normals get their signs corrected by the model's own SDF
+    # (docs/MODEL.md, "SDF-guided normals (session 11)")
+    estimated = not shape.is_mesh and shape.normals is None
     with clock("field", 0.3):
-        state = predictor.encode(pts, nrm)
+        state = predictor.encode(pts, nrm, refine_normals=runtime.REFINE_ROUNDS if estimated else 0)
     with clock("surface", 0.5):
         if surface == "input":
             surf_v, surf_f = verts, shape.faces

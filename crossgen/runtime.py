@@ -44,6 +44,9 @@ CHUNK = 32_768  # head queries per graph run: bounds the (chunk, 8, c) gather an
 # the same CPU time; arena off: 514 MiB but 40% more CPU)
 SMOOTHING_LENGTH = 0.05  # cross-field averaging width on clean clouds, unit cube (docs/MODEL.md)
 ENV_MODEL_DIR = "CROSSGEN_MODEL_DIR"
+# SDF-guided normals: rounds of sign correction where the pipeline estimated the normals
+# (docs/MODEL.md, "SDF-guided normals (session 11)")
+REFINE_ROUNDS = 2
 # test-time rotation ensemble (opt-in): proper rotations that permute and flip the axes, so
 # they map every voxel grid of the unit cube onto itself and the passes' cells line up; the
 # first is the identity, so one rotation is the plain pass (docs/MODEL.md, "Occupancy with
@@ -234,6 +237,8 @@ class EncodedState:
         of its passes, each on the cloud rotated by its entry of ``rotations (r, 3, 3)``;
         ``coords`` are then the cells they keep together (:func:`vote_occupancy`),
         ``feats`` is empty and the heads average over the members
+    normals : ``(n, 3)`` float64, the normals the cloud was encoded with when
+        :meth:`Predictor.encode` corrected them (``refine_normals > 0``), else None
     """
 
     coords: np.ndarray
@@ -246,6 +251,7 @@ class EncodedState:
     spawned: tuple[np.ndarray, np.ndarray] | None = None
     members: list[EncodedState] | None = None
     rotations: np.ndarray | None = None
+    normals: np.ndarray | None = None
 
 
 class Predictor:
@@ -304,7 +310,13 @@ class Predictor:
 
     # ------------------------------------------------------------------ encode
 
-    def encode(self, points: np.ndarray, normals: np.ndarray, rotations: int = 1) -> EncodedState:
+    def encode(
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        rotations: int = 1,
+        refine_normals: int = 0,
+    ) -> EncodedState:
         """Encode a point cloud and decode it to the final sparse feature grid.
 
         :meth:`encode_latent` followed by :meth:`decode_latent`.
@@ -319,6 +331,9 @@ class Predictor:
             SDF is the passes' mean and the cross field their mean in the power
             representation (:func:`combine_crosses`); about ``rotations`` times the CPU of
             the model's stages. 1 (the default) is the plain pass
+        refine_normals : rounds of SDF-guided sign correction before the final encode
+            (:meth:`refine_normals`; for estimated normals, :data:`REFINE_ROUNDS`); each
+            round costs one more plain pass. 0 (the default) uses ``normals`` as given
 
         Returns
         -------
@@ -327,15 +342,53 @@ class Predictor:
         from crossgen.field_smoothing import noise_level
 
         rots = ensemble_rotations(rotations)
+        refined = None
+        if refine_normals:
+            t = time.perf_counter()
+            normals = refined = self.refine_normals(points, normals, refine_normals)
+            refine_seconds = time.perf_counter() - t
         if len(rots) > 1:
-            return self._encode_ensemble(points, normals, rots)
-        coords, mu, counts, seconds = self.encode_latent(points, normals)
-        state = self.decode_latent(coords, mu)
-        state.counts = {**counts, **state.counts}
-        t = time.perf_counter()
-        state.noise = noise_level(points)
-        state.seconds = {**seconds, **state.seconds, "noise": time.perf_counter() - t}
+            state = self._encode_ensemble(points, normals, rots)
+        else:
+            coords, mu, counts, seconds = self.encode_latent(points, normals)
+            state = self.decode_latent(coords, mu)
+            state.counts = {**counts, **state.counts}
+            t = time.perf_counter()
+            state.noise = noise_level(points)
+            state.seconds = {**seconds, **state.seconds, "noise": time.perf_counter() - t}
+        if refined is not None:
+            state.normals = refined
+            state.seconds["refine_normals"] = refine_seconds
         return state
+
+    def refine_normals(
+        self, points: np.ndarray, normals: np.ndarray, rounds: int = 1
+    ) -> np.ndarray:
+        """Normals whose signs the model's own SDF corrected (SDF-guided normals).
+
+        Each round encodes the cloud with the current normals (one plain pass) and flips
+        the normals along which the decoded SDF falls (:func:`flip_by_sdf`, a step of one
+        last-level voxel): the SDF sees the learned shape around a point, and its outward
+        side is unambiguous where the estimated sign is not (thin walls).
+
+        Parameters
+        ----------
+        points : (n, 3) float, unit-cube frame [-0.5, 0.5]^3
+        normals : (n, 3) float, normals at the points (normalised here), e.g.
+            :func:`crossgen.normals.estimate_normals`
+        rounds : passes of correction, each on the previous round's normals
+
+        Returns
+        -------
+        normals : (n, 3) float64 unit normals, each ``+-`` the given one
+        """
+        pts = _check_points(points).astype(np.float64)
+        nrm = _check_normals(normals, len(pts)).astype(np.float64)
+        for _ in range(int(rounds)):
+            coords, mu, _, _ = self.encode_latent(pts, nrm)
+            state = self.decode_latent(coords, mu)
+            nrm, _ = flip_by_sdf(pts, nrm, lambda q, s=state: self.sdf(s, q), 1.0 / state.res)
+        return nrm
 
     def encode_latent(
         self, points: np.ndarray, normals: np.ndarray
@@ -681,6 +734,44 @@ def tangent_unit(a: np.ndarray, normals: np.ndarray) -> np.ndarray:
         u[bad] = axis - np.einsum("ij,ij->i", axis, nb)[:, None] * nb
         length[bad] = np.linalg.norm(u[bad], axis=1)
     return u / length[:, None]
+
+
+# ---------------------------------------------------------------------------- normals
+
+
+def flip_by_sdf(
+    points: np.ndarray, normals: np.ndarray, sdf, step: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Flip the normals along which a decoded SDF falls (the sign rule of SDF-guided normals).
+
+    A normal is flipped where ``sdf(p + step n) < sdf(p - step n)``; where one end has no
+    feature cell around it (NaN), the other end against ``sdf(p)``; where neither
+    difference exists the normal stays.
+
+    Parameters
+    ----------
+    points : (n, 3) float, unit-cube frame
+    normals : (n, 3) float, unit normals
+    sdf : callable ``(k, 3) -> (k,)`` signed distance, NaN where undefined (as
+        :meth:`Predictor.sdf` of an encoded state)
+    step : the finite-difference step (one last-level voxel, ``1 / res``)
+
+    Returns
+    -------
+    normals : (n, 3) float64, ``-n`` where flipped, else ``n``
+    flipped : (n,) bool
+    """
+    p = np.asarray(points, dtype=np.float64)
+    n = np.asarray(normals, dtype=np.float64)
+    vals = np.asarray(sdf(np.concatenate([p + step * n, p - step * n])), dtype=np.float64)
+    up, down = vals[: len(p)], vals[len(p) :]
+    diff = up - down
+    one = np.isnan(diff) & (np.isfinite(up) | np.isfinite(down))
+    if one.any():
+        mid = np.asarray(sdf(p[one]), dtype=np.float64)
+        diff[one] = np.where(np.isfinite(up[one]), up[one] - mid, mid - down[one])
+    flipped = diff < 0  # NaN: no difference, no flip
+    return np.where(flipped[:, None], -n, n), flipped
 
 
 # ---------------------------------------------------------------------------- ensemble

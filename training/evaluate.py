@@ -2,7 +2,9 @@
 
 Per shape (a fixed rotation, 30k clean input points, optional Gaussian noise; the input
 normals are the clean ones unless ``estimate_normals``, which takes them from
-:func:`crossgen.normals.estimate_normals` of the (noisy) input points):
+:func:`crossgen.normals.estimate_normals` of the (noisy) input points, whose signs the
+model's own SDF then corrects in :data:`crossgen.runtime.REFINE_ROUNDS` rounds, as the
+runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the rounds):
 
 - ``ae_teacher_aniso`` / ``ae_teacher_all``: :func:`crossgen.metrics.angular_error` of the
   predicted direction against the teacher cross field ``(u, n x u)``, over anisotropic
@@ -38,7 +40,7 @@ import numpy as np
 
 from crossgen import metrics, sparse
 from crossgen.field_smoothing import noise_level, smooth_learned_field, smoothing_length
-from crossgen.runtime import combine_crosses, tangent_unit
+from crossgen.runtime import REFINE_ROUNDS, combine_crosses, tangent_unit
 from training import data, occupancy
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
@@ -87,17 +89,24 @@ def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarra
 
 
 def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu",
-           rotations: int = 1):  # fmt: skip
+           rotations: int = 1, refine_normals: int = 0):  # fmt: skip
     """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
     ``normals (k, 3)``), and the runtime's field there (the directions smoothed together,
     ``smoothing`` wide or, if None, as wide as the runtime makes it for ``cloud``); returns
     ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
     ``queries``, the width used at ``"smoothing"``). With ``rotations > 1`` the head's
-    directions are the passes' crosses combined by :func:`crossgen.runtime.combine_crosses`."""
-    from training.model import reconstruct
+    directions are the passes' crosses combined by :func:`crossgen.runtime.combine_crosses`.
+    With ``refine_normals`` rounds, the cloud's normals are first corrected by the model's
+    SDF (:func:`training.model.refine_normals_torch`) and replace the first
+    ``len(cloud[0])`` rows of ``normals`` (the cloud's own points first in ``points``)."""
+    from training.model import reconstruct, refine_normals_torch
 
     if smoothing is None:
         smoothing = smoothing_length(noise_level(cloud[0]))
+    if refine_normals:
+        refined = refine_normals_torch(model, *cloud, refine_normals, device)
+        cloud = (cloud[0], refined.astype(np.float32))
+        normals = np.concatenate([refined, normals[len(refined) :]])
     out = reconstruct(model, *cloud, points, queries, device=device, rotations=rotations)
     out["smoothing"] = smoothing
     if "cf_passes" in out:
@@ -112,6 +121,7 @@ def _field(model, cloud, points, normals, at, queries, smoothing, device: str = 
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
     smoothing: float | None = None, estimate_normals: bool = False, rotations: int = 1,
+    refine_normals: int | None = None,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -127,11 +137,16 @@ def evaluate(
     estimate_normals : input normals estimated from the input points (else the clean ones)
     rotations : passes of the test-time rotation ensemble (1: the plain pass;
         :func:`training.model.reconstruct`)
+    refine_normals : rounds of SDF-guided sign correction of the input normals
+        (:func:`training.model.refine_normals_torch`); None: as the runtime's pipeline,
+        :data:`crossgen.runtime.REFINE_ROUNDS` with ``estimate_normals``, else 0
 
     Returns
     -------
     dict of floats (keys in the module docstring) plus ``shapes``
     """
+    if refine_normals is None:
+        refine_normals = REFINE_ROUNDS if estimate_normals else 0
     was_training = model.training
     model.eval()
     device = next(model.parameters()).device
@@ -148,8 +163,9 @@ def evaluate(
         nrm = np.concatenate([cloud[1], item["cf_normals"]]).astype(np.float64)
         at = np.arange(len(cloud[0]), len(pts))
         head, a, out = _field(
-            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device), rotations
-        )
+            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device), rotations,
+            refine_normals,
+        )  # fmt: skip
         widths.append(out["smoothing"])
         ids.append(item["id"])
         n = item["cf_normals"].astype(np.float64)
@@ -177,6 +193,7 @@ def evaluate(
         "noise": noise,
         "estimated_normals": estimate_normals,
         "rotations": rotations,
+        "refine_normals": refine_normals,
         "smoothing": float(np.mean(widths)),
         "smoothing_adaptive": smoothing is None,
         "ae_teacher_aniso": float(ae_t[aniso].mean()) if aniso.any() else float("nan"),
@@ -196,6 +213,7 @@ def evaluate(
 def evaluate_analytic(
     model, names=None, noise: float = 0.0, n_points: int = 30_000, n_eval: int = 4096,
     seed: int = 0, baseline: bool = True, smoothing: float | None = None, rotations: int = 1,
+    refine_normals: int | None = None,
 ) -> dict:  # fmt: skip
     """AE against exact principal directions on :mod:`crossgen.analytic` shapes (never
     in the training data), side by side with libigl ``principal_curvature`` on the mesh.
@@ -211,6 +229,9 @@ def evaluate_analytic(
     smoothing : width of the runtime's field averaging over the input points (0: none;
         None: the runtime's noise-adaptive width)
     rotations : passes of the test-time rotation ensemble (1: the plain pass)
+    refine_normals : rounds of SDF-guided sign correction of the estimated normals; None:
+        as the pipeline, :data:`crossgen.runtime.REFINE_ROUNDS` with noise (where the
+        normals are estimated), else 0
 
     Returns
     -------
@@ -219,6 +240,8 @@ def evaluate_analytic(
     """
     from crossgen import analytic, curvature, normalize, normals, sample
 
+    if refine_normals is None:
+        refine_normals = REFINE_ROUNDS if noise > 0 else 0
     model.eval()
     rng = np.random.default_rng(seed)
     res: dict = {}
@@ -231,8 +254,9 @@ def evaluate_analytic(
         sel = rng.choice(n_points, n_eval, replace=False)
         n_unit = n_in / np.linalg.norm(n_in, axis=1, keepdims=True)
         head, a, _ = _field(
-            model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing, "cpu", rotations
-        )
+            model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing, "cpu", rotations,
+            refine_normals,
+        )  # fmt: skip
         k1, k2, d1, d2 = shape.principal(pts[sel])
         mask = metrics.anisotropic_mask(k1, k2)
         row = {
@@ -269,6 +293,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--split", default="validation", choices=["validation", "train"], help=help)
     help = "passes of the test-time rotation ensemble (1: the plain pass; at most 4)"
     p.add_argument("--rotations", type=int, default=1, help=help)
+    help = "rounds of SDF-guided sign correction of the input normals (default: as the"
+    help += " runtime's pipeline, crossgen.runtime.REFINE_ROUNDS where normals are estimated:"
+    help += " --estimate-normals, or --analytic with noise; else 0)"
+    p.add_argument("--refine-normals", type=int, default=None, help=help)
     return p
 
 
@@ -281,8 +309,9 @@ def main(argv: list[str] | None = None) -> int:
     model = load_model(args.checkpoint)
     if args.analytic:
         res = evaluate_analytic(
-            model, noise=args.noise, smoothing=args.smoothing, rotations=args.rotations
-        )
+            model, noise=args.noise, smoothing=args.smoothing, rotations=args.rotations,
+            refine_normals=args.refine_normals,
+        )  # fmt: skip
         print(json.dumps(res, indent=1))
         return 0
     split = json.loads(data.SPLIT_FILE.read_text())
@@ -297,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                 smoothing=args.smoothing,
                 estimate_normals=args.estimate_normals,
                 rotations=args.rotations,
+                refine_normals=args.refine_normals,
             ),
             indent=1,
         )

@@ -292,6 +292,9 @@ def to_tensors(item: dict, device: str | torch.device = "cpu") -> dict:
     return {k: conv(v) for k, v in item.items()}
 
 
+_CLIP = 0.5 - 1e-6  # inputs and queries are clipped into the cube's half-open extent
+
+
 def _rotate_raw(raw: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     """A cross-field head output of a pass on the cloud rotated by ``rotation (3, 3)``, in
     the unrotated frame: a vector ``(n, 3)`` as ``R^T m``, a tensor ``(n, 6)`` (xx, yy, zz,
@@ -315,6 +318,7 @@ def reconstruct(
     queries: np.ndarray,
     device: str = "cpu",
     rotations: int = 1,
+    refine_normals: int = 0,
 ) -> dict[str, np.ndarray]:
     """Inference as the runtime does it: predicted pruning (logit > 0) per level.
 
@@ -325,6 +329,9 @@ def reconstruct(
     queries : (b, 3) points where the SDF is wanted
     rotations : passes of the test-time rotation ensemble
         (:func:`crossgen.runtime.ensemble_rotations`; 1, the default, is the plain pass)
+    refine_normals : rounds of SDF-guided sign correction of ``normals`` first
+        (:func:`refine_normals_torch`, as ``crossgen.runtime.Predictor.encode(...,
+        refine_normals=)``); 0, the default, uses them as given
 
     Returns
     -------
@@ -333,16 +340,21 @@ def reconstruct(
     ``rotations > 1``: ``coords`` are the cells the passes keep by
     :func:`crossgen.runtime.vote_occupancy`, ``sdf`` the mean over the passes with a corner
     (missing where none has one), ``cf`` the first (unrotated) pass's and ``cf_passes
-    (r, a, 3 | 6)`` every pass's raw output, rotated back (:func:`_rotate_raw`).
+    (r, a, 3 | 6)`` every pass's raw output, rotated back (:func:`_rotate_raw`). With
+    ``refine_normals``: ``normals (n, 3)`` float64, the corrected normals encoded.
     """
     from crossgen import runtime
 
+    refined = None
+    if refine_normals:
+        normals = refined = refine_normals_torch(model, points, normals, refine_normals, device)
     passes = [
         _reconstruct_pass(model, points, normals, cf_points, queries, device, rot)
         for rot in runtime.ensemble_rotations(rotations)
     ]
     if len(passes) == 1:
-        return {k: v for k, v in passes[0].items() if not k.startswith("_")}
+        out = {k: v for k, v in passes[0].items() if not k.startswith("_")}
+        return out if refined is None else {**out, "normals": refined}
     coords = runtime.vote_occupancy([p["_spawned"] for p in passes], [p["_logits"] for p in passes])
     have = np.stack([~p["sdf_missing"] for p in passes])  # (r, b)
     mean, count = runtime.mean_over_passes(np.stack([p["sdf"] for p in passes]), have)
@@ -354,30 +366,58 @@ def reconstruct(
         "cf_missing": np.logical_and.reduce([p["cf_missing"] for p in passes]),
         "sdf": sdf,
         "sdf_missing": count == 0,
+        **({} if refined is None else {"normals": refined}),
     }
 
 
-def _reconstruct_pass(model, points, normals, cf_points, queries, device, rotation) -> dict:
-    """One pass of :func:`reconstruct` on the cloud and points rotated by ``rotation (3, 3)``
-    (not touched by the identity). Returns :func:`reconstruct`'s keys in the rotated frame
-    plus ``_spawned`` (the last level's spawned cells in the unrotated frame), ``_logits``
-    and ``_cf_back`` (the raw cross-field output rotated back)."""
-    from crossgen import runtime, sparse
+@torch.no_grad()
+def refine_normals_torch(
+    model: CrossGen, points: np.ndarray, normals: np.ndarray, rounds: int = 1, device: str = "cpu"
+) -> np.ndarray:
+    """SDF-guided normals in torch, as ``crossgen.runtime.Predictor.refine_normals``.
+
+    Each round decodes the cloud with the current normals (one plain pass) and flips the
+    normals along which the decoded SDF falls (:func:`crossgen.runtime.flip_by_sdf`, a
+    step of one last-level voxel).
+
+    Parameters
+    ----------
+    points, normals : (n, 3) input cloud, unit-cube frame (normals normalised here)
+    rounds : passes of correction
+
+    Returns
+    -------
+    normals : (n, 3) float64 unit normals, each ``+-`` the given one
+    """
+    from crossgen import runtime
+
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    for _ in range(int(rounds)):
+        x, parent, res, _, _ = _decode_pass(model, pts, nrm, device)
+
+        def sdf(q, x=x, parent=parent, res=res):
+            val, miss = _head_at(model.sdf_head, x, parent, res, q, device)
+            return np.where(miss, np.nan, val)
+
+        nrm, _ = runtime.flip_by_sdf(pts, nrm, sdf, 1.0 / res)
+    return nrm
+
+
+def _decode_pass(model, points, normals, device):
+    """Encoder and decoder with predicted pruning on a cloud: the last level's kept
+    features ``x (m, c)``, cells ``(m, 3)``, resolution, spawned cells ``(k, 3)`` and
+    their logits ``(k,)``."""
+    from crossgen import sparse
 
     cfg = model.cfg
-    clip = 0.5 - 1e-6
-    turn = not np.array_equal(rotation, np.eye(3))
-    if turn:
-        points, normals, cf_points, queries = (
-            (np.asarray(a, dtype=np.float64) @ rotation.T).astype(np.float32)
-            for a in (points, normals, cf_points, queries)
-        )
 
     def t(a):
         return torch.from_numpy(np.ascontiguousarray(a)).to(device)
 
     coords0, feats0, _ = sparse.voxelize(
-        np.clip(points, -0.5, clip), normals, cfg.input_res, cfg.voxel_moments
+        np.clip(points, -0.5, _CLIP), normals, cfg.input_res, cfg.voxel_moments
     )
     coords, nbr, down = sparse.encoder_pyramid(coords0, cfg.input_res, cfg.encoder_levels)
     x, _ = model.encoder(t(feats0), [t(a) for a in nbr], [t(a) for a in down])
@@ -390,13 +430,38 @@ def _reconstruct_pass(model, points, normals, cf_points, queries, device, rotati
         if not keep.any():
             keep[int(logit.argmax())] = True
         x, parent = x[t(keep)], child[keep]
+    return x, parent, res, child, logit
+
+
+def _head_at(head, x, parent, res, pts, device):
+    """``head`` over the kept features at ``pts (k, 3)``: ``(k, ...)`` output and the
+    ``(k,)`` flag of points with no voxel corner."""
+    from crossgen import sparse
+
+    idx, w, miss = sparse.trilinear_table(
+        np.clip(pts, -0.5, _CLIP), parent, res, return_missing=True
+    )
+    out = head(x, torch.from_numpy(idx).to(device), torch.from_numpy(w).to(device))
+    return out.cpu().numpy(), miss
+
+
+def _reconstruct_pass(model, points, normals, cf_points, queries, device, rotation) -> dict:
+    """One pass of :func:`reconstruct` on the cloud and points rotated by ``rotation (3, 3)``
+    (not touched by the identity). Returns :func:`reconstruct`'s keys in the rotated frame
+    plus ``_spawned`` (the last level's spawned cells in the unrotated frame), ``_logits``
+    and ``_cf_back`` (the raw cross-field output rotated back)."""
+    from crossgen import runtime
+
+    turn = not np.array_equal(rotation, np.eye(3))
+    if turn:
+        points, normals, cf_points, queries = (
+            (np.asarray(a, dtype=np.float64) @ rotation.T).astype(np.float32)
+            for a in (points, normals, cf_points, queries)
+        )
+    x, parent, res, child, logit = _decode_pass(model, points, normals, device)
     out: dict[str, np.ndarray] = {"coords": parent}
     for name, pts, head in (("cf", cf_points, model.cf_head), ("sdf", queries, model.sdf_head)):
-        idx, w, miss = sparse.trilinear_table(
-            np.clip(pts, -0.5, clip), parent, res, return_missing=True
-        )
-        out[name] = head(x, t(idx), t(w)).cpu().numpy()
-        out[f"{name}_missing"] = miss
+        out[name], out[f"{name}_missing"] = _head_at(head, x, parent, res, pts, device)
     out["_spawned"] = runtime.cells_back(child, res, rotation)
     out["_logits"] = logit.cpu().numpy()
     out["_cf_back"] = _rotate_raw(out["cf"], rotation) if turn else out["cf"]

@@ -61,3 +61,23 @@ def test_cross_field_npz_carries_the_surface_its_crosses_live_on(tmp_path, meshe
         centroids = npz["vertices"][npz["faces"]].mean(axis=1)
         np.testing.assert_allclose(npz["points"], centroids, atol=1e-5)
         assert npz["points"].shape == (len(F), 3)
+
+
+@pytest.mark.parametrize("with_normals", [False, True])
+def test_only_estimated_normals_are_refined_by_the_models_sdf(tmp_path, monkeypatch, with_normals):
+    d = np.random.default_rng(0).normal(size=(4000, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    path = tmp_path / "cloud.npy"
+    np.save(path, np.concatenate([0.4 * d, d], axis=1) if with_normals else 0.4 * d)
+    seen = []
+    real = runtime.Predictor.encode
+
+    def spy(self, points, normals, *args, **kwargs):
+        seen.append(kwargs.get("refine_normals", 0))
+        return real(self, points, normals, *args, **kwargs)
+
+    monkeypatch.setattr(runtime.Predictor, "encode", spy)
+    opts = RunOptions(field="learned", target_faces=0, previews=False)
+    pipeline.run(path, tmp_path / "out", opts)
+    assert seen == [0 if with_normals else runtime.REFINE_ROUNDS]
+    assert runtime.REFINE_ROUNDS > 0

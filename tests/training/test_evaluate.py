@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from crossgen import metrics
-from crossgen.runtime import SMOOTHING_LENGTH
+from crossgen.runtime import REFINE_ROUNDS, SMOOTHING_LENGTH
 from tests.training.helpers import coords_of, write_cache
 from training import data
 from training.config import preset
@@ -87,6 +87,37 @@ def test_estimated_normals_reach_the_model_and_smoothing_is_reported(tmp_path, m
         assert v["smoothing_adaptive"] and v["smoothing"] > SMOOTHING_LENGTH
         assert 0 <= v["ae_teacher_aniso"] <= np.sqrt(2) - 1
         assert 0 <= v["ae_teacher_aniso_head"] <= np.sqrt(2) - 1
+
+
+def test_estimated_normals_are_refined_by_default_and_only_in_sign(tmp_path, monkeypatch):
+    from crossgen import normals as normals_mod
+    from training import model as model_mod
+
+    ds, model = _one_shape(tmp_path, 100)
+    seen, rounds = [], []
+    real, real_refine = model_mod.reconstruct, model_mod.refine_normals_torch
+
+    def spy(m, points, normals, *args, **kwargs):
+        seen.append(np.asarray(normals, dtype=np.float64).copy())
+        return real(m, points, normals, *args, **kwargs)
+
+    def spy_refine(m, points, normals, k, *args, **kwargs):
+        rounds.append(k)
+        return real_refine(m, points, normals, k, *args, **kwargs)
+
+    monkeypatch.setattr(model_mod, "reconstruct", spy)
+    monkeypatch.setattr(model_mod, "refine_normals_torch", spy_refine)
+    est = evaluate(model, ds, n_shapes=1, noise=0.01, estimate_normals=True)
+    plain = evaluate(model, ds, n_shapes=1, noise=0.01, estimate_normals=True, refine_normals=0)
+    clean = evaluate(model, ds, n_shapes=1, noise=0.01)
+    assert rounds == [REFINE_ROUNDS]  # the default with estimated normals, as the pipeline
+    reported = [v["refine_normals"] for v in (est, plain, clean)]
+    assert reported == [REFINE_ROUNDS, 0, 0]
+    points = ds.draw(0, np.random.default_rng([0, 7, 0]), noise=0.01)["input_points"]
+    e = normals_mod.estimate_normals(points.astype(np.float64))
+    np.testing.assert_allclose(seen[1], e, atol=1e-6)  # not refined: as estimated
+    dots = np.einsum("ij,ij->i", seen[0], e)
+    np.testing.assert_allclose(np.abs(dots), 1.0, atol=1e-5)  # refined: the same lines
 
 
 def test_flat_points_are_left_out_of_the_curved_figure(tmp_path, monkeypatch):
