@@ -137,13 +137,14 @@ CURVATURE_MIN_USED = 12
 #: and not on curved parts nor on noisy clouds. Chosen on training shapes 0-15 with model 0.6
 #: (docs/MODEL.md, "3D-print meshes in the solve (session 10)").
 FLAT_WEIGHT, FLAT_CURVATURE = 0.5, 2.0**0.5
-#: On a clean cloud, where the curvature targets hold (the noise fade ``f`` of
-#: :func:`_noise_fade` is 1), :func:`smooth_learned_field` trusts the head less and the
-#: sharp edges more, as the teacher, which has no head, holds its field to its targets: the
-#: head's confidence is scaled by ``1 - (1 - CLEAN_HEAD_WEIGHT) f`` and the feature targets
-#: weigh ``FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) f``; noisy clouds (``f =
-#: 0``) keep ``FEATURE_WEIGHT`` and the head's full weight. Chosen on training shapes 0-15 with
-#: model 0.6 (docs/MODEL.md, "The solve on thin walls and the teacher's energy (session 11)").
+#: On a clean cloud, where the curvature targets hold, :func:`smooth_learned_field` trusts the
+#: head less and the sharp edges more, as the teacher, which has no head, holds its field to
+#: its targets: with ``w`` = :func:`_clean_share` (1 on a clean cloud, 0 from a noise of
+#: ``CURVATURE_NOISE``) the head's confidence is scaled by ``1 - (1 - CLEAN_HEAD_WEIGHT) w``
+#: and the feature targets weigh ``FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) w``;
+#: noisier clouds keep ``FEATURE_WEIGHT`` and the head's full weight. Chosen on training shapes
+#: 0-15 with model 0.6 (docs/MODEL.md, "The solve on thin walls and the teacher's energy
+#: (session 11)").
 CLEAN_HEAD_WEIGHT, CLEAN_FEATURE_WEIGHT = 0.5, 4.0
 
 
@@ -202,9 +203,9 @@ def smooth_learned_field(
     """The runtime's smoothing of a learned cross field: :func:`solve_cross_field` with
     confidence ``definiteness ** SOLVE_POWER`` over a length of ``SOLVE_LENGTH * length``,
     sharp-edge targets of weight ``FEATURE_WEIGHT`` and curvature targets of weight
-    ``CURVATURE_WEIGHT`` that fade with the cloud's noise. As the targets fade in (a clean
-    cloud), the head's confidence goes down to ``CLEAN_HEAD_WEIGHT`` times and the sharp-edge
-    weight up to ``CLEAN_FEATURE_WEIGHT``.
+    ``CURVATURE_WEIGHT`` that fade with the cloud's noise. On a clean cloud
+    (:func:`_clean_share`) the head's confidence goes down to ``CLEAN_HEAD_WEIGHT`` times and
+    the sharp-edge weight up to ``CLEAN_FEATURE_WEIGHT``.
 
     Parameters
     ----------
@@ -222,14 +223,14 @@ def smooth_learned_field(
         raise ValueError("definiteness must be (n,) finite and >= 0, one per point")
     if noise is None:
         noise = noise_level(points)
-    fade = _noise_fade(noise)  # 1 on a clean cloud, 0 from 3 CURVATURE_NOISE
+    clean = _clean_share(noise)
     return solve_cross_field(
         points,
         normals,
         u,
-        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * fade),
+        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * clean),
         SOLVE_LENGTH * length,
-        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * fade,
+        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * clean,
         curvature_weight=CURVATURE_WEIGHT,
         noise=noise,
     )
@@ -329,6 +330,15 @@ def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray, np.ndarr
     size2 = gap2[det] + (s11[det] + s22[det]) ** 2  # 2 (k1^2 + k2^2)
     flat[det] = 1.0 / (1.0 + 0.5 * size2 / FLAT_CURVATURE**2)
     return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf, flat
+
+
+def _clean_share(noise: float) -> float:
+    """How far :func:`smooth_learned_field` takes its clean-cloud weights (``CLEAN_HEAD_WEIGHT``,
+    ``CLEAN_FEATURE_WEIGHT``) at a cloud's noise: ``2 f - 1`` of the curvature targets' fade
+    ``f`` (:func:`_noise_fade`), clipped to [0, 1]: 1 when clean, 0.86 at ``CURVATURE_NOISE / 2``
+    and 0 from ``CURVATURE_NOISE`` (``f`` 0.49) on, so a cloud whose targets are mostly faded
+    (every 1 % noise draw) keeps the noisy weights exactly."""
+    return min(max(2.0 * _noise_fade(noise) - 1.0, 0.0), 1.0)
 
 
 def _noise_fade(noise: float) -> float:

@@ -239,11 +239,12 @@ def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     from crossgen.field_smoothing import (
         CLEAN_FEATURE_WEIGHT,
         CLEAN_HEAD_WEIGHT,
+        CURVATURE_NOISE,
         CURVATURE_WEIGHT,
         FEATURE_WEIGHT,
         SOLVE_LENGTH,
         SOLVE_POWER,
-        _noise_fade,
+        _clean_share,
         noise_level,
         smooth_learned_field,
         solve_cross_field,
@@ -253,23 +254,37 @@ def test_smooth_learned_field_is_the_confidence_weighted_solve() -> None:
     u = _turned(rng, nrm, d1, d2, 0.4)
     s = rng.uniform(0.05, 1.4, len(p))
     got = smooth_learned_field(p, nrm, u, s, 0.2)
-    # this sparse cylinder reads as slightly noisy (its bending over 32 neighbours), so the
-    # clean weights apply part-way, by the curvature targets' noise fade
-    fade = _noise_fade(noise_level(p))
-    assert 0.0 < fade < 0.5
+    # this sparse cylinder reads as slightly noisy (its bending over 32 neighbours, above
+    # CURVATURE_NOISE), so the noisy clouds' weights apply: the head's full confidence, edges 2
+    assert noise_level(p) > CURVATURE_NOISE and _clean_share(noise_level(p)) == 0.0
     ref = solve_cross_field(
         p,
         nrm,
         u,
-        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * fade),
+        s**SOLVE_POWER,
         SOLVE_LENGTH * 0.2,
-        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * fade,
+        feature_weight=FEATURE_WEIGHT,
         curvature_weight=CURVATURE_WEIGHT,
         noise=noise_level(p),
     )
     np.testing.assert_array_equal(got, ref)
     given = smooth_learned_field(p, nrm, u, s, 0.2, noise=noise_level(p))
     np.testing.assert_array_equal(given, ref)
+    # a lightly noisy cloud takes the clean weights part-way
+    half = 0.5 * CURVATURE_NOISE
+    w = _clean_share(half)
+    assert 0.8 < w < 0.9
+    part = solve_cross_field(
+        p,
+        nrm,
+        u,
+        s**SOLVE_POWER * (1.0 - (1.0 - CLEAN_HEAD_WEIGHT) * w),
+        SOLVE_LENGTH * 0.2,
+        feature_weight=FEATURE_WEIGHT + (CLEAN_FEATURE_WEIGHT - FEATURE_WEIGHT) * w,
+        curvature_weight=CURVATURE_WEIGHT,
+        noise=half,
+    )
+    np.testing.assert_array_equal(smooth_learned_field(p, nrm, u, s, 0.2, noise=half), part)
     assert metrics.angular_error(got, d1, d2).mean() < 0.3 * metrics.angular_error(u, d1, d2).mean()
     with pytest.raises(ValueError, match="definiteness"):
         smooth_learned_field(p, nrm, u, -s, 0.05)
