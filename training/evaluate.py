@@ -12,7 +12,8 @@ runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the
 - ``ae_pd_aniso``: the same against the principal directions ``(d1, n x d1)``
 - ``ae_teacher_aniso_head``: as ``ae_teacher_aniso`` for the head's own directions; the
   other AE figures are of the field the runtime returns, the head's directions at the input
-  and evaluated points averaged by :func:`crossgen.field_smoothing.smooth_learned_field`
+  points averaged by :func:`crossgen.field_smoothing.smooth_learned_field` and read at the
+  evaluated points, which are input points (:func:`input_rows`) with the input's normals
   (``smoothing`` wide, weighted by the squared definiteness; ``smoothing=0``: the head's;
   ``None``: the runtime's default, a width from the input cloud's estimated noise,
   :func:`crossgen.field_smoothing.smoothing_length`)
@@ -88,6 +89,18 @@ def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarra
     return by_family, by_shape
 
 
+def input_rows(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Rows of ``cloud (n, 3)`` that hold ``points (k, 3)`` (each point is one of the
+    cloud's, as :func:`training.data.prepare` draws the cross-field points): ``(k,) int64``.
+    Raises ValueError if a point is not in the cloud."""
+    from scipy.spatial import cKDTree
+
+    dist, rows = cKDTree(cloud).query(points)
+    if len(dist) and dist.max() > 1e-6:
+        raise ValueError(f"evaluated point not among the input points (off by {dist.max():.3g})")
+    return rows.astype(np.int64)
+
+
 def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu",
            rotations: int = 1, refine_normals: int = 0):  # fmt: skip
     """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
@@ -159,12 +172,15 @@ def evaluate(
             from crossgen.normals import estimate_normals as estimate
 
             cloud = (cloud[0], estimate(cloud[0].astype(np.float64)).astype(np.float32))
-        pts = np.concatenate([cloud[0], item["cf_points"]])
-        nrm = np.concatenate([cloud[1], item["cf_normals"]]).astype(np.float64)
-        at = np.arange(len(cloud[0]), len(pts))
+        # the evaluated points are input points, so the field is solved on the input cloud
+        # alone and read there, with the cloud's own (clean or estimated) normals, as the
+        # runtime's pipeline solves it
+        at = input_rows(cloud[0], item["cf_points"])
+        nrm = cloud[1].astype(np.float64)
+        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         head, a, out = _field(
-            model, cloud, pts, nrm, at, item["sdf_points"], smoothing, str(device), rotations,
-            refine_normals,
+            model, cloud, cloud[0], nrm, at, item["sdf_points"], smoothing, str(device),
+            rotations, refine_normals,
         )  # fmt: skip
         widths.append(out["smoothing"])
         ids.append(item["id"])

@@ -11,7 +11,7 @@ from crossgen.runtime import REFINE_ROUNDS, SMOOTHING_LENGTH
 from tests.training.helpers import coords_of, write_cache
 from training import data
 from training.config import preset
-from training.evaluate import breakdown, direction_np, evaluate, parser
+from training.evaluate import breakdown, direction_np, evaluate, input_rows, parser
 from training.model import build_model
 
 
@@ -118,6 +118,37 @@ def test_estimated_normals_are_refined_by_default_and_only_in_sign(tmp_path, mon
     np.testing.assert_allclose(seen[1], e, atol=1e-6)  # not refined: as estimated
     dots = np.einsum("ij,ij->i", seen[0], e)
     np.testing.assert_allclose(np.abs(dots), 1.0, atol=1e-5)  # refined: the same lines
+
+
+def test_the_field_is_solved_on_the_input_cloud_and_read_at_its_evaluated_points(
+    tmp_path, monkeypatch
+):
+    import training.evaluate as ev
+
+    ds, model = _one_shape(tmp_path, 100)
+    seen = []
+    real = ev.smooth_learned_field
+
+    def spy(points, normals, *args, **kwargs):
+        seen.append((np.asarray(points).copy(), np.asarray(normals).copy()))
+        return real(points, normals, *args, **kwargs)
+
+    monkeypatch.setattr(ev, "smooth_learned_field", spy)
+    evaluate(model, ds, n_shapes=1, noise=0.01, estimate_normals=True, refine_normals=0)
+    item = ds.draw(0, np.random.default_rng([0, 7, 0]), noise=0.01)
+    points, normals = seen[0]
+    np.testing.assert_array_equal(points, item["input_points"])  # no second copy of any point
+    rows = input_rows(item["input_points"], item["cf_points"])
+    np.testing.assert_array_equal(points[rows], item["cf_points"])
+    # the evaluated points carry the cloud's estimated normals, not the clean ones
+    assert np.abs(np.abs((normals[rows] * item["cf_normals"]).sum(1)) - 1).max() > 1e-3
+
+
+def test_input_rows_refuses_a_point_outside_the_cloud():
+    cloud = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.2, 0.0]])
+    np.testing.assert_array_equal(input_rows(cloud, cloud[[2, 0]]), [2, 0])
+    with pytest.raises(ValueError, match="not among the input points"):
+        input_rows(cloud, np.array([[0.05, 0.0, 0.0]]))
 
 
 def test_flat_points_are_left_out_of_the_curved_figure(tmp_path, monkeypatch):
