@@ -39,6 +39,12 @@ ARTIFACTS = (
 )
 # file suffixes `crossgen run FOLDER` picks up
 INPUT_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".xyz", ".npy", ".npz")
+#: the learned field: below this noise estimate of the encoded cloud (``EncodedState.noise``,
+#: where the solve's curvature targets are on) the field is solved on the cloud and carried to
+#: the output faces (``crossgen.field_transfer.transfer_crosses``); from it on, on the faces'
+#: centroids, whose smooth surface serves a noisy cloud better (docs/MODEL.md, "The product
+#: path carries the cloud's field (session 11)")
+CLOUD_FIELD_NOISE = 0.006
 
 ProgressFn = Callable[[str, float], None]
 
@@ -269,6 +275,7 @@ def _classical(verts: np.ndarray, faces: np.ndarray, clock: _StageClock):
 
 def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock: _StageClock):
     from crossgen import mesh, normals, runtime, sample
+    from crossgen.field_transfer import transfer_crosses
 
     predictor = runtime.load_predictor(options.model_dir)
     with clock("points", 0.15):
@@ -284,13 +291,25 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
     estimated = not shape.is_mesh and shape.normals is None
     with clock("field", 0.3):
         state = predictor.encode(pts, nrm, refine_normals=runtime.REFINE_ROUNDS if estimated else 0)
+        # a clean cloud's field is solved on the cloud, as the headline AE measures it, and
+        # carried to the output surface's faces; a noisy one's on the faces (docs/MODEL.md,
+        # "The product path carries the cloud's field (session 11)")
+        on_cloud = state.noise < CLOUD_FIELD_NOISE
+        if state.normals is not None:
+            nrm = state.normals
+        if on_cloud:
+            u_pts = predictor.cross_field(state, pts, nrm)
     with clock("surface", 0.5):
         if surface == "input":
             surf_v, surf_f = verts, shape.faces
         else:
             surf_v, surf_f = predictor.extract_surface(state)
         n = mesh.face_normals(surf_v, surf_f)
-        u = predictor.cross_field(state, surf_v[surf_f].mean(axis=1), n)
+        centroids = surf_v[surf_f].mean(axis=1)
+        if on_cloud:
+            u = transfer_crosses(pts, nrm, u_pts, centroids, n)
+        else:
+            u = predictor.cross_field(state, centroids, n)
     return surf_v, surf_f, u, n, predictor.info
 
 

@@ -1,9 +1,10 @@
-"""Tests of crossgen.pipeline option handling: which field `auto` takes, refusals."""
+"""Tests of crossgen.pipeline: which field `auto` takes, refusals, the learned path."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from crossgen import io, pipeline, runtime
 from crossgen.pipeline import RunOptions, resolve_field
@@ -81,3 +82,92 @@ def test_only_estimated_normals_are_refined_by_the_models_sdf(tmp_path, monkeypa
     pipeline.run(path, tmp_path / "out", opts)
     assert seen == [0 if with_normals else runtime.REFINE_ROUNDS]
     assert runtime.REFINE_ROUNDS > 0
+
+
+def _torus_cloud(tmp_path, with_normals: bool) -> tuple:
+    """A clean torus cloud of 6000 points ``(n, 3)`` in some frame, its normals ``(n, 3)``
+    and the file it is saved in (with or without the normals)."""
+    rng = np.random.default_rng(1)
+    a, b = rng.uniform(0.0, 2.0 * np.pi, (2, 6000))
+    normal = np.stack([np.cos(b) * np.cos(a), np.cos(b) * np.sin(a), np.sin(b)], 1)
+    ring = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1)
+    cloud = 3.0 * (0.3 * ring + 0.12 * normal) + np.array([1.0, -2.0, 0.5])  # any frame
+    path = tmp_path / "torus.npy"
+    np.save(path, np.concatenate([cloud, normal], axis=1) if with_normals else cloud)
+    return cloud, normal, path
+
+
+def _spy_solves(monkeypatch) -> tuple[list, list]:
+    """Record the states ``Predictor.encode`` returns and, per ``Predictor.cross_field``
+    call, its points, normals and result."""
+    states, solves = [], []
+    encode, cross_field = runtime.Predictor.encode, runtime.Predictor.cross_field
+
+    def spy_encode(self, *args, **kwargs):
+        states.append(encode(self, *args, **kwargs))
+        return states[-1]
+
+    def spy_cross_field(self, state, points, normals, *args, **kwargs):
+        solves.append((np.array(points), np.array(normals)))
+        solves[-1] += (cross_field(self, state, points, normals, *args, **kwargs),)
+        return solves[-1][2]
+
+    monkeypatch.setattr(runtime.Predictor, "encode", spy_encode)
+    monkeypatch.setattr(runtime.Predictor, "cross_field", spy_cross_field)
+    return states, solves
+
+
+@pytest.mark.parametrize("with_normals", [True, False])
+def test_learned_field_is_solved_on_the_cloud_and_carried_to_the_faces(
+    tmp_path, monkeypatch, with_normals
+):
+    from crossgen import normalize
+    from crossgen.field_transfer import transfer_crosses
+
+    cloud, normal, path = _torus_cloud(tmp_path, with_normals)
+    states, solves = _spy_solves(monkeypatch)
+    opts = RunOptions(field="learned", target_faces=0, previews=False)
+    pipeline.run(path, tmp_path / "out", opts)
+    assert states[-1].noise < pipeline.CLOUD_FIELD_NOISE  # a clean cloud
+    # one solve, on the encoded cloud (in the unit-cube frame) with the normals it was encoded
+    # with: the SDF-refined ones for a cloud without normals
+    assert len(solves) == 1
+    norm = normalize.Normalization.fit(cloud)
+    pts, nrm, u_pts = solves[0]
+    np.testing.assert_allclose(pts, norm.apply(cloud), atol=1e-9)
+    if with_normals:
+        np.testing.assert_allclose(nrm, normal, atol=1e-6)
+    else:
+        assert states[0].normals is not None
+        np.testing.assert_array_equal(nrm, states[0].normals)
+    with np.load(tmp_path / "out" / "cross_field.npz") as npz:
+        u, n = npz["u"].astype(np.float64), npz["normals"].astype(np.float64)
+        centroids = norm.apply(npz["points"].astype(np.float64))
+    assert len(u) > 1000
+    # the faces' crosses are the cloud's, carried by transfer_crosses ...
+    expected = transfer_crosses(pts, nrm, u_pts, centroids, n)
+    assert np.percentile(_cross_angle(u, expected, np.cross(n, expected)), 99) < 0.01
+    # ... so they agree with the nearest solved point's cross, turned into the face's plane
+    near = runtime.tangent_unit(u_pts[cKDTree(pts).query(centroids)[1]], n)
+    assert np.median(_cross_angle(u, near, np.cross(n, near))) < 3.0
+
+
+def test_a_noisy_clouds_learned_field_is_solved_on_the_faces(tmp_path, monkeypatch):
+    from crossgen import normalize
+
+    cloud, _, path = _torus_cloud(tmp_path, with_normals=True)
+    states, solves = _spy_solves(monkeypatch)
+    monkeypatch.setattr(pipeline, "CLOUD_FIELD_NOISE", 0.0)  # any cloud counts as noisy
+    opts = RunOptions(field="learned", target_faces=0, previews=False)
+    pipeline.run(path, tmp_path / "out", opts)
+    assert len(solves) == 1
+    with np.load(tmp_path / "out" / "cross_field.npz") as npz:
+        centroids = normalize.Normalization.fit(cloud).apply(npz["points"].astype(np.float64))
+        np.testing.assert_allclose(solves[0][0], centroids, atol=1e-5)
+        np.testing.assert_allclose(solves[0][2], npz["u"], atol=1e-6)
+
+
+def _cross_angle(u: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
+    """Degrees ``(k,)`` between the crosses of ``u (k, 3)`` and of the frames ``e1, e2``."""
+    a = np.mod(np.degrees(np.arctan2(np.sum(u * e2, 1), np.sum(u * e1, 1))), 90.0)
+    return np.minimum(a, 90.0 - a)
