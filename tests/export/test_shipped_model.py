@@ -71,7 +71,11 @@ def test_crossgen_run_equals_the_torch_checkpoint(checkpoint: Path, tmp_path) ->
     # comparison with torch is of the head's own directions
     pred = runtime.load_predictor(MODEL)
     state = pred.encode(pts, nrm)
-    np.testing.assert_allclose(got["u"], pred.cross_field(state, centroids, fn), atol=1e-6)
+    # a clean cloud's field is solved on the cloud and carried to the faces
+    from crossgen.field_transfer import transfer_crosses
+
+    u_faces = transfer_crosses(pts, nrm, pred.cross_field(state, pts, nrm), centroids, fn)
+    np.testing.assert_allclose(got["u"], u_faces, atol=1e-6)
     head = pred.cross_field(state, centroids, fn, smoothing=0)
     # faces with no kept cell around them use the nearest cell in the runtime (torch: none)
     ok = ~want["cf_missing"]
