@@ -123,6 +123,8 @@ FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: (docs/MODEL.md, "Multi-scale curvature targets (session 10)").
 CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 96, 2, 0.7
 CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 4.0
+#: the noise estimate from which the curvature targets are off (:func:`_noise_fade` is 0)
+CURVATURE_NOISE_OFF = 3.0 * CURVATURE_NOISE
 #: ... and times ``1 / (1 + (sigma / (CURVATURE_RESIDUAL g r^2))^2)``, ``sigma`` the fit's RMS
 #: height residual and ``r`` its RMS radius: a quadric that does not fit (a fillet narrower than
 #: the neighbourhood, an edge, facets) counts less.
@@ -345,7 +347,7 @@ def _noise_fade(noise: float) -> float:
     """Factor of the curvature targets at a cloud's noise: ``1 / (1 + (noise / noise_0)^4)``
     with ``noise_0 = CURVATURE_NOISE``, shifted and scaled to reach 0 at ``3 noise_0`` (1 at 0;
     0.93 at ``noise_0 / 2``, 0.49 at ``noise_0``, 0 from ``3 noise_0``, so the fit is skipped)."""
-    end = 1.0 / (1.0 + 3.0**4)
+    end = 1.0 / (1.0 + (CURVATURE_NOISE_OFF / CURVATURE_NOISE) ** 4)
     return max(0.0, (1.0 / (1.0 + (noise / CURVATURE_NOISE) ** 4) - end) / (1.0 - end))
 
 

@@ -39,11 +39,12 @@ ARTIFACTS = (
 )
 # file suffixes `crossgen run FOLDER` picks up
 INPUT_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".xyz", ".npy", ".npz")
-#: the learned field: below this noise estimate of the encoded cloud (``EncodedState.noise``,
-#: where the solve's curvature targets are on) the field is solved on the cloud and carried to
-#: the output faces (``crossgen.field_transfer.transfer_crosses``); from it on, on the faces'
-#: centroids, whose smooth surface serves a noisy cloud better (docs/MODEL.md, "The product
-#: path carries the cloud's field (session 11)")
+#: the learned field: below this noise estimate of the encoded cloud (``EncodedState.noise``;
+#: ``crossgen.field_smoothing.CURVATURE_NOISE_OFF``, 0.006, where the solve's curvature
+#: targets switch off) the field is solved on the cloud and carried to the output faces
+#: (``crossgen.field_transfer.transfer_crosses``); from it on, on the faces' centroids, whose
+#: smooth surface serves a noisy cloud better (docs/MODEL.md, "The product path carries the
+#: cloud's field (session 11)")
 CLOUD_FIELD_NOISE = 0.006
 
 ProgressFn = Callable[[str, float], None]

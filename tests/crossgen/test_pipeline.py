@@ -171,3 +171,11 @@ def _cross_angle(u: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
     """Degrees ``(k,)`` between the crosses of ``u (k, 3)`` and of the frames ``e1, e2``."""
     a = np.mod(np.degrees(np.arctan2(np.sum(u * e2, 1), np.sum(u * e1, 1))), 90.0)
     return np.minimum(a, 90.0 - a)
+
+
+def test_the_cloud_field_gate_is_where_the_curvature_targets_switch_off():
+    from crossgen import field_smoothing
+
+    assert pipeline.CLOUD_FIELD_NOISE == field_smoothing.CURVATURE_NOISE_OFF
+    assert field_smoothing._noise_fade(field_smoothing.CURVATURE_NOISE_OFF) == 0.0
+    assert field_smoothing._noise_fade(0.99 * field_smoothing.CURVATURE_NOISE_OFF) > 0.0
