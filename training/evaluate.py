@@ -101,27 +101,29 @@ def input_rows(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
     return rows.astype(np.int64)
 
 
-def _field(model, cloud, points, normals, at, queries, smoothing, device: str = "cpu",
-           rotations: int = 1, refine_normals: int = 0):  # fmt: skip
-    """The head on input ``cloud = (points, normals)`` at all ``points (k, 3)`` (unit
-    ``normals (k, 3)``), and the runtime's field there (the directions smoothed together,
-    ``smoothing`` wide or, if None, as wide as the runtime makes it for ``cloud``); returns
-    ``head[at], field[at]`` and :func:`training.model.reconstruct`'s dict (SDF at
-    ``queries``, the width used at ``"smoothing"``). With ``rotations > 1`` the head's
-    directions are the passes' crosses combined by :func:`crossgen.runtime.combine_crosses`.
-    With ``refine_normals`` rounds, the cloud's normals are first corrected by the model's
-    SDF (:func:`training.model.refine_normals_torch`) and replace the first
-    ``len(cloud[0])`` rows of ``normals`` (the cloud's own points first in ``points``)."""
-    from training.model import reconstruct, refine_normals_torch
+def _field(model, cloud, at, queries, smoothing, device: str = "cpu", rotations: int = 1,
+           refine_normals: int = 0):  # fmt: skip
+    """The head on input ``cloud = (points (n, 3), normals (n, 3))`` at its own points, and
+    the runtime's field there (the directions smoothed together, ``smoothing`` wide or, if
+    None, as wide as the runtime makes it for ``cloud``); returns ``head[at], field[at]``
+    and :func:`training.model.reconstruct`'s dict (SDF at ``queries``, the width used at
+    ``"smoothing"``). With ``rotations > 1`` the head's directions are the passes' crosses
+    combined by :func:`crossgen.runtime.combine_crosses`. With ``refine_normals`` rounds,
+    ``reconstruct`` first corrects the cloud's normals by the model's SDF
+    (:func:`training.model.refine_normals_torch`), and the heads and the solve use them."""
+    from training.model import reconstruct
 
+    points = cloud[0]
     if smoothing is None:
-        smoothing = smoothing_length(noise_level(cloud[0]))
-    if refine_normals:
-        refined = refine_normals_torch(model, *cloud, refine_normals, device)
-        cloud = (cloud[0], refined.astype(np.float32))
-        normals = np.concatenate([refined, normals[len(refined) :]])
-    out = reconstruct(model, *cloud, points, queries, device=device, rotations=rotations)
+        smoothing = smoothing_length(noise_level(points))
+    out = reconstruct(model, *cloud, points, queries, device=device, rotations=rotations,
+                      refine_normals=refine_normals)  # fmt: skip
     out["smoothing"] = smoothing
+    if "normals" in out:
+        normals = out["normals"]
+    else:
+        normals = np.asarray(cloud[1], dtype=np.float64)
+        normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
     if "cf_passes" in out:
         a, strength = zip(*(direction_np(raw, normals) for raw in out["cf_passes"]), strict=True)
         a, strength = combine_crosses(np.stack(a), np.stack(strength), normals)
@@ -176,11 +178,9 @@ def evaluate(
         # alone and read there, with the cloud's own (clean or estimated) normals, as the
         # runtime's pipeline solves it
         at = input_rows(cloud[0], item["cf_points"])
-        nrm = cloud[1].astype(np.float64)
-        nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
         head, a, out = _field(
-            model, cloud, cloud[0], nrm, at, item["sdf_points"], smoothing, str(device),
-            rotations, refine_normals,
+            model, cloud, at, item["sdf_points"], smoothing, str(device), rotations,
+            refine_normals,
         )  # fmt: skip
         widths.append(out["smoothing"])
         ids.append(item["id"])
@@ -268,11 +268,9 @@ def evaluate_analytic(
         p_in = norm.apply(pts) + rng.normal(scale=noise, size=pts.shape)
         n_in = normals.estimate_normals(p_in) if noise > 0 else nrm
         sel = rng.choice(n_points, n_eval, replace=False)
-        n_unit = n_in / np.linalg.norm(n_in, axis=1, keepdims=True)
         head, a, _ = _field(
-            model, (p_in, n_in), p_in, n_unit, sel, p_in[sel[:16]], smoothing, "cpu", rotations,
-            refine_normals,
-        )  # fmt: skip
+            model, (p_in, n_in), sel, p_in[sel[:16]], smoothing, "cpu", rotations, refine_normals
+        )
         k1, k2, d1, d2 = shape.principal(pts[sel])
         mask = metrics.anisotropic_mask(k1, k2)
         row = {

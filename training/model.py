@@ -341,13 +341,15 @@ def reconstruct(
     :func:`crossgen.runtime.vote_occupancy`, ``sdf`` the mean over the passes with a corner
     (missing where none has one), ``cf`` the first (unrotated) pass's and ``cf_passes
     (r, a, 3 | 6)`` every pass's raw output, rotated back (:func:`_rotate_raw`). With
-    ``refine_normals``: ``normals (n, 3)`` float64, the corrected normals encoded.
+    ``refine_normals``: ``normals (n, 3)`` float64, the corrected normals, encoded as float32
+    (the dtype of the cached clouds, and of every rotated pass's input).
     """
     from crossgen import runtime
 
     refined = None
     if refine_normals:
-        normals = refined = refine_normals_torch(model, points, normals, refine_normals, device)
+        refined = refine_normals_torch(model, points, normals, refine_normals, device)
+        normals = refined.astype(np.float32)
     passes = [
         _reconstruct_pass(model, points, normals, cf_points, queries, device, rot)
         for rot in runtime.ensemble_rotations(rotations)

@@ -40,7 +40,7 @@ def test_iou_is_one_when_the_model_keeps_exactly_the_ground_truth(tmp_path, monk
 
     from training import model as model_mod
 
-    def oracle(m, points, normals, cf_points, queries, device="cpu", rotations=1):
+    def oracle(m, points, normals, cf_points, queries, device="cpu", rotations=1, refine_normals=0):
         item = ds.draw(oracle.i, np.random.default_rng([0, 7, oracle.i]))
         oracle.i += 1
         k = len(cf_points), len(queries)
@@ -97,9 +97,10 @@ def test_estimated_normals_are_refined_by_default_and_only_in_sign(tmp_path, mon
     seen, rounds = [], []
     real, real_refine = model_mod.reconstruct, model_mod.refine_normals_torch
 
-    def spy(m, points, normals, *args, **kwargs):
-        seen.append(np.asarray(normals, dtype=np.float64).copy())
-        return real(m, points, normals, *args, **kwargs)
+    def spy(m, points, normals, *args, **kwargs):  # the normals the model encoded
+        out = real(m, points, normals, *args, **kwargs)
+        seen.append(np.asarray(out.get("normals", normals), dtype=np.float64).copy())
+        return out
 
     def spy_refine(m, points, normals, k, *args, **kwargs):
         rounds.append(k)
