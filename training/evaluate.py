@@ -28,6 +28,19 @@ runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the
   "ae_teacher_aniso_head", "ae_teacher_curved"}}`` over the anisotropic points of each
   family (:func:`training.data.family`: the procedural family, or ``mesh`` for the shared meshes);
   ``by_shape``: ``{shape id: ae_teacher_aniso}``
+- ``exact`` (with ``exact=True``, the default): the paper's protocol, AE against the exact
+  principal directions of the procedural shapes' implicit functions
+  (:mod:`training.exact_directions`) at the same points, for the runtime's field (``ae_*``),
+  the head (``ae_*_head``) and the cache's teacher ``u`` (``ae_*_teacher``, the reference's
+  own quality), over ``aniso``: the points anisotropic for the exact curvatures
+  (:func:`crossgen.metrics.anisotropic_mask`), and ``curved``: session 11's clearly curved
+  points (exact anisotropy above :data:`EXACT_CURVED_ANISOTROPY` and ``|k1| + |k2| >``
+  :data:`EXACT_CURVED_CURVATURE`); only ``valid`` points count (the exact directions are
+  defined there and the exact normal is within 18 degrees of the cached one,
+  :data:`EXACT_NORMAL_AGREEMENT`). Pooled, ``by_family`` and ``by_shape``, each with the
+  counts (``points`` evaluated, ``valid``, ``aniso_points``, ``curved_points``, and
+  ``shapes``); ``not_available`` lists the shapes without an implicit function (the
+  shared meshes) or whose cache is not the rebuilt shape
 
 Figures are pooled over points (AE, SDF) and averaged over shapes (IoU).
 """
@@ -46,6 +59,14 @@ from training import data, occupancy
 
 # |k1| + |k2| below this (unit cube, a radius of curvature over 10 cube sides) is a flat part
 FLAT_CURVATURE = 0.1
+# session 11's "clearly curved" points of the exact figure: exact anisotropy above this and
+# |k1| + |k2| above EXACT_CURVED_CURVATURE (unit cube of the draw)
+EXACT_CURVED_ANISOTROPY = 0.5
+EXACT_CURVED_CURVATURE = 1.0
+# the exact normal within 18 degrees of the cached sample's (the projection kept its sheet)
+EXACT_NORMAL_AGREEMENT = 0.95
+# the cache's samples of a shape lie on its rebuilt mesh to float32 round-off
+ON_MESH = 1e-5
 
 
 def direction_np(raw: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +108,99 @@ def breakdown(ids: list[str], ae: np.ndarray, head: np.ndarray, aniso: np.ndarra
             "ae_teacher_curved": _mean(pool["ae"][c]),
         }
     return by_family, by_shape
+
+
+def draw_rows(dataset, i: int, rng: np.random.Generator, item: dict, noise: float = 0.0):
+    """The cached sample behind an un-augmented ``dataset.draw(i, rng, noise)`` (``rng``: a
+    fresh generator seeded as the draw's), its rotation and the rows of its input points,
+    by replaying the draw's random numbers (:meth:`training.data.CrossGenDataset.draw`).
+
+    Returns ``(sample, R (3, 3), keep (m,) int64)``: ``item["input_points"]`` are the rows
+    ``keep`` of ``sample["points"]`` rotated by ``R`` and fitted (plus the noise). Raises
+    RuntimeError if the replay does not reproduce ``item``'s input points exactly.
+    """
+    sample = dataset.load(i)
+    R = data.random_rotation(rng)
+    points = data.orient({k: sample[k] for k in ("points", "query", "sdf")}, R)["points"]
+    count = min(len(points), 30_000)
+    keep = np.sort(rng.choice(len(points), count, replace=False))
+    pts = points[keep] + rng.normal(scale=noise, size=(count, 3))
+    pts = np.clip(pts, -0.5, 0.5 - 1e-6).astype(np.float32)
+    if not np.array_equal(pts, item["input_points"]):
+        raise RuntimeError(f"replaying the draw of {item['id']} did not give its input points")
+    return sample, R, keep
+
+
+def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.ndarray,
+                 fields: dict[str, np.ndarray], noise: float = 0.0) -> dict | None:  # fmt: skip
+    """Per-point AE of ``fields`` against the exact principal directions at ``item``'s
+    evaluated points (:func:`training.exact_directions.exact_shape`).
+
+    Parameters
+    ----------
+    dataset, i, rng, item, noise : as :func:`draw_rows`
+    at : (k,) rows of the input points that are ``item["cf_points"]`` (:func:`input_rows`)
+    fields : ``{name: (k, 3) directions}`` at those points, draw frame
+
+    Returns
+    -------
+    ``{name: (k,) AE}`` plus the masks ``"valid"``, ``"aniso"``, ``"curved"`` ``(k,) bool``
+    (both within ``valid``), computed at the clean cached positions; None where the shape
+    has no implicit function or its cache is not the rebuilt shape, and for an augmented
+    ``dataset`` (whose draws are not replayed).
+    """
+    from crossgen.curvature import anisotropy
+    from training.exact_directions import exact_shape, has_implicit
+
+    if dataset.aug is not None or not has_implicit(item["id"]):
+        return None
+    sample, R, keep = draw_rows(dataset, i, rng, item, noise)
+    X = sample["points"][keep[at]].astype(np.float64)
+    shape = exact_shape(item["id"])
+    if not len(X) or shape.mesh_distance(X).max() > ON_MESH:
+        return None
+    p = shape.principal(X)
+    scale = data.fitting(sample["points"], R)[1]
+    k1, k2 = p.k1 / scale, p.k2 / scale
+    d1, d2 = p.d1 @ R.T, p.d2 @ R.T
+    agree = np.einsum("ij,ij->i", p.normal @ R.T, item["cf_normals"].astype(np.float64))
+    valid = p.valid & (agree > EXACT_NORMAL_AGREEMENT)
+    curved = (anisotropy(k1, k2) > EXACT_CURVED_ANISOTROPY) & (
+        np.abs(k1) + np.abs(k2) > EXACT_CURVED_CURVATURE
+    )
+    out = {name: metrics.angular_error(a, d1, d2) for name, a in fields.items()}
+    aniso = valid & metrics.anisotropic_mask(k1, k2)
+    return {**out, "valid": valid, "aniso": aniso, "curved": valid & curved}
+
+
+def exact_figures(rows: list[dict]) -> dict:
+    """Pooled figures of :func:`exact_errors`' dicts (fields ``"field"``, ``"head"`` and
+    ``"teacher"``): ``{"shapes", "points", "valid", "aniso_points", "ae_aniso",
+    "ae_aniso_head", "ae_aniso_teacher", "curved_points", "ae_curved", ...}``."""
+    pool = {k: np.concatenate([r[k] for r in rows]) if rows else np.zeros(0, dtype=bool)
+            for k in ("field", "head", "teacher", "valid", "aniso", "curved")}  # fmt: skip
+    out = {"shapes": len(rows), "points": len(pool["valid"]), "valid": int(pool["valid"].sum())}
+    for part in ("aniso", "curved"):
+        m = pool[part]
+        out[f"{part}_points"] = int(m.sum())
+        for name, suffix in (("field", ""), ("head", "_head"), ("teacher", "_teacher")):
+            out[f"ae_{part}{suffix}"] = _mean(pool[name][m])
+    return out
+
+
+def exact_breakdown(ids: list[str], rows: list[dict | None]) -> dict:
+    """The ``exact`` entry of :func:`evaluate`'s dict: :func:`exact_figures` pooled over the
+    shapes with exact directions, per family and per shape, and ``not_available``.
+    ``ids (s,)`` and ``rows (s,)`` (None where not available) are per shape."""
+    have = [(s, r) for s, r in zip(ids, rows, strict=True) if r is not None]
+    out = exact_figures([r for _, r in have])
+    out["not_available"] = [s for s, r in zip(ids, rows, strict=True) if r is None]
+    families = dict.fromkeys(data.family(s) for s, _ in have)
+    out["by_family"] = {
+        fam: exact_figures([r for s, r in have if data.family(s) == fam]) for fam in families
+    }
+    out["by_shape"] = {s: exact_figures([r]) for s, r in have}
+    return out
 
 
 def input_rows(cloud: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -136,7 +250,7 @@ def _field(model, cloud, at, queries, smoothing, device: str = "cpu", rotations:
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
     smoothing: float | None = None, estimate_normals: bool = False, rotations: int = 1,
-    refine_normals: int | None = None,
+    refine_normals: int | None = None, exact: bool = True,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -155,6 +269,8 @@ def evaluate(
     refine_normals : rounds of SDF-guided sign correction of the input normals
         (:func:`training.model.refine_normals_torch`); None: as the runtime's pipeline,
         :data:`crossgen.runtime.REFINE_ROUNDS` with ``estimate_normals``, else 0
+    exact : also the AE against the procedural shapes' exact principal directions
+        (``"exact"``, :func:`exact_breakdown`)
 
     Returns
     -------
@@ -166,7 +282,7 @@ def evaluate(
     model.eval()
     device = next(model.parameters()).device
     ae_t, ae_h, ae_pd, aniso, flat, sdf_err, sdf_miss, ious = [], [], [], [], [], [], [], []
-    widths, ids = [], []
+    widths, ids, exact_rows = [], [], []
     for i in range(min(n_shapes, len(dataset))):
         item = dataset.draw(i, np.random.default_rng([seed, 7, i]), noise=noise)
         cloud = (item["input_points"], item["input_normals"])
@@ -190,6 +306,10 @@ def evaluate(
         ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
         ae_h.append(metrics.angular_error(head, u, np.cross(n, u)))
         ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
+        if exact:
+            rng = np.random.default_rng([seed, 7, i])
+            fields = {"field": a, "head": head, "teacher": u}
+            exact_rows.append(exact_errors(dataset, i, rng, item, at, fields, noise))
         k = item["cf_k"].astype(np.float64)
         aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
         flat.append(np.abs(k).sum(axis=1) < FLAT_CURVATURE)
@@ -223,6 +343,7 @@ def evaluate(
         "iou": float(np.mean(ious)),
         "by_family": by_family,
         "by_shape": by_shape,
+        **({"exact": exact_breakdown(ids, exact_rows)} if exact else {}),
     }
 
 
@@ -311,12 +432,15 @@ def parser() -> argparse.ArgumentParser:
     help += " runtime's pipeline, crossgen.runtime.REFINE_ROUNDS where normals are estimated:"
     help += " --estimate-normals, or --analytic with noise; else 0)"
     p.add_argument("--refine-normals", type=int, default=None, help=help)
+    help = "validation: leave out the AE against the procedural shapes' exact principal"
+    help += ' directions (the "exact" entry; about 0.3 s CPU a shape)'
+    p.add_argument("--no-exact", dest="exact", action="store_false", help=help)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m training.evaluate CKPT [--data DIR] [--noise 0.01] [--analytic]
-    [--smoothing L] [--split train]`` (:func:`parser`)."""
+    [--smoothing L] [--split train] [--no-exact]`` (:func:`parser`)."""
     from training.model import load_model
 
     args = parser().parse_args(argv)
@@ -341,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
                 estimate_normals=args.estimate_normals,
                 rotations=args.rotations,
                 refine_normals=args.refine_normals,
+                exact=args.exact,
             ),
             indent=1,
         )

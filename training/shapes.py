@@ -14,6 +14,7 @@ always gives the same mesh.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from skimage.measure import marching_cubes
@@ -275,9 +276,85 @@ def _compact(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V[used], remap[F]
 
 
-def _fit_unit_box(V: np.ndarray) -> np.ndarray:
+def _unit_box_fit(V: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre ``(3,)`` and scale of the fit ``(V - centre) * scale``: bounding box centred,
+    longest side 0.9."""
     lo, hi = V.min(axis=0), V.max(axis=0)
-    return (V - 0.5 * (lo + hi)) * (0.9 / (hi - lo).max())
+    return 0.5 * (lo + hi), 0.9 / (hi - lo).max()
+
+
+@dataclass(frozen=True)
+class ShapeFrame:
+    """How :func:`make_shape`'s mesh sits relative to its implicit function.
+
+    The marching-cubes mesh of ``implicit`` (its own frame, ``[-0.5, 0.5]^3``) becomes the
+    returned mesh by the unit-box fits in ``fits``, applied in order as
+    ``X <- (X - centre) * scale`` (one fit; two for ``"open"``, before and after its cut).
+    The cut of an open shape only removes faces, so the surface left is still on
+    ``implicit = 0``.
+
+    Attributes
+    ----------
+    implicit : the shape's implicit function, ``(n, 3) -> (n,)``, negative inside
+    fits : ``((centre (3,), scale), ...)``
+    """
+
+    implicit: Implicit
+    fits: tuple[tuple[np.ndarray, float], ...]
+
+    @property
+    def scale(self) -> float:
+        """Length factor from the implicit's frame to the mesh's (curvatures divide by it)."""
+        return float(np.prod([s for _, s in self.fits]))
+
+    def to_mesh(self, X: np.ndarray) -> np.ndarray:
+        """Implicit's frame -> the mesh's: ``X (n, 3)`` -> ``(n, 3) float64``."""
+        X = np.asarray(X, dtype=np.float64)
+        for centre, scale in self.fits:
+            X = (X - centre) * scale
+        return X
+
+    def to_implicit(self, X: np.ndarray) -> np.ndarray:
+        """The mesh's frame -> the implicit's (inverse of :meth:`to_mesh`), ``(n, 3) float64``."""
+        X = np.asarray(X, dtype=np.float64)
+        for centre, scale in reversed(self.fits):
+            X = X / scale + centre
+        return X
+
+
+def make_shape_frame(
+    family: str, seed: int, res: int = 72
+) -> tuple[np.ndarray, np.ndarray, ShapeFrame]:
+    """:func:`make_shape` with its :class:`ShapeFrame` (implicit function and fits).
+
+    Returns
+    -------
+    V : (n, 3) float64, as :func:`make_shape`
+    F : (f, 3) int64, as :func:`make_shape`
+    frame : :class:`ShapeFrame`, ``V`` is ``frame.to_mesh`` of the raw marching-cubes
+        vertices, which lie on ``frame.implicit = 0`` up to the mesh's interpolation
+    """
+    if family not in FAMILIES:
+        raise ValueError(f"unknown shape family {family!r}; expected one of {FAMILIES}")
+    rng = np.random.default_rng([FAMILIES.index(family), seed])
+    fits = []
+    if family == "open":
+        f = CLOSED[str(rng.choice(["organic", "superquadric", "torus", "cad"]))](rng)
+        V, F = _largest_component(*mesh_implicit(f, res))
+        fits.append(_unit_box_fit(V))
+        V = (V - fits[0][0]) * fits[0][1]
+        normal = _unit(rng)
+        cut = np.quantile(V @ normal, rng.uniform(0.6, 0.85))
+        keep = (V[F] @ normal).max(axis=1) < cut
+        V, F = _largest_component(V, F[keep])
+    else:
+        f = CLOSED[family](rng)
+        V, F = _largest_component(*mesh_implicit(f, res))
+    if len(F) < 100:
+        raise ValueError(f"shape {family}/{seed} is degenerate ({len(F)} faces)")
+    fits.append(_unit_box_fit(V))
+    V = (V - fits[-1][0]) * fits[-1][1]
+    return V, F, ShapeFrame(f, tuple(fits))
 
 
 def make_shape(family: str, seed: int, res: int = 72) -> tuple[np.ndarray, np.ndarray]:
@@ -294,19 +371,5 @@ def make_shape(family: str, seed: int, res: int = 72) -> tuple[np.ndarray, np.nd
     V : (n, 3) float64
     F : (f, 3) int64, the largest connected component (open for family ``"open"``)
     """
-    if family not in FAMILIES:
-        raise ValueError(f"unknown shape family {family!r}; expected one of {FAMILIES}")
-    rng = np.random.default_rng([FAMILIES.index(family), seed])
-    if family == "open":
-        base = CLOSED[str(rng.choice(["organic", "superquadric", "torus", "cad"]))](rng)
-        V, F = _largest_component(*mesh_implicit(base, res))
-        V = _fit_unit_box(V)
-        normal = _unit(rng)
-        cut = np.quantile(V @ normal, rng.uniform(0.6, 0.85))
-        keep = (V[F] @ normal).max(axis=1) < cut
-        V, F = _largest_component(V, F[keep])
-    else:
-        V, F = _largest_component(*mesh_implicit(CLOSED[family](rng), res))
-    if len(F) < 100:
-        raise ValueError(f"shape {family}/{seed} is degenerate ({len(F)} faces)")
-    return _fit_unit_box(V), F
+    V, F, _ = make_shape_frame(family, seed, res)
+    return V, F

@@ -211,3 +211,72 @@ def test_the_commands_default_to_the_documented_teachers_cache():
     assert parser().parse_args(["ckpt.pt"]).data == data.DEFAULT_CACHE
     assert train.parser().parse_args(["--out", "x"]).data == data.DEFAULT_CACHE
     assert data.parser().parse_args(["build"]).out == data.DEFAULT_CACHE
+
+
+def _exact_torus_cache(root, n: int = 6000) -> dict:
+    """A cached sample of the real shape ``torus/9`` whose teacher ``u`` and ``k`` are the
+    exact principal direction and curvatures (training.exact_directions), as float16."""
+    from crossgen import sample
+    from training.exact_directions import exact_shape
+
+    shape = exact_shape("torus/9")
+    V, F = data.load_shape("torus/9")
+    pts, nrm, _ = sample.sample_surface(V, F, n, seed=0)
+    p = shape.principal(pts.astype(np.float32))
+    t = np.random.default_rng(1).uniform(-data.SHELL, data.SHELL, n)
+    cached = {
+        "points": pts.astype(np.float32), "normals": nrm.astype(np.float16),
+        "u": p.d1.astype(np.float16), "pd1": p.d1.astype(np.float16),
+        "k": np.stack([p.k1, p.k2], 1).astype(np.float16),
+        "query": (pts + t[:, None] * nrm).astype(np.float32), "sdf": t.astype(np.float32),
+    }  # fmt: skip
+    root.mkdir(parents=True, exist_ok=True)
+    np.savez(data.cache_path(root, "torus/9"), **cached)
+    return cached
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
+    # a teacher that is the exact directions scores ~0 (float16), also at 1 % noise, where
+    # only the clean cached positions give back those directions; the ellipsoid cached as
+    # "organic/0" is not the rebuilt organic/0, a mesh id has no implicit: not available
+    cfg = preset("tiny")
+    _exact_torus_cache(tmp_path)
+    write_cache(tmp_path, ["organic/0", "mesh/a/b.obj"], n=6000)
+    ids = ["torus/9", "organic/0", "mesh/a/b.obj"]
+    ds = data.CrossGenDataset(tmp_path, ids, cfg, aug=None, n_cf=300, n_sdf=100)
+    torch.manual_seed(0)
+    v = evaluate(build_model(cfg), ds, n_shapes=3, noise=noise)
+    ex = v["exact"]
+    assert ex["not_available"] == ["organic/0", "mesh/a/b.obj"]
+    assert ex["shapes"] == 1 and list(ex["by_family"]) == ["torus"]
+    one = ex["by_shape"]["torus/9"]
+    assert list(ex["by_shape"]) == ["torus/9"] and one == {k: ex[k] for k in one}
+    assert ex["points"] == 300 and ex["valid"] > 290  # a smooth torus: all but a few
+    assert ex["valid"] >= ex["aniso_points"] >= ex["curved_points"] > 150
+    assert ex["ae_aniso_teacher"] < 2e-3 and ex["ae_curved_teacher"] < 2e-3
+    assert 0 <= ex["ae_aniso"] <= np.sqrt(2) - 1 and ex["ae_aniso_head"] > 10 * 2e-3
+    # the headline figures are untouched by the exact ones
+    plain = evaluate(build_model(cfg), ds, n_shapes=3, noise=noise, exact=False)
+    assert "exact" not in plain and plain["shapes"] == v["shapes"] == 3
+
+
+def test_exact_figures_pool_the_shapes_points():
+    from training.evaluate import exact_breakdown
+
+    def row(ae, aniso, curved):
+        ae, aniso, curved = np.array(ae), np.array(aniso), np.array(curved)
+        return {"field": ae, "head": 2 * ae, "teacher": 3 * ae, "valid": aniso | curved,
+                "aniso": aniso, "curved": curved}  # fmt: skip
+
+    rows = [row([0.1, 0.3, 0.5], [True, True, False], [True, False, False]),
+            None, row([0.2, 0.4], [True, True], [False, True])]  # fmt: skip
+    ex = exact_breakdown(["torus/9", "mesh/x.obj", "cad/9"], rows)
+    assert ex["not_available"] == ["mesh/x.obj"] and ex["shapes"] == 2
+    assert (ex["points"], ex["valid"], ex["aniso_points"], ex["curved_points"]) == (5, 4, 4, 2)
+    assert ex["ae_aniso"] == pytest.approx(0.25) and ex["ae_aniso_head"] == pytest.approx(0.5)
+    assert ex["ae_curved"] == pytest.approx(0.25)
+    assert ex["ae_curved_teacher"] == pytest.approx(0.75)
+    assert ex["by_family"]["cad"]["ae_aniso"] == pytest.approx(0.3)
+    assert ex["by_shape"]["torus/9"]["ae_curved"] == pytest.approx(0.1)
+    assert np.isnan(exact_breakdown(["mesh/x.obj"], [None])["ae_aniso"])

@@ -1,0 +1,107 @@
+"""Exact principal directions of implicit shapes (training.exact_directions) and the shape
+chain they rely on (training.shapes.make_shape_frame)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from crossgen import analytic, metrics
+from training import data, shapes
+from training.exact_directions import (
+    FLAT_ROUNDOFF,
+    exact_shape,
+    has_implicit,
+    implicit_principal,
+)
+
+
+@pytest.mark.parametrize("name", ["ellipsoid", "torus"])
+def test_finite_differences_give_the_closed_form_principal_directions(name):
+    # crossgen.analytic's shapes have closed-form gradients and Hessians; the exact module
+    # sees only their values, off the surface (Newton must bring them back)
+    mesh = analytic.make_shape(name, faces=4000, seed=3)
+    rng = np.random.default_rng(0)
+    pts = mesh.V[rng.choice(len(mesh.V), 400, replace=False)]
+    off = pts + rng.uniform(-0.004, 0.004, (len(pts), 1)) * mesh.normals(pts)
+    k1, k2, d1, d2 = mesh.principal(off)  # at off's Newton projection
+    n = mesh.normals(off)
+    p = implicit_principal(mesh.shape.value, off @ mesh.rotation)
+    assert p.valid.all()
+    np.testing.assert_allclose(p.k1, k1, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(p.k2, k2, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(p.normal @ mesh.rotation.T, n, atol=2e-5)  # O(step^2)
+    np.testing.assert_allclose(p.points @ mesh.rotation.T, mesh.project(off), atol=1e-7)
+    aniso = metrics.anisotropic_mask(k1, k2)
+    assert aniso.mean() > 0.9
+    ae = metrics.angular_error(p.d1 @ mesh.rotation.T, d1, d2)
+    assert ae[aniso].max() < 1e-4
+    np.testing.assert_allclose(np.cross(p.normal, p.d1), p.d2, atol=1e-12)
+
+
+def test_planes_are_not_anisotropic_and_creases_are_not_valid():
+    half = np.array([0.3, 0.2, 0.1])
+
+    def box(x):  # sharp box: linear on each face, a crease along each edge
+        return (np.abs(x) - half).max(axis=1)
+
+    pts = np.array([[0.0, 0.05, 0.1], [0.1, -0.05, 0.1], [0.3, 0.2, 0.0], [0.3, 0.0, 0.1]])
+    p = implicit_principal(box, pts)
+    # face points: exactly flat (round-off curvature cleared), so 0 / 0, not anisotropic
+    assert p.valid[:2].all() and (p.k1[:2] == 0).all() and (p.k2[:2] == 0).all()
+    assert not metrics.anisotropic_mask(p.k1[:2], p.k2[:2]).any()
+    np.testing.assert_allclose(p.normal[:2], [[0, 0, 1], [0, 0, 1]], atol=1e-9)
+    assert not p.valid[2:].any()  # on an edge the stencil straddles the crease
+    sphere = implicit_principal(lambda x: np.linalg.norm(x, axis=1) - 0.25, pts[:1] + 0.1)
+    assert np.abs(sphere.k1 - 4.0).max() < 1e-5 and sphere.k1[0] > FLAT_ROUNDOFF
+
+
+@pytest.mark.parametrize("sid", ["open/9", "torus/9"])
+def test_the_rebuilt_chain_gives_the_cached_mesh_and_its_implicit(sid):
+    shape = exact_shape(sid)
+    V, F = data.load_shape(sid)
+    # load_shape welds coincident vertices only: the same rows and the same triangles
+    rows = {tuple(v) for v in shape.V}
+    assert all(tuple(v) in rows for v in V)
+    np.testing.assert_array_equal(np.sort(shape.V[shape.F].sum(1), axis=0),
+                                  np.sort(V[F].sum(1), axis=0))  # fmt: skip
+    # the cache's frame and the implicit's are one similarity apart, both ways
+    raw = shape.to_implicit(shape.V)
+    np.testing.assert_allclose(shape.to_cache(raw), shape.V, atol=1e-12)
+    cell = 1.0 / 71  # marching cubes at 72: vertices on the zero set up to the interpolation
+    assert np.abs(shape.frame.implicit(raw)).max() < 0.5 * cell  # corners cut at creases
+    assert np.median(np.abs(shape.frame.implicit(raw))) < 0.02 * cell
+    np.testing.assert_allclose(shape.mesh_distance(V[::50]), 0.0, atol=1e-12)
+
+
+def test_make_shape_is_the_frame_s_mesh():
+    V, F = shapes.make_shape("open", 9)
+    V2, F2, frame = shapes.make_shape_frame("open", 9)
+    np.testing.assert_array_equal(V, V2)
+    np.testing.assert_array_equal(F, F2)
+    assert len(frame.fits) == 2  # fitted before and after the cut
+    assert len(shapes.make_shape_frame("torus", 9)[2].fits) == 1
+
+
+def test_curvature_units_follow_the_chain_to_the_cache_frame():
+    from crossgen.curvature import igl_vertex_curvature
+
+    shape = exact_shape("torus/9")  # scale 1.68 from the implicit's frame to the cache's
+    p = shape.principal(shape.V)
+    assert p.valid.mean() > 0.99 and shape.frame.scale * shape.scale > 1.5
+    # the surface g = 0 with g = f(to_implicit(X)) is the shape in the cache's own frame
+    g = implicit_principal(lambda X: shape.frame.implicit(shape.to_implicit(X)), shape.V)
+    np.testing.assert_allclose(g.k1, p.k1, rtol=1e-3, atol=1e-3)
+    np.testing.assert_allclose(g.k2, p.k2, rtol=1e-3, atol=1e-3)
+    # an independent estimate on the cached mesh (libigl's quadric fit, a small radius: the
+    # tube is 5-8 marching-cubes cells across)
+    k1, k2, _, _ = igl_vertex_curvature(shape.V, shape.F, radius=2)
+    assert np.median(p.k1 / k1) == pytest.approx(1.0, abs=0.05)
+    assert np.median(p.k2 / k2) == pytest.approx(1.0, abs=0.05)
+
+
+def test_the_shared_meshes_have_no_implicit():
+    assert has_implicit("cad/19") and not has_implicit("mesh/3dprint/MeshPrep__42293.stl")
+    assert not has_implicit("blob/3") and not has_implicit("torus/x")
+    with pytest.raises(ValueError, match="no implicit function"):
+        exact_shape("mesh/3dprint/MeshPrep__42293.stl")
