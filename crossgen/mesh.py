@@ -279,35 +279,44 @@ def euler_characteristic(F: np.ndarray) -> int:
     return int(len(np.unique(F)) - len(edges) + len(F))
 
 
-def vertex_normals(V: np.ndarray, F: np.ndarray, weighting: str = "angle") -> np.ndarray:
+def vertex_normals(
+    V: np.ndarray, F: np.ndarray, weighting: str = "angle", *, normals: np.ndarray | None = None
+) -> np.ndarray:
     """Unit vertex normals, ``(n, 3) float64`` (zero for isolated vertices).
 
     Parameters
     ----------
+    V : (n, 3) float
+    F : (f, 3) int
     weighting : {"angle", "area", "max"}
         Face normal weights: corner angle, face area, or Max (1999)
         ``|e1 x e2| / (|e1|^2 |e2|^2)`` for the two corner edges, which is exact for
         vertices on a sphere and the most accurate on irregular meshes (curvature
-        estimation uses it).
+        estimation uses it). The angle weights are summed in one numba pass
+        (:func:`crossgen._mesh_kernels.angle_vertex_normals`), in the order and with the
+        rounding of ``np.bincount`` over :func:`corner_angles` times the face normals.
+    normals : (f, 3) float64, optional
+        The unit face normals of :func:`face_geometry`, if known.
     """
-    V = np.asarray(V, dtype=np.float64)
-    F = _check_faces(F)
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(_check_faces(F))
     if weighting not in ("angle", "area", "max"):
         raise ValueError(f"weighting must be angle, area or max, not {weighting!r}")
-    fn = face_normals(V, F)
+    fn = face_normals(V, F) if normals is None else np.ascontiguousarray(normals, np.float64)
     if weighting == "angle":
-        w = corner_angles(V, F)
-    else:
-        w = np.zeros(F.shape)
-        for k in range(3):
-            a = V[F[:, (k + 1) % 3]] - V[F[:, k]]
-            b = V[F[:, (k + 2) % 3]] - V[F[:, k]]
-            area2 = np.linalg.norm(np.cross(a, b), axis=1)
-            if weighting == "area":
-                w[:, k] = area2
-            else:
-                den = (a * a).sum(1) * (b * b).sum(1)
-                w[:, k] = np.divide(area2, den, out=np.zeros_like(den), where=den > 0)
+        from crossgen._mesh_kernels import angle_vertex_normals
+
+        return angle_vertex_normals(V, F, fn)
+    w = np.zeros(F.shape)
+    for k in range(3):
+        a = V[F[:, (k + 1) % 3]] - V[F[:, k]]
+        b = V[F[:, (k + 2) % 3]] - V[F[:, k]]
+        area2 = np.linalg.norm(np.cross(a, b), axis=1)
+        if weighting == "area":
+            w[:, k] = area2
+        else:
+            den = (a * a).sum(1) * (b * b).sum(1)
+            w[:, k] = np.divide(area2, den, out=np.zeros_like(den), where=den > 0)
     idx = F.reshape(-1)
     out = np.stack(
         [np.bincount(idx, (w * fn[:, c : c + 1]).reshape(-1), len(V)) for c in range(3)], axis=1

@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from threadpoolctl import threadpool_limits
 
-from crossgen.mesh import face_geometry, face_normals
+from crossgen.mesh import face_geometry, face_normals, vertex_normals
 from crossgen.quad import (
     cleanup,
     consistency,
@@ -326,7 +326,7 @@ def quad_mesh(
     u = u[parent]
     n = len(V)
     fn, fa = face_geometry(V, F)
-    N = prepare.vertex_normals(V, F, fn)
+    N = vertex_normals(V, F, normals=fn)
     N[np.linalg.norm(N, axis=1) < 0.5] = (0.0, 0.0, 1.0)  # cancelling normals: any plane
     Qv = prepare.face_field_to_vertices(V, F, N, u, areas=fa)
     feat = prepare.sharp_edges(V, F, E, ef, ecount, feature_angle, normals=fn)

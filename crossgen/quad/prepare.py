@@ -6,7 +6,6 @@ cross field ``u (f, 3)``; the output is the per-vertex data the position field n
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from crossgen.mesh import face_areas, face_normals
@@ -144,47 +143,6 @@ def _split_faces(F: np.ndarray, M: np.ndarray, parent: np.ndarray) -> tuple[np.n
         out.extend(tris)
         par.extend([p] * len(tris))
     return np.concatenate(out).astype(np.int64), np.concatenate(par)
-
-
-@numba.njit(cache=True)
-def _angle_vertex_normals(V, F, fn):
-    # numpy's orders on this build: np.linalg.norm over a row sums (x0 + x1) + x2, einsum's
-    # row dot (p0 + p2) + p1; np.bincount adds in input order (face by face, corner by corner)
-    out = np.zeros((len(V), 3))
-    for f in range(len(F)):
-        for k in range(3):
-            i = F[f, k]
-            j = F[f, (k + 1) % 3]
-            m = F[f, (k + 2) % 3]
-            a0, a1, a2 = V[j, 0] - V[i, 0], V[j, 1] - V[i, 1], V[j, 2] - V[i, 2]
-            b0, b1, b2 = V[m, 0] - V[i, 0], V[m, 1] - V[i, 1], V[m, 2] - V[i, 2]
-            c0 = a1 * b2 - a2 * b1
-            c1 = a2 * b0 - a0 * b2
-            c2 = a0 * b1 - a1 * b0
-            w = np.arctan2(np.sqrt((c0 * c0 + c1 * c1) + c2 * c2), (a0 * b0 + a2 * b2) + a1 * b1)
-            for c in range(3):
-                out[i, c] += w * fn[f, c]
-    for v in range(len(V)):
-        x, y, z = out[v, 0], out[v, 1], out[v, 2]
-        length = np.sqrt((x * x + y * y) + z * z)
-        if length > 0:
-            out[v, 0] = x / length
-            out[v, 1] = y / length
-            out[v, 2] = z / length
-        else:
-            out[v, 0] = 0.0
-            out[v, 1] = 0.0
-            out[v, 2] = 0.0
-    return out
-
-
-def vertex_normals(V: np.ndarray, F: np.ndarray, normals: np.ndarray) -> np.ndarray:
-    """Angle-weighted unit vertex normals ``(n, 3)`` given the unit face ``normals (f, 3)``
-    (:func:`crossgen.mesh.face_geometry`): the
-    values of :func:`crossgen.mesh.vertex_normals` (zero for isolated vertices), in one pass."""
-    V = np.ascontiguousarray(V, dtype=np.float64)
-    F = np.ascontiguousarray(F, dtype=np.int64)
-    return _angle_vertex_normals(V, F, np.ascontiguousarray(normals, dtype=np.float64))
 
 
 def vertex_areas(V: np.ndarray, F: np.ndarray, *, areas: np.ndarray | None = None) -> np.ndarray:

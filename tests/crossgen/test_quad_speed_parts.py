@@ -575,9 +575,8 @@ def test_colour_phases_are_the_stable_colour_order_and_independent():
     assert len(phase_ptr) > 2 and (colour[src] != colour[idx]).all()
 
 
-def test_face_geometry_and_quad_vertex_normals_equal_crossgen_mesh():
+def test_face_geometry_and_angle_vertex_normals_equal_their_numpy_expressions():
     from crossgen import mesh
-    from crossgen.quad import prepare
 
     V, F, _ = _blob_field()
     V = V + 1e-3 * np.random.default_rng(4).standard_normal(V.shape)
@@ -590,7 +589,13 @@ def test_face_geometry_and_quad_vertex_normals_equal_crossgen_mesh():
     assert np.array_equal(fn, unit) and np.array_equal(fn, mesh.face_normals(V, F))
     assert np.array_equal(fa, 0.5 * np.linalg.norm(cross, axis=1))
     assert np.array_equal(fa, mesh.face_areas(V, F))
-    assert np.array_equal(prepare.vertex_normals(V, F, fn), mesh.vertex_normals(V, F))
+    # the numba pass of the angle weights: np.bincount over corner_angles times the face normals
+    w, idx = mesh.corner_angles(V, F), F.reshape(-1)
+    total = np.stack([np.bincount(idx, (w * fn[:, [c]]).ravel(), len(V)) for c in range(3)], 1)
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    ref = np.divide(total, length, out=np.zeros_like(total), where=length > 0)
+    assert np.array_equal(mesh.vertex_normals(V, F), ref) and not ref[-1].any()
+    assert np.array_equal(mesh.vertex_normals(V, F, normals=fn), ref)
 
 
 def _offset_arcs_numpy(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
