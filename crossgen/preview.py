@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from crossgen.mesh import face_normals, undirected_edges, vertex_normals
+from crossgen.mesh import face_normals, vertex_normals
 
 # (azimuth, elevation) in degrees of the default views: front-left, front-right, from above-behind
 DEFAULT_VIEWS: tuple[tuple[float, float], ...] = ((-35.0, 20.0), (55.0, 15.0), (150.0, 55.0))
@@ -437,12 +437,22 @@ def render_field_preview(
     return image
 
 
-def quad_edges(Q: np.ndarray) -> np.ndarray:
-    """Unique undirected edges ``(e, 2) int64`` (sorted pairs) of polygons ``Q (q, k)``."""
-    Q = np.asarray(Q, dtype=np.int64)
-    pairs = np.stack([Q, np.roll(Q, -1, axis=1)], axis=-1).reshape(-1, 2)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]  # repeated corners (triangles stored as quads)
-    return undirected_edges(pairs[:, 0], pairs[:, 1])[0]
+def polygon_edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`crossgen.quad.edges.quad_edges` of polygons ``Q (q, k)`` whose corners may repeat
+    (a triangle stored as a quad): without the edges from a corner to itself.
+
+    Returns
+    -------
+    edges : (e, 2) int64
+        Each edge once, ``edges[:, 0] < edges[:, 1]``, sorted lexicographically.
+    count : (e,) int64
+        Polygons on each edge: 1 on a boundary.
+    """
+    from crossgen.quad.edges import quad_edges  # not at the top: crossgen.quad is heavy
+
+    edges, count = quad_edges(np.asarray(Q, dtype=np.int64))
+    keep = edges[:, 0] != edges[:, 1]
+    return edges[keep], count[keep]
 
 
 def irregular_vertices(QV: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -467,13 +477,10 @@ def irregular_vertices(QV: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, np.nd
     index : (s,) int64
     """
     _, Q = _check_mesh(QV, Q, "quad mesh")
-    edges = quad_edges(Q)
+    edges, count = polygon_edges(Q)
     valence = np.bincount(edges.ravel(), minlength=len(QV))
-    pairs = np.sort(np.stack([Q, np.roll(Q, -1, axis=1)], axis=-1).reshape(-1, 2), axis=1)
-    pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-    uniq, count = np.unique(pairs, axis=0, return_counts=True)
     on_boundary = np.zeros(len(QV), dtype=bool)
-    on_boundary[uniq[count == 1].ravel()] = True
+    on_boundary[edges[count == 1].ravel()] = True
     used = valence > 0
     regular = np.where(on_boundary, (valence == 3) | (valence == 2), valence == 4)
     ids = np.flatnonzero(used & ~regular)
@@ -523,7 +530,7 @@ def render_quad_preview(
     QV, Q = _check_mesh(QV, Q, "quad mesh")
     views = _check_views(views, size)
     tris = _triangulate(Q)
-    edges = quad_edges(Q)
+    edges = polygon_edges(Q)[0]
     ids, index = irregular_vertices(QV, Q) if mark_irregular else (np.zeros(0, np.int64),) * 2
     side = size * SUPERSAMPLE
     # thinner edges when there are many quads on screen

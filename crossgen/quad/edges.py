@@ -132,7 +132,8 @@ def quad_edges(Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ``quad_mesh`` builds them once for :func:`crossgen.quad.smooth.smooth_and_project`,
     :func:`~crossgen.quad.smooth.relax_tangential` and :func:`~crossgen.quad.smooth.chord_offset`
     (their ``edges`` argument). The corners are taken as four distinct vertices (the output of
-    :func:`crossgen.quad.cleanup.split_to_quads`).
+    :func:`crossgen.quad.cleanup.split_to_quads`); a repeated corner gives an edge ``(v, v)``,
+    which :func:`crossgen.preview.polygon_edges` drops.
 
     Returns
     -------

@@ -179,6 +179,24 @@ def test_irregular_vertices_of_cube_torus_and_open_grid():
         assert len(preview.irregular_vertices(MV, MQ)[0]) == sum(quad_valence_singularities(MQ, MV))
 
 
+def test_polygon_edges_drop_repeated_corners_and_count_boundaries():
+    from crossgen.quad.edges import quad_edges
+
+    # a quad and a triangle stored as a quad (repeated last corner) sharing the edge 1-2
+    Q = np.array([[0, 1, 2, 3], [1, 4, 2, 2]])
+    edges, count = preview.polygon_edges(Q)
+    assert edges.tolist() == [[0, 1], [0, 3], [1, 2], [1, 4], [2, 3], [2, 4]]
+    assert count.tolist() == [1, 1, 2, 1, 1, 1]
+    # the quad mesher's edges are the same plus the self-edge 2-2 of the repeated corner
+    E, C = quad_edges(Q)
+    assert E.tolist() == edges.tolist()[:4] + [[2, 2]] + edges.tolist()[4:]
+    assert C.tolist() == count.tolist()[:4] + [1] + count.tolist()[4:]
+    assert np.array_equal(preview.polygon_edges(Q[:1])[0], quad_edges(Q[:1])[0])
+    # all five vertices are on the boundary with valence 2 or 3: regular (the self-edge would
+    # give 2 a fourth edge)
+    assert len(preview.irregular_vertices(np.eye(5, 3), Q)[0]) == 0
+
+
 def test_long_captions_wrap_inside_the_image():
     V, Q = _cube_quads()
     short = preview.render_quad_preview(V, Q, views=[(0, 0)], size=64, caption="a")
