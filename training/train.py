@@ -5,15 +5,21 @@ Seeded and resumable: draw ``step`` is fixed by ``(seed, step)`` (see
 :class:`training.data.StepDraws`), the checkpoint ``<out>/ckpt.pt`` holds model,
 optimiser, step and RNG state, and is written every ``save_every_s`` seconds, at the
 end, and on SIGTERM / SIGINT. ``<out>/log.jsonl`` gets one line per ``log_every``
-steps (losses, steps/s) and one per validation (``"val": {...}``). CPU by default with
+steps (losses, steps/s) and one per validation (``"val": {...}``). A run first drops the rows
+past the step it starts from (those a run logged after its last checkpoint before it was killed,
+which it logs anew; all of them for a new run), and one run at a time trains into a folder
+(a second one raises ``RuntimeError``), so each step is logged once. CPU by default with
 ``torch.set_num_threads(threads)``; CUDA when available, unchanged.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import fcntl
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -135,6 +141,44 @@ def _ignore_stop_signals(_worker_id: int) -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+@contextlib.contextmanager
+def _run_lock(out: Path):
+    """Hold an exclusive lock on the run folder ``out`` while the block runs (the process's end
+    releases it too). A second run into the same folder, which would log every step twice and
+    save over the first's checkpoint, raises ``RuntimeError`` instead."""
+    fd = os.open(out, os.O_RDONLY)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"another training run is writing into {out}") from None
+        yield
+    finally:
+        os.close(fd)
+
+
+def _trim_log(log: Path, step: int) -> int:
+    """Drop the rows of ``log`` (jsonl) past ``step``, the step the run starts from: rows that a
+    run logged after its last checkpoint and this one logs again, and a last line cut short
+    by a kill. Returns how many it dropped (the file is rewritten only then)."""
+    if not log.is_file():
+        return 0
+    lines = [x for x in log.read_text().splitlines() if x.strip()]
+    keep = [x for x in lines if _logged_step(x) <= step]
+    if len(keep) < len(lines):
+        atomic_write(log, lambda f: f.write("".join(x + "\n" for x in keep).encode()))
+    return len(lines) - len(keep)
+
+
+def _logged_step(line: str) -> float:
+    """The ``step`` of a log row; infinite for a line that is not a whole JSON object."""
+    try:
+        row = json.loads(line)
+    except json.JSONDecodeError:
+        return math.inf
+    return row.get("step", 0) if isinstance(row, dict) else math.inf
+
+
 def _loader(draws: data.StepDraws, start: int, stop: int, workers: int):
     if workers == 0:
         return (draws[s] for s in range(start, stop))
@@ -170,84 +214,90 @@ def train(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(tcfg.threads)
-    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-    torch.manual_seed(tcfg.seed)
-    np.random.seed(tcfg.seed)
-    ckpt_path = out / "ckpt.pt"
-    step = 0
-    if resume and ckpt_path.is_file():
-        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-        cfg = ModelConfig.from_dict(ckpt["config"])
-        model = build_model(cfg).to(device)
-        model.load_state_dict(ckpt["model"])
-        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-        opt.load_state_dict(ckpt["optimizer"])
-        torch.set_rng_state(ckpt["torch_rng"])
-        step = int(ckpt["step"])
-    else:
-        model = build_model(cfg).to(device)
-        if init is not None:
-            fresh = warm_start(model, init)
-            sys.stderr.write(f"warm start from {init}; not copied in full: {fresh}\n")
-        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-    if train_ids is None or val_ids is None:
-        split = json.loads(data.SPLIT_FILE.read_text())
-        train_ids, val_ids = split["train"], split["validation"]
-    aug = aug or data.Augment()
-    train_ds = data.CrossGenDataset(data_dir, train_ids, cfg, aug, tcfg.seed, tcfg.n_cf, tcfg.n_sdf)
-    val_ds = None
-    if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
-        val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
-    (out / "config.json").write_text(
-        json.dumps(
-            {"model": cfg.to_dict(), "train": asdict(tcfg), "augment": asdict(aug)}, indent=1
+    with _run_lock(out):
+        torch.set_num_threads(tcfg.threads)
+        device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+        torch.manual_seed(tcfg.seed)
+        np.random.seed(tcfg.seed)
+        ckpt_path = out / "ckpt.pt"
+        step = 0
+        if resume and ckpt_path.is_file():
+            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+            cfg = ModelConfig.from_dict(ckpt["config"])
+            model = build_model(cfg).to(device)
+            model.load_state_dict(ckpt["model"])
+            opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+            opt.load_state_dict(ckpt["optimizer"])
+            torch.set_rng_state(ckpt["torch_rng"])
+            step = int(ckpt["step"])
+        else:
+            model = build_model(cfg).to(device)
+            if init is not None:
+                fresh = warm_start(model, init)
+                sys.stderr.write(f"warm start from {init}; not copied in full: {fresh}\n")
+            opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+        if train_ids is None or val_ids is None:
+            split = json.loads(data.SPLIT_FILE.read_text())
+            train_ids, val_ids = split["train"], split["validation"]
+        aug = aug or data.Augment()
+        train_ds = data.CrossGenDataset(
+            data_dir, train_ids, cfg, aug, tcfg.seed, tcfg.n_cf, tcfg.n_sdf
         )
-    )
-    stop = _Stop()
-    log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
-    last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
-    model.train()
-    try:
-        draws = data.StepDraws(train_ds, family_weights=tcfg.family_weights)
-        for item in _loader(draws, step, tcfg.steps, workers):
-            for group in opt.param_groups:
-                group["lr"] = lr_at(step, tcfg)
-            batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
-            out_ = model(batch)
-            loss, terms = total_loss(out_, batch, tcfg, cfg.sdf_scale)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-            opt.step()
-            step += 1
-            for k, v in {"loss": loss.item(), **terms, "n": 1}.items():
-                sums[k] = sums.get(k, 0.0) + v
-            if step % tcfg.log_every == 0:
-                dt, n = time.perf_counter() - t_log, sums.pop("n")
-                record = {k: v / n for k, v in sums.items()}
-                record.update(step=step, lr=lr_at(step, tcfg), steps_per_s=n / dt,
-                              shapes=len(train_ds), time=time.time())  # fmt: skip
-                log_file.write(json.dumps(record) + "\n")
-                log_file.flush()
-                sums, t_log = {}, time.perf_counter()
-            if val_ds is not None and step % tcfg.val_every == 0:
-                from training.evaluate import evaluate
+        val_ds = None
+        if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
+            val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
+        (out / "config.json").write_text(
+            json.dumps(
+                {"model": cfg.to_dict(), "train": asdict(tcfg), "augment": asdict(aug)}, indent=1
+            )
+        )
+        dropped = _trim_log(out / "log.jsonl", step)
+        if dropped:
+            sys.stderr.write(f"log.jsonl: dropped {dropped} rows past step {step}\n")
+        stop = _Stop()
+        log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
+        last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
+        model.train()
+        try:
+            draws = data.StepDraws(train_ds, family_weights=tcfg.family_weights)
+            for item in _loader(draws, step, tcfg.steps, workers):
+                for group in opt.param_groups:
+                    group["lr"] = lr_at(step, tcfg)
+                batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
+                out_ = model(batch)
+                loss, terms = total_loss(out_, batch, tcfg, cfg.sdf_scale)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+                opt.step()
+                step += 1
+                for k, v in {"loss": loss.item(), **terms, "n": 1}.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                if step % tcfg.log_every == 0:
+                    dt, n = time.perf_counter() - t_log, sums.pop("n")
+                    record = {k: v / n for k, v in sums.items()}
+                    record.update(step=step, lr=lr_at(step, tcfg), steps_per_s=n / dt,
+                                  shapes=len(train_ds), time=time.time())  # fmt: skip
+                    log_file.write(json.dumps(record) + "\n")
+                    log_file.flush()
+                    sums, t_log = {}, time.perf_counter()
+                if val_ds is not None and step % tcfg.val_every == 0:
+                    from training.evaluate import evaluate
 
-                val_ds.refresh()
-                v = evaluate(model, val_ds, tcfg.val_shapes, seed=tcfg.seed)
-                log_file.write(json.dumps({"step": step, "val": v, "time": time.time()}) + "\n")
-                log_file.flush()
-                t_log = time.perf_counter()
-            if stop.flag or time.time() - last_save > tcfg.save_every_s:
-                save_checkpoint(ckpt_path, model, opt, step, tcfg)
-                last_save = time.time()
-            if stop.flag:
-                break
-        save_checkpoint(ckpt_path, model, opt, step, tcfg)
-    finally:
-        log_file.close()
-    return {**record, "step": step}
+                    val_ds.refresh()
+                    v = evaluate(model, val_ds, tcfg.val_shapes, seed=tcfg.seed)
+                    log_file.write(json.dumps({"step": step, "val": v, "time": time.time()}) + "\n")
+                    log_file.flush()
+                    t_log = time.perf_counter()
+                if stop.flag or time.time() - last_save > tcfg.save_every_s:
+                    save_checkpoint(ckpt_path, model, opt, step, tcfg)
+                    last_save = time.time()
+                if stop.flag:
+                    break
+            save_checkpoint(ckpt_path, model, opt, step, tcfg)
+        finally:
+            log_file.close()
+        return {**record, "step": step}
 
 
 def _family_weight(text: str) -> tuple[str, float]:

@@ -15,9 +15,10 @@ from training.model import load_model
 from training.train import export_fp16, lr_at, train
 
 
-def _tcfg(steps: int) -> TrainConfig:
-    return TrainConfig(steps=steps, lr=3e-3, warmup=5, val_every=0, log_every=5, n_cf=256,
-                       n_sdf=256, threads=1, save_every_s=1e9)  # fmt: skip
+def _tcfg(steps: int, **kw) -> TrainConfig:
+    kw = dict(dict(val_every=0), **kw)
+    return TrainConfig(steps=steps, lr=3e-3, warmup=5, log_every=5, n_cf=256, n_sdf=256,
+                       threads=1, save_every_s=1e9, **kw)  # fmt: skip
 
 
 def test_tiny_training_lowers_the_loss(tmp_path):
@@ -49,6 +50,51 @@ def test_resume_continues_from_the_saved_step(tmp_path):
     assert json.loads((out / "config.json").read_text())["augment"]["min_points"] == 2000
     info = export_fp16(out / "ckpt.pt", tmp_path / "small.pt")["info"]
     assert info["augment"]["p_estimated_normals"] == 0.0
+
+
+def test_resume_after_a_kill_logs_each_step_once(tmp_path):
+    # a run killed after it logged steps it did not save (here: its checkpoint put back to step
+    # 5 after it logged 10 and its validation) is resumed from 5: steps 10 are logged anew, once
+    import shutil
+
+    cache = write_cache(tmp_path / "cache", ["torus/0", "torus/1"])
+    kw = dict(workers=0, train_ids=["torus/0"], val_ids=["torus/1"],
+              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    tcfg = dict(val_every=10, val_shapes=1)
+    out = tmp_path / "run"
+    train(cache, out, preset("tiny"), _tcfg(5, **tcfg), **kw)
+    shutil.copy(out / "ckpt.pt", tmp_path / "ckpt5.pt")
+    train(cache, out, preset("tiny"), _tcfg(10, **tcfg), resume=True, **kw)
+    killed = (out / "log.jsonl").read_text().splitlines()
+    with open(out / "log.jsonl", "a") as f:
+        f.write('{"loss": 1.0, "st')  # a row cut short by the kill
+    shutil.copy(tmp_path / "ckpt5.pt", out / "ckpt.pt")
+    assert train(cache, out, preset("tiny"), _tcfg(15, **tcfg), resume=True, **kw)["step"] == 15
+    rows = [json.loads(x) for x in (out / "log.jsonl").read_text().splitlines()]
+    kinds = [(r["step"], "val" in r) for r in rows]
+    assert kinds == [(5, False), (10, False), (10, True), (15, False)]
+    assert [json.loads(x)["step"] for x in killed] == [5, 10, 10]
+    assert rows[0] == json.loads(killed[0])  # the rows up to the checkpoint are kept as they were
+
+
+def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
+    import fcntl
+    import os
+
+    cache = write_cache(tmp_path / "cache", ["torus/0"])
+    kw = dict(workers=0, train_ids=["torus/0"], val_ids=[],
+              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    out = tmp_path / "run"
+    out.mkdir()
+    fd = os.open(out, os.O_RDONLY)  # a run that holds the folder
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(RuntimeError, match="another training run"):
+            train(cache, out, preset("tiny"), _tcfg(5), **kw)
+        assert not (out / "log.jsonl").exists() and not (out / "config.json").exists()
+    finally:
+        os.close(fd)
+    assert train(cache, out, preset("tiny"), _tcfg(5), **kw)["step"] == 5
 
 
 def test_learning_rate_warms_up_then_decays():
