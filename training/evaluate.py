@@ -28,7 +28,7 @@ runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the
   "ae_teacher_aniso_head", "ae_teacher_curved"}}`` over the anisotropic points of each
   family (:func:`training.data.family`: the procedural family, or ``mesh`` for the shared meshes);
   ``by_shape``: ``{shape id: ae_teacher_aniso}``
-- ``exact`` (with ``exact=True``, the default): the paper's protocol, AE against the exact
+- ``exact`` (with ``exact=True``, ``--exact``): the paper's protocol, AE against the exact
   principal directions of the procedural shapes' implicit functions
   (:mod:`training.exact_directions`) at the same points, for the runtime's field (``ae_*``),
   the head (``ae_*_head``) and the cache's teacher ``u`` (``ae_*_teacher``, the reference's
@@ -250,7 +250,7 @@ def _field(model, cloud, at, queries, smoothing, device: str = "cpu", rotations:
 def evaluate(
     model, dataset, n_shapes: int = 12, noise: float = 0.0, seed: int = 0,
     smoothing: float | None = None, estimate_normals: bool = False, rotations: int = 1,
-    refine_normals: int | None = None, exact: bool = True,
+    refine_normals: int | None = None, exact: bool = False,
 ) -> dict:  # fmt: skip
     """Validation figures of ``model`` on the first ``n_shapes`` shapes of ``dataset``.
 
@@ -270,7 +270,7 @@ def evaluate(
         (:func:`training.model.refine_normals_torch`); None: as the runtime's pipeline,
         :data:`crossgen.runtime.REFINE_ROUNDS` with ``estimate_normals``, else 0
     exact : also the AE against the procedural shapes' exact principal directions
-        (``"exact"``, :func:`exact_breakdown`)
+        (``"exact"``, :func:`exact_breakdown`; about 0.3 s CPU a shape, 11-17 % of the rest)
 
     Returns
     -------
@@ -432,15 +432,15 @@ def parser() -> argparse.ArgumentParser:
     help += " runtime's pipeline, crossgen.runtime.REFINE_ROUNDS where normals are estimated:"
     help += " --estimate-normals, or --analytic with noise; else 0)"
     p.add_argument("--refine-normals", type=int, default=None, help=help)
-    help = "validation: leave out the AE against the procedural shapes' exact principal"
-    help += ' directions (the "exact" entry; about 0.3 s CPU a shape)'
-    p.add_argument("--no-exact", dest="exact", action="store_false", help=help)
+    help = "validation: also the AE against the procedural shapes' exact principal directions"
+    help += ' (the "exact" entry; about 0.3 s more CPU a shape)'
+    p.add_argument("--exact", action="store_true", help=help)
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m training.evaluate CKPT [--data DIR] [--noise 0.01] [--analytic]
-    [--smoothing L] [--split train] [--no-exact]`` (:func:`parser`)."""
+    [--smoothing L] [--split train] [--exact]`` (:func:`parser`)."""
     from training.model import load_model
 
     args = parser().parse_args(argv)

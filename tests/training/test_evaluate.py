@@ -246,7 +246,8 @@ def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     ids = ["torus/9", "organic/0", "mesh/a/b.obj"]
     ds = data.CrossGenDataset(tmp_path, ids, cfg, aug=None, n_cf=300, n_sdf=100)
     torch.manual_seed(0)
-    v = evaluate(build_model(cfg), ds, n_shapes=3, noise=noise)
+    model = build_model(cfg)
+    v = evaluate(model, ds, n_shapes=3, noise=noise, exact=True)
     ex = v["exact"]
     assert ex["not_available"] == ["organic/0", "mesh/a/b.obj"]
     assert ex["shapes"] == 1 and list(ex["by_family"]) == ["torus"]
@@ -257,8 +258,9 @@ def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     assert ex["ae_aniso_teacher"] < 2e-3 and ex["ae_curved_teacher"] < 2e-3
     assert 0 <= ex["ae_aniso"] <= np.sqrt(2) - 1 and ex["ae_aniso_head"] > 10 * 2e-3
     # the headline figures are untouched by the exact ones
-    plain = evaluate(build_model(cfg), ds, n_shapes=3, noise=noise, exact=False)
-    assert "exact" not in plain and plain["shapes"] == v["shapes"] == 3
+    plain = evaluate(model, ds, n_shapes=3, noise=noise)  # off by default
+    assert "exact" not in plain and plain == {k: v[k] for k in plain}
+    assert parser().parse_args(["c.pt", "--exact"]).exact and not parser().parse_args(["c"]).exact
 
 
 def test_exact_figures_pool_the_shapes_points():
