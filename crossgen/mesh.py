@@ -49,6 +49,34 @@ def check_mesh(V: np.ndarray, F: np.ndarray, kind: str = "mesh") -> tuple[np.nda
     return V, F
 
 
+def weld_vertices(V: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices merged on a grid of spacing ``tol`` (coordinates rounded to ``V / tol``).
+
+    ``np.unique(np.round(V / tol).astype(np.int64), axis=0, return_index=True,
+    return_inverse=True)`` by one lexsort, at a fraction of its cost.
+
+    Parameters
+    ----------
+    V : (n, 3) float
+    tol : float
+
+    Returns
+    -------
+    first : (m,) int64
+        The first vertex of each grid point, the grid points in lexicographic order.
+    inverse : (n,) int64
+        The grid point of each vertex.
+    """
+    key = np.round(V / tol).astype(np.int64)
+    order = np.lexsort(key.T[::-1])
+    ks = key[order]
+    new = np.ones(len(key), dtype=bool)
+    new[1:] = (ks[1:] != ks[:-1]).any(axis=1)
+    inverse = np.zeros(len(key), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    return order[new], inverse
+
+
 def _check_faces(F: np.ndarray) -> np.ndarray:
     F = np.asarray(F)
     if F.ndim != 2 or F.shape[1] != 3:

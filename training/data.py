@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from crossgen.io import atomic_write
+from crossgen.mesh import weld_vertices
 from crossgen.normals import estimate_normals
 from training import occupancy, shapes
 
@@ -136,9 +137,8 @@ def write_split(ids: list[str], path: Path = SPLIT_FILE) -> dict:
 
 def _weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-7) -> tuple[np.ndarray, np.ndarray]:
     """Merge coincident vertices (triangle soups) and drop degenerate faces."""
-    q = np.round(V / tol).astype(np.int64)
-    _, first, inverse = np.unique(q, axis=0, return_index=True, return_inverse=True)
-    F = inverse.reshape(-1)[F]
+    first, inverse = weld_vertices(V, tol)
+    F = inverse[F]
     ok = (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
     return V[first], F[ok]
 

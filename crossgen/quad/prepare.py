@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from crossgen.mesh import face_areas, face_normals
+from crossgen.mesh import face_areas, face_normals, weld_vertices
 from crossgen.quad.edges import edge_table
 
 
@@ -28,15 +28,7 @@ def weld(V: np.ndarray, F: np.ndarray, tol: float = 1e-9) -> tuple[np.ndarray, n
     keep : (g,) int64
         Index into ``F`` of each kept face.
     """
-    key = np.round(V / tol).astype(np.int64)
-    # np.unique(key, axis=0, return_index=True, return_inverse=True) by one lexsort
-    order = np.lexsort(key.T[::-1])
-    ks = key[order]
-    new = np.ones(len(key), dtype=bool)
-    new[1:] = (ks[1:] != ks[:-1]).any(axis=1)
-    first = order[new]
-    inverse = np.zeros(len(key), dtype=np.int64)
-    inverse[order] = np.cumsum(new) - 1
+    first, inverse = weld_vertices(V, tol)
     F2 = inverse[F]
     ok = (F2[:, 0] != F2[:, 1]) & (F2[:, 1] != F2[:, 2]) & (F2[:, 0] != F2[:, 2])
     keep = np.flatnonzero(ok)

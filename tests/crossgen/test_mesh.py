@@ -88,6 +88,17 @@ def test_vertex_rings():
         assert sorted(nbr[indptr[v] : indptr[v + 1]].tolist()) == [u for u in range(4) if u != v]
 
 
+def test_weld_vertices_equal_unique_rows():
+    rng = np.random.default_rng(3)
+    V = rng.integers(-4, 4, size=(500, 3)) * 1e-7  # many coincident and negative vertices
+    V[::4] += 0.4e-7  # within the tolerance: merged with the grid point's others
+    first, inverse = mesh.weld_vertices(V, 1e-7)
+    key = np.round(V / 1e-7).astype(np.int64)
+    _, first_u, inverse_u = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    assert len(first) < 400 and first.dtype == inverse.dtype == np.int64
+    assert np.array_equal(first, first_u) and np.array_equal(inverse, inverse_u.reshape(-1))
+
+
 def test_vertex_normals_match_surface(ellipsoid):
     exact = ellipsoid.normals(ellipsoid.V)
     err = {}
