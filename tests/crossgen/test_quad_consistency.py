@@ -76,13 +76,19 @@ def _plane_lattice(rng, nx=14, ny=12, spacing=0.3):
     return V, F, N, Q, O, S
 
 
-def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired(monkeypatch):
-    rng = np.random.default_rng(0)
-    V, F, N, Q, O, S = _plane_lattice(rng)
+def _combed_lattice(rng, **grid):
+    """:func:`_plane_lattice` combed (one frame on the plane), with its edges, face-edge map,
+    combed crosses and edge offsets: ``V, F, N, O, S, E, FE, Qc, r, t, d``."""
+    V, F, N, Q, O, S = _plane_lattice(rng, **grid)
     E, FE = unique_edges(F)
     ptr, idx, _ = csr_from_edges(E, len(V))
     Qc = consistency.comb(ptr, idx, N, Q)
     r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
+    return V, F, N, O, S, E, FE, Qc, r, t, d
+
+
+def test_exact_lattice_has_no_charge_and_a_cut_dislocation_is_repaired(monkeypatch):
+    V, F, N, O, S, E, FE, Qc, r, t, d = _combed_lattice(np.random.default_rng(0))
     assert (r == 0).all()  # combed: one frame everywhere on a plane
     charge, free, _, _ = consistency.face_charges(F, FE, E, r, t)
     assert not free.any() and (charge == 0).all()
@@ -151,11 +157,7 @@ def test_junctions_constrained_in_aligned_frames_on_an_uncombed_plane():
 
 def test_relaxed_points_follow_the_offsets():
     rng = np.random.default_rng(1)
-    V, F, N, Q, O, S = _plane_lattice(rng)
-    E, _ = unique_edges(F)
-    ptr, idx, _ = csr_from_edges(E, len(V))
-    Qc = consistency.comb(ptr, idx, N, Q)
-    r, t, d = consistency.edge_offsets(E, V, N, Qc, O, S)
+    V, F, N, O, S, E, _, Qc, r, t, d = _combed_lattice(rng)
     noisy = O + rng.normal(0.0, 0.02, O.shape) * [1, 1, 0]
     X = lattice.relax_lattice_points(E, N, Qc, noisy, S, t, np.full(len(V), 1e-3))
     step = X[E[:, 1]] - X[E[:, 0]]
@@ -173,11 +175,7 @@ def test_relaxed_points_converge_to_the_quadratic_minimiser():
     import scipy.sparse.linalg as spla
 
     rng = np.random.default_rng(2)
-    V, F, N, Q, O, S = _plane_lattice(rng, nx=8, ny=7)
-    E, _ = unique_edges(F)
-    ptr, idx, _ = csr_from_edges(E, len(V))
-    Qc = consistency.comb(ptr, idx, N, Q)
-    _, t, _ = consistency.edge_offsets(E, V, N, Qc, O, S)
+    V, F, N, O, S, E, _, Qc, _, t, _ = _combed_lattice(rng, nx=8, ny=7)
     t[len(t) // 2, 0] += 1  # a dislocation to spread
     noisy = O + rng.normal(0.0, 0.02, O.shape)
     anchor = rng.uniform(0.05, 2.0, len(V))

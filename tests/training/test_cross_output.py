@@ -78,12 +78,18 @@ def test_direction_and_definiteness_of_either_output() -> None:
         co.direction(torch.zeros(5, 4), n[:5])
 
 
-def test_combed_target_and_tensor_loss() -> None:
-    _, n = _random(200, 5)
+def _turning_cross(seed: int):
+    """200 random normals ``n`` with their tangent frame ``e1, e2``, the angles ``theta`` (200, 1)
+    from 0 to 6 rad and the cross ``u = cos theta e1 + sin theta e2``, ``v = n x u``."""
+    _, n = _random(200, seed)
     e1, e2 = co.tangent_frame(n)
     theta = torch.linspace(0, 6.0, 200, dtype=torch.float64)[:, None]
     u = torch.cos(theta) * e1 + torch.sin(theta) * e2
-    v = torch.cross(n, u, dim=1)
+    return n, e1, e2, theta, u, torch.cross(n, u, dim=1)
+
+
+def test_combed_target_and_tensor_loss() -> None:
+    n, e1, e2, theta, u, v = _turning_cross(5)
     d1 = torch.cos(theta + 1.2) * e1 + torch.sin(theta + 1.2) * e2  # 1.2 rad: nearer v than u
     S = co.combed_target(u, n, d1)
     # the target's major axis is v (the cross axis nearer d1), |S|_F^2 = 2, traceless, tangent
@@ -102,11 +108,7 @@ def test_combed_target_and_tensor_loss() -> None:
 
 
 def test_rosy4_loss_needs_no_combing_and_weighs_the_angle() -> None:
-    _, n = _random(200, 6)
-    e1, e2 = co.tangent_frame(n)
-    theta = torch.linspace(0, 6.0, 200, dtype=torch.float64)[:, None]
-    u = torch.cos(theta) * e1 + torch.sin(theta) * e2
-    v = torch.cross(n, u, dim=1)
+    n, e1, e2, theta, u, v = _turning_cross(6)
     S = co.combed_target(u, n, u)  # major axis u
     t = _flat(S + 2.0 * n.unsqueeze(2) * n.unsqueeze(1))
     # zero for either arm as the major axis and for any of the cross's four directions
