@@ -21,6 +21,14 @@ def _tcfg(steps: int, **kw) -> TrainConfig:
                        threads=1, save_every_s=1e9, **kw)  # fmt: skip
 
 
+def _torus_run(tmp_path, val_ids: tuple[str, ...] = ()) -> tuple:
+    """A cache of ``torus/0`` (the training shape) and ``val_ids``, and ``train``'s keywords."""
+    cache = write_cache(tmp_path / "cache", ["torus/0", *val_ids])
+    kw = dict(workers=0, train_ids=["torus/0"], val_ids=list(val_ids),
+              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    return cache, kw
+
+
 def test_tiny_training_lowers_the_loss(tmp_path):
     cache = write_cache(tmp_path / "cache", ["organic/0"])
     aug = data.Augment(rotate=False, min_points=2000, max_points=2000, p_noise=0.0)
@@ -38,9 +46,7 @@ def test_tiny_training_lowers_the_loss(tmp_path):
 
 
 def test_resume_continues_from_the_saved_step(tmp_path):
-    cache = write_cache(tmp_path / "cache", ["torus/0"])
-    kw = dict(workers=0, train_ids=["torus/0"], val_ids=[],
-              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    cache, kw = _torus_run(tmp_path)
     out = tmp_path / "run"
     assert train(cache, out, preset("tiny"), _tcfg(5), **kw)["step"] == 5
     assert train(cache, out, preset("tiny"), _tcfg(10), resume=True, **kw)["step"] == 10
@@ -57,9 +63,7 @@ def test_resume_after_a_kill_logs_each_step_once(tmp_path):
     # 5 after it logged 10 and its validation) is resumed from 5: steps 10 are logged anew, once
     import shutil
 
-    cache = write_cache(tmp_path / "cache", ["torus/0", "torus/1"])
-    kw = dict(workers=0, train_ids=["torus/0"], val_ids=["torus/1"],
-              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    cache, kw = _torus_run(tmp_path, ("torus/1",))
     tcfg = dict(val_every=10, val_shapes=1)
     out = tmp_path / "run"
     train(cache, out, preset("tiny"), _tcfg(5, **tcfg), **kw)
@@ -81,9 +85,7 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
     import fcntl
     import os
 
-    cache = write_cache(tmp_path / "cache", ["torus/0"])
-    kw = dict(workers=0, train_ids=["torus/0"], val_ids=[],
-              aug=data.Augment(min_points=2000, max_points=2000))  # fmt: skip
+    cache, kw = _torus_run(tmp_path)
     out = tmp_path / "run"
     out.mkdir()
     fd = os.open(out, os.O_RDONLY)  # a run that holds the folder
