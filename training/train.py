@@ -8,7 +8,7 @@ end, and on SIGTERM / SIGINT. ``<out>/log.jsonl`` gets one line per ``log_every`
 steps (losses, steps/s) and one per validation (``"val": {...}``). A run first drops the rows
 past the step it starts from (those a run logged after its last checkpoint before it was killed,
 which it logs anew; all of them for a new run), and one run at a time trains into a folder
-(a second one raises ``RuntimeError``), so each step is logged once. CPU by default with
+(a second one raises :class:`RunLocked`), so each step is logged once. CPU by default with
 ``torch.set_num_threads(threads)``; CUDA when available, unchanged.
 """
 
@@ -141,17 +141,21 @@ def _ignore_stop_signals(_worker_id: int) -> None:
         signal.signal(sig, signal.SIG_IGN)
 
 
+class RunLocked(RuntimeError):
+    """Another run is training into the folder (:func:`train`)."""
+
+
 @contextlib.contextmanager
 def _run_lock(out: Path):
     """Hold an exclusive lock on the run folder ``out`` while the block runs (the process's end
     releases it too). A second run into the same folder, which would log every step twice and
-    save over the first's checkpoint, raises ``RuntimeError`` instead."""
+    save over the first's checkpoint, raises :class:`RunLocked` instead."""
     fd = os.open(out, os.O_RDONLY)
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            raise RuntimeError(f"another training run is writing into {out}") from None
+            raise RunLocked(f"another training run is writing into {out}") from None
         yield
     finally:
         os.close(fd)
@@ -357,10 +361,14 @@ def main(argv: list[str] | None = None) -> int:
     if not 0.0 <= args.p_estimated_normals <= 1.0:
         p.error("--p-estimated-normals must lie in [0, 1]")
     aug = data.Augment(p_estimated_normals=args.p_estimated_normals)
-    record = train(
-        args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, aug=aug,
-        init=args.init,
-    )  # fmt: skip
+    try:
+        record = train(
+            args.data, args.out, preset(args.config), tcfg, args.resume, args.workers, aug=aug,
+            init=args.init,
+        )  # fmt: skip
+    except RunLocked as e:
+        sys.stderr.write(f"{e}\n")
+        return 1
     sys.stdout.write(json.dumps(record) + "\n")
     return 0
 

@@ -12,7 +12,7 @@ from training import data
 from training.config import TrainConfig, preset
 from training.curves import loss_table, read_log
 from training.model import load_model
-from training.train import export_fp16, lr_at, train
+from training.train import RunLocked, export_fp16, lr_at, main, train
 
 
 def _tcfg(steps: int, **kw) -> TrainConfig:
@@ -81,7 +81,7 @@ def test_resume_after_a_kill_logs_each_step_once(tmp_path):
     assert rows[0] == json.loads(killed[0])  # the rows up to the checkpoint are kept as they were
 
 
-def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
+def test_a_second_run_into_the_same_folder_is_refused(tmp_path, capsys):
     import fcntl
     import os
 
@@ -91,8 +91,10 @@ def test_a_second_run_into_the_same_folder_is_refused(tmp_path):
     fd = os.open(out, os.O_RDONLY)  # a run that holds the folder
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        with pytest.raises(RuntimeError, match="another training run"):
+        with pytest.raises(RunLocked, match="another training run"):
             train(cache, out, preset("tiny"), _tcfg(5), **kw)
+        assert main(["--out", str(out), "--data", str(cache), "--config", "tiny"]) == 1
+        assert "another training run" in capsys.readouterr().err
         assert not (out / "log.jsonl").exists() and not (out / "config.json").exists()
     finally:
         os.close(fd)
