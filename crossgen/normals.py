@@ -433,7 +433,10 @@ def _nearest(
         sure = np.ones(len(rows), dtype=bool)
     else:
         sure = (np.diff(r_dist[:, : k + 1], axis=1) > 0).all(axis=1)
-    dist[rows[sure]], near[rows[sure]] = r_dist[sure, :k], r_near[sure, :k]
+    if sure.all():  # the same rows, without the boolean-mask copies of both tables
+        dist[rows], near[rows] = r_dist[:, :k], r_near[:, :k]
+    else:
+        dist[rows[sure]], near[rows[sure]] = r_dist[sure, :k], r_near[sure, :k]
     left = np.ones(n, dtype=bool)
     left[rows[sure]] = False
     left = np.flatnonzero(left)
@@ -560,7 +563,13 @@ def _height_residual(q, c, frame, coef):
 
 @numba.njit(cache=True)
 def _best_quadric(p, pts, cand, c, frames, coef, variance):
-    """Per row: the candidate centre whose quadric best fits the points ``p[pts[row]]``."""
+    """Per row: the candidate centre whose quadric best fits the points ``p[pts[row]]``.
+
+    A candidate's sum of squares only grows (rounding is monotone), so it is abandoned as
+    soon as its partial score is no better than the best so far: the same choice as the full
+    sums, 1.1-1.4x faster on noisy 150k-point clouds (docs/BENCHMARKS.md, "The product path
+    at 150k points (session 12)").
+    """
     rows, kl = pts.shape
     best = np.zeros(rows, dtype=np.int64)
     for r in range(rows):
@@ -568,9 +577,15 @@ def _best_quadric(p, pts, cand, c, frames, coef, variance):
         for t in range(cand.shape[1]):
             q = cand[r, t]
             s = 0.0
+            lost = False
             for j in range(kl):
                 h = _height_residual(p[pts[r, j]], c[q], frames[q], coef[q])
                 s += h * h
+                if (j & 7) == 7 and s / kl + variance[q] >= score:
+                    lost = True
+                    break
+            if lost:
+                continue
             s = s / kl + variance[q]
             if s < score:
                 score, best[r] = s, q
@@ -626,8 +641,11 @@ def _quadric_fits(p, c, frames, idx):
             z[j] = h
             for a in range(6):
                 Atz[a] += row[a] * h
-                for b in range(6):
+                for b in range(a, 6):  # the lower half is the same products: mirrored below
                     AtA[a, b] += row[a] * row[b]
+        for a in range(6):
+            for b in range(a):
+                AtA[a, b] = AtA[b, a]
         ridge = 0.0
         for a in range(6):
             ridge = max(ridge, 1e-12 * AtA[a, a])
@@ -636,7 +654,10 @@ def _quadric_fits(p, c, frames, idx):
         coef[i] = np.linalg.solve(AtA, Atz)
         m2, m4 = 0.0, 0.0
         for j in range(k):
-            r = z[j] - (rows[j] * coef[i]).sum()
+            fit = 0.0  # the sum of (rows[j] * coef[i]).sum(), in its order, without the array
+            for a in range(6):
+                fit += rows[j, a] * coef[i, a]
+            r = z[j] - fit
             m2 += r * r
             m4 += r**4
         m2, m4 = m2 / k, m4 / k

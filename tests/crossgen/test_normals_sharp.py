@@ -161,3 +161,53 @@ def test_nearest_reuses_a_wider_query_only_where_it_is_exact():
     assert not np.array_equal(r_near[:, :16], want_near[rows])  # ties: the prefix differs
     np.testing.assert_array_equal(near, want_near)
     np.testing.assert_array_equal(dist, want_dist)
+
+
+def _frame_coordinates(p, c, frames):
+    """Heights and tangent coordinates ``(..., 3)`` of ``p`` in ``frames`` at ``c``."""
+    return np.einsum("...j,...ij->...i", p - c, frames)
+
+
+def _quadric_heights(coef, xyz):
+    """Height residuals ``z - q(x, y)`` of frame coordinates ``xyz (..., 3)`` (normal first)."""
+    h, x, y = xyz[..., 0], xyz[..., 1], xyz[..., 2]
+    a = coef[..., None, :]
+    return (
+        h
+        - (a[..., 0] * x * x + a[..., 1] * x * y + a[..., 2] * y * y)
+        - (a[..., 3] * x + a[..., 4] * y + a[..., 5])
+    )
+
+
+def test_the_fits_and_the_best_quadric_agree_with_plain_numpy():
+    # session 12 made both kernels cheaper (mirrored normal matrix; a candidate abandoned once
+    # its partial score loses); one-off checks gave the previous kernels' results bit for bit
+    # on three noisy 150k clouds (docs/BENCHMARKS.md, "The product path at 150k points")
+    noisy = _noisy_cube(6_000)[0]
+    tree = cKDTree(noisy)
+    rows = np.sort(np.random.default_rng(7).choice(len(noisy), 400, replace=False))
+    c = noisy[rows]
+    _, idx = tree.query(c, k=96)
+    frames = np.linalg.eigh(normals._covariances(noisy, idx))[1].transpose(0, 2, 1)
+    frames = np.ascontiguousarray(frames)
+    coef, kurtosis, variance = normals._quadric_fits(noisy, c, frames, idx)
+    xyz = _frame_coordinates(noisy[idx], c[:, None], frames[:, None])
+    x, y = xyz[..., 1], xyz[..., 2]
+    A = np.stack([x * x, x * y, y * y, x, y, np.ones_like(x)], axis=-1)
+    AtA = A.transpose(0, 2, 1) @ A
+    ridge = 1e-12 * np.einsum("mii->mi", AtA).max(1)  # the kernel's ridge
+    AtA += ridge[:, None, None] * np.eye(6)
+    want = np.linalg.solve(AtA, A.transpose(0, 2, 1) @ xyz[..., :1])[..., 0]
+    np.testing.assert_allclose(coef, want, rtol=1e-6, atol=1e-9)
+    r = _quadric_heights(coef, xyz)
+    m2 = (r * r).mean(1)
+    np.testing.assert_allclose(variance, m2, rtol=1e-9)
+    np.testing.assert_allclose(kurtosis, (r**4).mean(1) / m2**2, rtol=1e-9)
+    _, pts = tree.query(noisy[:1500], k=64)
+    _, cand = cKDTree(c).query(noisy[:1500], k=16)
+    best = normals._best_quadric(noisy, pts, cand, c, frames, coef, variance)
+    xyz = _frame_coordinates(noisy[pts][:, None], c[cand][:, :, None], frames[cand][:, :, None])
+    h = _quadric_heights(coef[cand], xyz)
+    score = (h * h).mean(-1) + variance[cand]
+    assert np.array_equal(best, cand[np.arange(len(cand)), np.argmin(score, axis=1)])
+    assert (best != cand[:, 0]).mean() > 0.2  # the nearest centre is often not the best
