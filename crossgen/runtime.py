@@ -343,15 +343,16 @@ class Predictor:
 
         rots = ensemble_rotations(rotations)
         refined = None
+        tables = _Tables()  # the rounds and the plain pass encode one cloud: one set of tables
         if refine_normals:
             t = time.perf_counter()
-            normals = refined = self.refine_normals(points, normals, refine_normals)
+            normals = refined = self._refine_normals(points, normals, refine_normals, tables)
             refine_seconds = time.perf_counter() - t
         if len(rots) > 1:
             state = self._encode_ensemble(points, normals, rots)
         else:
-            coords, mu, counts, seconds = self.encode_latent(points, normals)
-            state = self.decode_latent(coords, mu)
+            coords, mu, counts, seconds = self._encode_latent(points, normals, tables)
+            state = self._decode_latent(coords, mu, tables)
             state.counts = {**counts, **state.counts}
             t = time.perf_counter()
             state.noise = noise_level(points)
@@ -382,11 +383,15 @@ class Predictor:
         -------
         normals : (n, 3) float64 unit normals, each ``+-`` the given one
         """
+        return self._refine_normals(points, normals, rounds, _Tables())
+
+    def _refine_normals(self, points, normals, rounds: int, tables: _Tables) -> np.ndarray:
+        """:meth:`refine_normals` with the tables of ``tables`` (reused from round to round)."""
         pts = _check_points(points).astype(np.float64)
         nrm = _check_normals(normals, len(pts)).astype(np.float64)
         for _ in range(int(rounds)):
-            coords, mu, _, _ = self.encode_latent(pts, nrm)
-            state = self.decode_latent(coords, mu)
+            coords, mu, _, _ = self._encode_latent(pts, nrm, tables)
+            state = self._decode_latent(coords, mu, tables)
             nrm, _ = flip_by_sdf(pts, nrm, lambda q, s=state: self.sdf(s, q), 1.0 / state.res)
         return nrm
 
@@ -406,6 +411,11 @@ class Predictor:
         mu : (m, d) float32, the encoder's latent mean there (no sampling)
         counts, seconds : cells and wall time per stage, as in :class:`EncodedState`
         """
+        return self._encode_latent(points, normals, None)
+
+    def _encode_latent(self, points, normals, tables: _Tables | None):
+        """:meth:`encode_latent`, with the encoder pyramid of ``tables`` where it is the same
+        grid (the pyramid depends on the occupied voxels only, not on the normals)."""
         pts = _check_points(points)
         nrm = _check_normals(normals, len(pts))
         if np.abs(pts).max() > 0.5:
@@ -417,7 +427,12 @@ class Predictor:
         counts: dict[str, int] = {}
         t = time.perf_counter()
         coords, feats, _ = sparse.voxelize(pts, nrm, self.input_res, self.voxel_moments)
-        levels, nbr, down = sparse.encoder_pyramid(coords, self.input_res, self.encoder_levels)
+        pyramid = None if tables is None else tables.get("encoder", coords)
+        if pyramid is None:
+            pyramid = sparse.encoder_pyramid(coords, self.input_res, self.encoder_levels)
+            if tables is not None:
+                tables.put("encoder", coords, pyramid)
+        levels, nbr, down = pyramid
         seconds["tables_encoder"] = time.perf_counter() - t
         counts["input_voxels"] = len(coords)
 
@@ -445,6 +460,11 @@ class Predictor:
         -------
         state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
         """
+        return self._decode_latent(coords, mu, None)
+
+    def _decode_latent(self, coords, mu, tables: _Tables | None) -> EncodedState:
+        """:meth:`decode_latent`, with the neighbour tables of ``tables`` for the levels whose
+        spawned cells are the same as there."""
         coords = np.asarray(coords)
         mu = np.asarray(mu)
         if coords.ndim != 2 or coords.shape[1] != 3 or len(coords) == 0:
@@ -468,7 +488,11 @@ class Predictor:
             t = time.perf_counter()
             child = sparse.upsample_coords(coords)
             res *= 2
-            table = sparse.neighbor_table(child, res)
+            table = None if tables is None else tables.get(f"decoder_{i}", child)
+            if table is None:
+                table = sparse.neighbor_table(child, res)
+                if tables is not None:
+                    tables.put(f"decoder_{i}", child, table)
             seconds[f"tables_decoder_{i}"] = time.perf_counter() - t
             t = time.perf_counter()
             child_feats, logit = self._run(sess, g, {"parent_feats": feats_l, "child_nbr": table})
@@ -694,6 +718,25 @@ class Predictor:
                 raise ValueError(f"graph {g['file']} needs input {name!r}, which the runtime lacks")
             feeds[name] = available[name]
         return sess.run(None, feeds)
+
+
+class _Tables:
+    """Sparse tables kept between encodes of one cloud (SDF-guided normals encode it
+    ``rounds + 1`` times with other normals): per stage, the cells ``(m, 3)`` they were built
+    for and the tables. :meth:`get` gives them only for exactly the same cells, so a reused
+    table is the one :mod:`crossgen.sparse` would build again (measured: session 12)."""
+
+    def __init__(self) -> None:
+        self._kept: dict[str, tuple[np.ndarray, object]] = {}
+
+    def get(self, stage: str, cells: np.ndarray):
+        kept = self._kept.get(stage)
+        if kept is None or not np.array_equal(kept[0], cells):
+            return None
+        return kept[1]
+
+    def put(self, stage: str, cells: np.ndarray, tables) -> None:
+        self._kept[stage] = (cells.copy(), tables)
 
 
 def _nearest_cell(points: np.ndarray, state: EncodedState) -> tuple[np.ndarray, np.ndarray]:

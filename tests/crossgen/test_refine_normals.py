@@ -85,3 +85,37 @@ def test_runtime_and_torch_refine_the_same_signs(spot_cloud):
     assert (np.einsum("ij,ij->i", rt, pt) > 0).mean() > 0.999
     out = reconstruct(model, pts, given, pts[:10], pts[:10], refine_normals=2)
     np.testing.assert_array_equal(out["normals"], pt)
+
+
+def test_the_refined_encode_reuses_the_tables_and_gives_the_state_built_afresh(
+    spot_cloud, monkeypatch
+):
+    # session 12: the refinement rounds and the final pass share the encoder pyramid and the
+    # decoder tables of identical cells; the state must be the one of tables built every time
+    pts, nrm = spot_cloud
+    pred = runtime.load_predictor(MODEL)
+    given = np.where((np.random.default_rng(4).random(len(pts)) < 0.2)[:, None], -nrm, nrm)
+    from crossgen import sparse
+
+    built = []
+    pyramid = sparse.encoder_pyramid
+    monkeypatch.setattr(
+        sparse, "encoder_pyramid", lambda *a, **k: built.append(1) or pyramid(*a, **k)
+    )
+    shared = pred.encode(pts, given, refine_normals=2)
+    assert len(built) == 1  # three encodes of one cloud, one pyramid
+
+    class Fresh(runtime._Tables):
+        def get(self, stage, cells):
+            return None
+
+    monkeypatch.setattr(runtime, "_Tables", Fresh)
+    fresh = pred.encode(pts, given, refine_normals=2)
+    assert len(built) == 4
+    for a, b in (
+        (shared.normals, fresh.normals), (shared.coords, fresh.coords),
+        (shared.feats, fresh.feats), (shared.shell.coords, fresh.shell.coords),
+        (shared.shell.feats, fresh.shell.feats), (shared.spawned[1], fresh.spawned[1]),
+    ):  # fmt: skip
+        assert np.array_equal(a, b)
+    assert (shared.normals != given).any()  # the rounds did flip some normals
