@@ -540,19 +540,7 @@ def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:
             _undo(mesh, record)
             if after < before - _GLIDE_GAIN * h:
                 scored.append((after - before, len(scored), op))
-        scored.sort()
-        busy: set[int] = set()
-        changed: set[int] = set()
-        for _, _, op in scored:
-            t = _try(mesh, op, protected, limit=0)
-            if t is None or t[0] != 0:
-                continue
-            region = _grow(mesh, {v for fid in t[1][0] for v in mesh.faces[fid]})
-            if region & busy:
-                continue
-            busy |= region
-            record = _apply(mesh, t[1])
-            changed.update(x for fid in record[0] for x in mesh.faces[fid])
+        changed = _apply_best(mesh, protected, scored, neutral=True)
         if not changed:
             return
         dirty = near = changed
@@ -574,14 +562,24 @@ def _greedy_round(mesh: _Mesh, protected: list[bool], verts: set[int] | None) ->
         t = _try(mesh, op, protected, limit=-1)
         if t is not None and t[0] < 0:
             scored.append((t[0], len(scored), op))
+    return _apply_best(mesh, protected, scored, neutral=False)
+
+
+def _apply_best(mesh: _Mesh, protected: list[bool], scored: list, neutral: bool) -> set[int]:
+    """Apply the operations of ``scored`` (``(score, order, op)``) best first where, tried again,
+    each still changes the defect count as wanted (by 0 with ``neutral``, else down) and its
+    region touches no earlier one's: the vertices of the faces it replaces, grown by one ring
+    with ``neutral``. Returns the vertices of the new faces."""
     scored.sort()
     busy: set[int] = set()
     changed: set[int] = set()
     for _, _, op in scored:
-        t = _try(mesh, op, protected, limit=-1)
-        if t is None or t[0] >= 0:
+        t = _try(mesh, op, protected, limit=0 if neutral else -1)
+        if t is None or (t[0] != 0 if neutral else t[0] >= 0):
             continue
         region = {v for fid in t[1][0] for v in mesh.faces[fid]}
+        if neutral:
+            region = _grow(mesh, region)
         if region & busy:
             continue
         busy |= region
