@@ -301,17 +301,17 @@ def curvature_targets(
     from crossgen.quad.prepare import tangent_frames
 
     e1, e2 = tangent_frames(nrm)
-    theta, conf, _ = _curvatures(p, nrm, e1, e2, float(noise))
+    theta, conf, _ = _curvatures(p, nrm, e1, e2, _noise_fade(float(noise)))
     return np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2, conf
 
 
-def _curvatures(p, nrm, e1, e2, noise) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`curvature_targets` in given unit normals and frames ``(e1, e2)``: the angle of
+def _curvatures(p, nrm, e1, e2, fade) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`curvature_targets` in given unit normals and frames ``(e1, e2)`` at the noise
+    fade ``fade`` (:func:`_noise_fade` of the cloud's noise; 0 skips the fit): the angle of
     the principal direction in each frame, the confidence and how flat the fit is
     (``1 / (1 + (k1^2 + k2^2) / FLAT_CURVATURE^2)``, 0 where not determined), ``(n,)`` each."""
     n = len(p)
     conf, flat = np.zeros(n), np.zeros(n)
-    fade = _noise_fade(noise)
     if n < CURVATURE_MIN_USED or fade == 0:
         return np.zeros(n), conf, flat
     rng = np.random.default_rng(0)
@@ -669,11 +669,12 @@ def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
         m = m + wf
     scale = 1.0  # the data weight's factor per node (FLAT_WEIGHT)
     if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
-        theta, conf, flat = _curvatures(p, nrm, e1, e2, noise)
+        fade = _noise_fade(noise)
+        theta, conf, flat = _curvatures(p, nrm, e1, e2, fade)
         wc = curvature_weight * conf
         w = w + wc * np.exp(4j * theta)
         m = m + wc
-        scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(_noise_fade(noise) - conf, 0.0) * flat
+        scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
     ell = float(lengths.max())

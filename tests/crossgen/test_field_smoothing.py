@@ -478,7 +478,7 @@ def test_flat_parts_average_longer_where_the_curvature_fit_finds_no_target() -> 
     u = np.c_[np.cos(a), np.sin(a), 0 * a]
     s = rng.uniform(0.2, 1.0, 6000)
     e1, e2 = tangent_frames(nrm)
-    _, conf, flat = _curvatures(p, nrm, e1, e2, 0.0)
+    _, conf, flat = _curvatures(p, nrm, e1, e2, 1.0)
     assert not conf.any() and np.allclose(flat, 1.0)
     kw = {"curvature_weight": CURVATURE_WEIGHT, "noise": 0.0, "tolerance": (1e-10, 5000)}
     fit = solve_cross_field(p, nrm, u, s, 0.05, **kw)
@@ -493,7 +493,7 @@ def test_flat_parts_average_longer_where_the_curvature_fit_finds_no_target() -> 
     q = rng.normal(size=(6000, 3))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
     f1, f2 = tangent_frames(q)
-    assert np.median(_curvatures(0.25 * q, q, f1, f2, 0.0)[2]) < 0.1
+    assert np.median(_curvatures(0.25 * q, q, f1, f2, 1.0)[2]) < 0.1
 
 
 def test_clean_clouds_trust_the_edges_more_than_a_confident_wrong_head() -> None:
