@@ -23,10 +23,6 @@ linear map
 and a point whose neighbours disagree carries less in the next round. The direction is
 ``arg(w) / 4``.
 
-The width may differ from point to point: every point reads its own cross after its own
-number of rounds, so a point with a wide width sees the field averaged over a wide
-neighbourhood while its neighbours keep a narrow one.
-
 The runtime's smoothing (:func:`smooth_learned_field`) is instead one global solve of the
 teacher's kind of energy (:func:`solve_cross_field`, :mod:`crossgen.field`) on the same
 graph, without the point itself:
@@ -465,7 +461,7 @@ def smooth_cross_field(
     normals: np.ndarray,
     u: np.ndarray,
     weights: np.ndarray | None = None,
-    length: float | np.ndarray = 0.05,
+    length: float = 0.05,
     neighbours: int = 16,
     max_points: int = 40_000,
     max_rounds: int = 512,
@@ -475,9 +471,8 @@ def smooth_cross_field(
     Each round averages over the ``neighbours`` nearest points (the point itself included),
     a step of mean square length ``s^2``; ``round((length / s)^2)`` rounds (at least 1, at
     most ``max_rounds``) average over a width of about ``length``, whatever the density.
-    With one width per point, each point reads its cross after its own number of rounds.
     Above ``max_points`` points the crosses are first averaged into grid cells (of side
-    ``min(length) / 6``, or coarser until at most ``max_points`` cells hold points), the
+    ``length / 6``, or coarser until at most ``max_points`` cells hold points), the
     cells are smoothed, and every point takes its cell's cross, so the cost stays bounded.
 
     Parameters
@@ -488,8 +483,7 @@ def smooth_cross_field(
     u : (n, 3) float, one direction of the cross per point
     weights : (n,) float >= 0, confidence of each direction (default all 1); a point whose
         neighbourhood carries no weight at all keeps its own direction
-    length : float or (n,) float >= 0, width of the averaging, in the units of ``points``,
-        one for all points or one per point; all 0 returns
+    length : float >= 0, width of the averaging, in the units of ``points``; 0 returns
         ``u`` projected and normalised
     neighbours : k of the graph
     max_points, max_rounds : cost bounds (above)
@@ -550,8 +544,6 @@ def solve_cross_field(
     -------
     (n, 3) float64 unit directions tangent to ``normals``
     """
-    if np.ndim(length) != 0:
-        raise ValueError("length must be one number")
     for name, value in (("feature_weight", feature_weight), ("curvature_weight", curvature_weight),
                         ("noise", noise)):  # fmt: skip
         if not (np.isfinite(value) and value >= 0):
@@ -563,7 +555,7 @@ def solve_cross_field(
 def _on_graph(points, normals, u, weights, length, neighbours, max_points, kernel, extra):
     """Shared driver of :func:`smooth_cross_field` and :func:`solve_cross_field`: checks,
     zero normals, tangent frames, the grid-cell reduction above ``max_points`` points and
-    the directions back. ``kernel(p, nrm, e1, e2, w, m, k, lengths, extra, at)`` maps the
+    the directions back. ``kernel(p, nrm, e1, e2, w, m, k, length, extra, at)`` maps the
     nodes' weighted crosses ``w = m exp(4 i alpha)`` (``(n,)`` complex) and weights
     ``m (n,)`` to one complex cross per query, in node ``at[q]``'s frame."""
     p = np.asarray(points, dtype=np.float64)
@@ -574,23 +566,24 @@ def _on_graph(points, normals, u, weights, length, neighbours, max_points, kerne
     m = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=np.float64).copy()
     if m.shape != (len(p),) or not np.all(np.isfinite(m)) or (m < 0).any():
         raise ValueError("weights must be (n,) finite and >= 0")
-    lengths = np.asarray(length, dtype=np.float64)
-    if lengths.shape not in ((), (len(p),)) or not np.all(np.isfinite(lengths) & (lengths >= 0)):
-        raise ValueError(f"length must be finite and >= 0, one number or one per point: {length}")
-    lengths = np.broadcast_to(lengths, (len(p),)).copy()
+    if np.ndim(length) != 0:
+        raise ValueError("length must be one number")
+    length = float(length)
+    if not (np.isfinite(length) and length >= 0):
+        raise ValueError(f"length must be finite and >= 0, got {length}")
     size = np.linalg.norm(nrm, axis=1)
     if (size < 1e-12).any():  # zero normals (degenerate faces): left out, kept as given
         ok = size >= 1e-12
         out = tangent_unit(u, nrm)
         if ok.any():
             out[ok] = _on_graph(
-                p[ok], nrm[ok], u[ok], m[ok], lengths[ok], neighbours, max_points, kernel, extra
+                p[ok], nrm[ok], u[ok], m[ok], length, neighbours, max_points, kernel, extra
             )
         return out
     nrm = nrm / size[:, None]
     cur = tangent_unit(u, nrm)
     k = min(int(neighbours), len(p))
-    if not lengths.any() or k < 2:
+    if length == 0 or k < 2:
         return cur
     from crossgen.quad.prepare import tangent_frames  # any frame: the result does not depend on it
 
@@ -598,10 +591,10 @@ def _on_graph(points, normals, u, weights, length, neighbours, max_points, kerne
     alpha = 4.0 * np.arctan2(np.einsum("ij,ij->i", cur, e2), np.einsum("ij,ij->i", cur, e1))
     w = m * np.exp(1j * alpha)  # weighted crosses, each in its own frame
     if len(p) <= max_points:
-        w = kernel(p, nrm, e1, e2, w, m, k, lengths, extra, np.arange(len(p)))
+        w = kernel(p, nrm, e1, e2, w, m, k, length, extra, np.arange(len(p)))
     else:  # averaged into grid cells, smoothed there, carried back to every point
         lo = p.min(axis=0)
-        h = max(lengths[lengths > 0].min() / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
+        h = max(length / 6.0, float((p.max(axis=0) - lo).max()) / 2**20)
         while True:
             _, first, cell, count = np.unique(
                 keys(np.floor((p - lo) / h).astype(np.int64)),
@@ -616,7 +609,7 @@ def _on_graph(points, normals, u, weights, length, neighbours, max_points, kerne
         )
         wc = (np.bincount(cell, into.real) + 1j * np.bincount(cell, into.imag)) / count
         mc = np.bincount(cell, m) / count
-        wc = kernel(p[first], *rep, wc, mc, k, lengths, extra, cell)  # one per point
+        wc = kernel(p[first], *rep, wc, mc, k, length, extra, cell)  # one per point
         w = _transport(np.arange(len(p)), (rep[0][cell], rep[1][cell]), (nrm, e1, e2), wc)
     a = np.where(np.abs(w) > 1e-150, np.angle(w), alpha) / 4.0
     return np.cos(a)[:, None] * e1 + np.sin(a)[:, None] * e2
@@ -632,29 +625,22 @@ def _transport(idx, src, dst, w) -> np.ndarray:
     return (c[:, 0] + 1j * s[:, 0]) * np.where(mirror[:, 0], np.conj(v), v)
 
 
-def _smooth(p, nrm, e1, e2, w, m, k, lengths, max_rounds, at) -> np.ndarray:
-    """The rounds of :func:`smooth_cross_field` on complex crosses ``w (n,)`` at nodes
-    ``p (n, 3)``: per query ``q``, node ``at[q]``'s cross after the rounds of width
-    ``lengths[q]`` (``(q,)`` complex, in node ``at[q]``'s frame; ``m`` unused)."""
+def _smooth(p, nrm, e1, e2, w, m, k, length, max_rounds, at) -> np.ndarray:
+    """The rounds of :func:`smooth_cross_field` of width ``length`` on complex crosses
+    ``w (n,)`` at nodes ``p (n, 3)``: node ``at[q]``'s cross per query ``q`` (``(q,)``
+    complex, in node ``at[q]``'s frame; ``m`` unused)."""
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
     step2 = max(float(np.mean(dist**2)), 1e-30)
-    rounds = np.clip(np.rint(lengths**2 / step2), 1, max_rounds).astype(np.int64)
-    order = np.argsort(rounds, kind="stable")
-    ends = np.searchsorted(rounds[order], np.arange(1, rounds.max() + 1), side="right")
+    rounds = int(np.clip(np.rint(length**2 / step2), 1, max_rounds))
     T = _operator(nbr.astype(np.int64), nrm, e1, nrm, e1, e2)
     x = np.zeros(2 * len(w))
     x[0::2], x[1::2] = w.real, w.imag
-    out = np.zeros(len(at), dtype=np.complex128)
-    start = 0
-    for end in ends:  # round r = 1, 2, ...: the queries of r rounds read their node now
+    for _ in range(rounds):
         x = T @ x
-        q = order[start:end]
-        out[q] = x[2 * at[q]] + 1j * x[2 * at[q] + 1]
-        start = end
-    return out
+    return x[2 * at] + 1j * x[2 * at + 1]
 
 
-def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
+def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
     """The global solve of :func:`solve_cross_field` at nodes ``p (n, 3)`` with targets
     ``w = m exp(4 i alpha)`` and confidences ``m`` (plus the sharp-edge and curvature targets
     at the nodes when ``extra``'s weights are positive): node ``at[q]``'s cross per query."""
@@ -677,7 +663,7 @@ def _solve(p, nrm, e1, e2, w, m, k, lengths, extra, at) -> np.ndarray:
         scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
-    ell = float(lengths.max())
+    ell = length
     lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / ell**2
     d = np.repeat(deg + lam * scale * m, 2)
     H = (sp.diags(d) - B - B.T).tocsr()

@@ -135,19 +135,17 @@ def test_smoothing_length_is_the_clean_width_until_noise_then_grows() -> None:
         smoothing_length(-1.0)
 
 
-def test_per_point_widths_read_each_point_at_its_own_width() -> None:
+def test_the_width_is_one_number_for_all_points() -> None:
     rng, p, nrm, d1, d2 = _cylinder(3000, 7)
     u = _turned(rng, nrm, d1, d2, 0.4)
-    narrow = rng.random(len(p)) < 0.5
-    lengths = np.where(narrow, 0.04, 0.12)
-    out = smooth_cross_field(p, nrm, u, length=lengths)
-    for width, at in ((0.04, narrow), (0.12, ~narrow)):
-        ref = smooth_cross_field(p, nrm, u, length=width)
-        assert metrics.angular_error(out[at], ref[at], np.cross(nrm[at], ref[at])).max() < 1e-9
+    ref = smooth_cross_field(p, nrm, u, length=0.12)
+    np.testing.assert_array_equal(smooth_cross_field(p, nrm, u, length=np.float64(0.12)), ref)
+    np.testing.assert_array_equal(smooth_cross_field(p, nrm, u, length=np.array(0.12)), ref)
+    for bad in (np.full(len(p), 0.12), np.array([0.12])):
+        with pytest.raises(ValueError, match="one number"):
+            smooth_cross_field(p, nrm, u, length=bad)
     with pytest.raises(ValueError, match="length"):
-        smooth_cross_field(p, nrm, u, length=-lengths)
-    with pytest.raises(ValueError, match="length"):
-        smooth_cross_field(p, nrm, u, length=lengths[:10])
+        smooth_cross_field(p, nrm, u, length=-0.12)
 
 
 def _plane(n: int, seed: int, half: float = 0.5):
