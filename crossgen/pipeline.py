@@ -279,6 +279,9 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
     from crossgen.field_transfer import transfer_crosses
 
     predictor = runtime.load_predictor(options.model_dir)
+    # a cloud without normals: they are estimated, and their signs corrected by the model's
+    # own SDF (docs/MODEL.md, "SDF-guided normals (session 11)")
+    estimated = not shape.is_mesh and shape.normals is None
     with clock("points", 0.15):
         if shape.is_mesh:
             pts, nrm, _ = sample.sample_surface(
@@ -286,10 +289,7 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
             )
         else:
             pts = verts
-            nrm = shape.normals if shape.normals is not None else normals.estimate_normals(pts)
-    # estimated normals get their signs corrected by the model's own SDF
-    # (docs/MODEL.md, "SDF-guided normals (session 11)")
-    estimated = not shape.is_mesh and shape.normals is None
+            nrm = normals.estimate_normals(pts) if estimated else shape.normals
     with clock("field", 0.3):
         state = predictor.encode(pts, nrm, refine_normals=runtime.REFINE_ROUNDS if estimated else 0)
         # a clean cloud's field is solved on the cloud, as the headline AE measures it, and
