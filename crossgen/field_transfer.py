@@ -76,15 +76,19 @@ def transfer_crosses(
     nb = nb.reshape(len(q), k).T  # (k, m): the j-th nearest source of each destination
     size = np.linalg.norm(n_dst, axis=1)
     ok = size > 1e-12
-    u = tangent_unit(u_src[nb[0]], n_dst)  # kept where n_dst is 0 (a degenerate face)
+    # rows gathered by np.take: the values of fancy indexing, at a fraction of its time
+    u = tangent_unit(np.take(u_src, nb[0], axis=0), n_dst)  # kept where n_dst is 0
     if ok.any():
-        nb, n_ok = nb[:, ok], n_dst[ok] / size[ok, None]
-        a = n_src[nb]  # (k, m, 3)
+        if not ok.all():  # degenerate faces (zero normals) keep the nearest source's cross
+            nb, n_dst, size = nb[:, ok], n_dst[ok], size[ok]
+        n_ok = n_dst / size[:, None]
+        a = np.take(n_src, nb, axis=0)  # (k, m, 3)
         cos = np.einsum("kmi,mi->km", a, n_ok)
         a *= np.where(cos < 0.0, -1.0, 1.0)[..., None]
         cos = np.abs(cos)
         # R x = x - ((b . x) / (1 + a . b)) (a + b) turns a to b, for x normal to a
-        x = tangent_unit(u_src[nb].reshape(-1, 3), a.reshape(-1, 3)).reshape(a.shape)
+        x = np.take(u_src, nb, axis=0).reshape(-1, 3)
+        x = tangent_unit(x, a.reshape(-1, 3)).reshape(a.shape)
         bx = np.einsum("kmi,mi->km", x, n_ok)
         x -= (bx / (1.0 + cos))[..., None] * (a + n_ok[None])
         mean, strength = combine_crosses(x, cos, n_ok)

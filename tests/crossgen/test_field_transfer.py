@@ -95,3 +95,17 @@ def test_degenerate_destinations_and_few_sources():
         transfer_crosses(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3)), q, nq)
     with pytest.raises(ValueError, match="one length"):
         transfer_crosses(p, n[:2], d1, q, nq)
+
+
+def test_a_degenerate_face_changes_no_other_faces_cross():
+    # the faces with a normal take the crosses they get without the degenerate ones, bit for
+    # bit, and a degenerate face its nearest source's direction (session 12's two paths)
+    p, n, d1, _ = _torus(4_000, seed=6)
+    q, nq, _, _ = _torus(600, seed=7)
+    zero = np.zeros(600, dtype=bool)
+    zero[::7] = True
+    nz = np.where(zero[:, None], 0.0, 0.5 * nq)  # any length: normalised inside
+    mixed = transfer_crosses(p, n, d1, q, nz)
+    assert np.array_equal(mixed[~zero], transfer_crosses(p, n, d1, q[~zero], nz[~zero]))
+    nearest = np.argmin(((q[zero, None] - p[None]) ** 2).sum(-1), axis=1)
+    np.testing.assert_allclose(mixed[zero], d1[nearest], atol=1e-12)
