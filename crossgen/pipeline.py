@@ -42,9 +42,11 @@ INPUT_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".xyz", ".npy", ".npz"
 #: the learned field: below this noise estimate of the encoded cloud (``EncodedState.noise``;
 #: ``crossgen.field_smoothing.CURVATURE_NOISE_OFF``, 0.006, where the solve's curvature
 #: targets switch off) the field is solved on the cloud and carried to the output faces
-#: (``crossgen.field_transfer.transfer_crosses``); from it on, on the faces' centroids, whose
-#: smooth surface serves a noisy cloud better (docs/MODEL.md, "The product path carries the
-#: cloud's field (session 11)")
+#: (``crossgen.field_transfer.transfer_crosses``; docs/MODEL.md, "The product path carries
+#: the cloud's field (session 11)"); from it on, on the cloud moved onto the output surface
+#: (:func:`onto_faces`), whose smooth surface gives the solve its curvature targets, with the
+#: faces' normals in place of estimated ones (docs/MODEL.md, "The noisy product path
+#: (session 12)")
 CLOUD_FIELD_NOISE = 0.006
 
 ProgressFn = Callable[[str, float], None]
@@ -293,8 +295,8 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
     with clock("field", 0.3):
         state = predictor.encode(pts, nrm, refine_normals=runtime.REFINE_ROUNDS if estimated else 0)
         # a clean cloud's field is solved on the cloud, as the headline AE measures it, and
-        # carried to the output surface's faces; a noisy one's on the faces (docs/MODEL.md,
-        # "The product path carries the cloud's field (session 11)")
+        # carried to the output surface's faces; a noisy one's on the cloud moved onto that
+        # surface (CLOUD_FIELD_NOISE)
         on_cloud = state.noise < CLOUD_FIELD_NOISE
         if state.normals is not None:
             nrm = state.normals
@@ -307,11 +309,59 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
             surf_v, surf_f = predictor.extract_surface(state)
         n = mesh.face_normals(surf_v, surf_f)
         centroids = surf_v[surf_f].mean(axis=1)
-        if on_cloud:
-            u = transfer_crosses(pts, nrm, u_pts, centroids, n)
-        else:
-            u = predictor.cross_field(state, centroids, n)
+        if not on_cloud:
+            pts, face = onto_faces(pts, centroids, n)
+            if estimated:  # the faces' normals are better than ones estimated from noise
+                nrm = _signed_like(n[face], nrm)
+            u_pts = predictor.cross_field(state, pts, nrm)
+        u = transfer_crosses(pts, nrm, u_pts, centroids, n)
     return surf_v, surf_f, u, n, predictor.info
+
+
+def onto_faces(
+    points: np.ndarray, centroids: np.ndarray, face_normals: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Points moved along their nearest face's normal onto that face's plane.
+
+    The nearest face is the one with the nearest centroid. A noisy cloud's points land on the
+    smooth surface extracted from it, so a solve there sees its curvature (the noise estimate
+    of the moved points is that of the surface), while each point keeps its place along it.
+
+    Parameters
+    ----------
+    points : (n, 3) float, unit-cube frame
+    centroids : (m, 3) float, m >= 1, the faces' centroids
+    face_normals : (m, 3) float, the faces' unit normals (a zero row, a degenerate face,
+        leaves its points where they are)
+
+    Returns
+    -------
+    moved : (n, 3) float64, clipped to the unit cube [-0.5, 0.5]^3
+    face : (n,) int64, each point's nearest face
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, dtype=np.float64)
+    c = np.asarray(centroids, dtype=np.float64)
+    fn = np.asarray(face_normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or c.ndim != 2 or c.shape[1] != 3 or fn.shape != c.shape:
+        raise ValueError("points (n, 3), centroids and face normals (m, 3) of one length expected")
+    if len(c) == 0:
+        raise ValueError("no faces to move the points onto")
+    _, face = cKDTree(c).query(p, workers=1)
+    face = np.asarray(face, dtype=np.int64)
+    nf = fn[face]
+    moved = p - np.einsum("ij,ij->i", p - c[face], nf)[:, None] * nf
+    return np.clip(moved, -0.5, 0.5), face
+
+
+def _signed_like(normals: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """``normals (n, 3)`` flipped where they point away from ``reference (n, 3)``; zero rows
+    take the reference's."""
+    out = normals * np.where(np.einsum("ij,ij->i", normals, reference) < 0.0, -1.0, 1.0)[:, None]
+    zero = ~np.any(out, axis=1)
+    out[zero] = reference[zero]
+    return out
 
 
 def _crossgen_version() -> str:

@@ -152,19 +152,64 @@ def test_learned_field_is_solved_on_the_cloud_and_carried_to_the_faces(
     assert np.median(_cross_angle(u, near, np.cross(n, near))) < 3.0
 
 
-def test_a_noisy_clouds_learned_field_is_solved_on_the_faces(tmp_path, monkeypatch):
+@pytest.mark.parametrize("with_normals", [True, False])
+def test_a_noisy_clouds_learned_field_is_solved_on_the_cloud_moved_onto_the_faces(
+    tmp_path, monkeypatch, with_normals
+):
     from crossgen import normalize
+    from crossgen.field_transfer import transfer_crosses
 
-    cloud, _, path = _torus_cloud(tmp_path, with_normals=True)
+    cloud, normal, path = _torus_cloud(tmp_path, with_normals)
     states, solves = _spy_solves(monkeypatch)
     monkeypatch.setattr(pipeline, "CLOUD_FIELD_NOISE", 0.0)  # any cloud counts as noisy
     opts = RunOptions(field="learned", target_faces=0, previews=False)
     pipeline.run(path, tmp_path / "out", opts)
     assert len(solves) == 1
+    pts, nrm, u_pts = solves[0]
     with np.load(tmp_path / "out" / "cross_field.npz") as npz:
+        u, n = npz["u"].astype(np.float64), npz["normals"].astype(np.float64)
         centroids = normalize.Normalization.fit(cloud).apply(npz["points"].astype(np.float64))
-        np.testing.assert_allclose(solves[0][0], centroids, atol=1e-5)
-        np.testing.assert_allclose(solves[0][2], npz["u"], atol=1e-6)
+    # the solve ran on the cloud's points moved onto their nearest face's plane ...
+    p = normalize.Normalization.fit(cloud).apply(cloud)
+    face = cKDTree(centroids).query(p)[1]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", pts - centroids[face], n[face]), 0, atol=1e-5)
+    shift = np.linalg.norm(pts - p, axis=1)
+    assert np.median(shift) > 1e-4  # the SDF mesh is not the cloud: the points did move
+    np.testing.assert_allclose(shift, np.abs(np.einsum("ij,ij->i", p - centroids[face], n[face])),
+                               atol=1e-5)  # fmt: skip
+    # ... with the given normals, or the faces' (signed as the refined ones) for estimated ones
+    if with_normals:
+        np.testing.assert_allclose(nrm, normal, atol=1e-6)
+    else:
+        signs = np.sign(np.einsum("ij,ij->i", n[face], states[0].normals))
+        np.testing.assert_allclose(nrm, n[face] * signs[:, None], atol=1e-5)
+    # and the faces take its crosses by transfer_crosses
+    expected = transfer_crosses(pts, nrm, u_pts, centroids, n)
+    assert np.percentile(_cross_angle(u, expected, np.cross(n, expected)), 99) < 0.01
+
+
+def test_onto_faces_moves_points_onto_their_nearest_faces_plane():
+    rng = np.random.default_rng(3)
+    # faces of the plane z = 0 near x < 0, of the plane x = 0.3 and a degenerate one
+    centroids = np.array([[-0.2, 0.0, 0.0], [0.3, 0.0, 0.1], [0.0, 0.4, 0.0]])
+    normals = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    p = np.c_[rng.uniform(-0.3, -0.1, 50), rng.uniform(-0.05, 0.05, 50), rng.normal(0, 0.02, 50)]
+    q = np.c_[
+        rng.uniform(0.28, 0.32, 50), rng.uniform(-0.05, 0.05, 50), rng.uniform(0.05, 0.15, 50)
+    ]
+    r = np.array([[0.0, 0.41, 0.03]])  # nearest a degenerate face (zero normal): stays
+    moved, face = pipeline.onto_faces(np.concatenate([p, q, r]), centroids, normals)
+    assert face.tolist() == [0] * 50 + [1] * 50 + [2]
+    np.testing.assert_allclose(moved[:50, 2], 0.0, atol=1e-15)
+    np.testing.assert_array_equal(moved[:50, :2], p[:, :2])
+    np.testing.assert_allclose(moved[50:100, 0], 0.3, atol=1e-15)
+    np.testing.assert_array_equal(moved[50:100, 1:], q[:, 1:])
+    np.testing.assert_array_equal(moved[100:], r)
+    far = pipeline.onto_faces(np.array([[0.45, 0.0, 0.0]]), np.array([[0.6, 0.0, 0.0]]),
+                              np.array([[1.0, 0.0, 0.0]]))[0]  # fmt: skip
+    np.testing.assert_array_equal(far, [[0.5, 0.0, 0.0]])  # clipped to the unit cube
+    with pytest.raises(ValueError, match="no faces"):
+        pipeline.onto_faces(p, np.zeros((0, 3)), np.zeros((0, 3)))
 
 
 def _cross_angle(u: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
