@@ -368,8 +368,8 @@ def _noisy_normals(
         prior = np.where(sure & ~two, c_signs, 0.0)
     signs, labels = spectral_signs(c, c_normals, c_idx, prior=prior)
     c_normals = _vote(c, c_normals * signs[:, None], np.maximum(c_dist[:, -1], 1e-12) ** 2, labels)
-    _, near = _query(c_tree, p, min(COARSE_BLEND, m), tree.indices)
-    near = near.reshape(n, -1)
+    # one query for the blend's nearest centres and the sharp-edge candidates of step 6
+    near, cand = _nearest_centres(c_tree, p, min(COARSE_BLEND, m), tree.indices)
     normals = _smallest_eigenvectors(cov[near].mean(axis=1))
     first = near[:, 0]
     flip = np.einsum("ij,ij->i", normals, c_normals[first]) < 0
@@ -397,7 +397,7 @@ def _noisy_normals(
     dist, near = _nearest(tree, k_near, edge, e_dist, e_near)
     if len(edge):
         pts = e_near[:, : min(SHARP_LOCAL_K, n)]
-        sharp = _sharp_normals(p[edge], p, pts, c, c_tree, frames, quadrics, variance)
+        sharp = _sharp_normals(p[edge], p, pts, c, cand[edge], frames, quadrics, variance)
         turn = np.einsum("ij,ij->i", sharp, normals[edge]) < 0
         sharp = np.where(turn[:, None], -sharp, sharp)
         for out, gate in ((sharper, SHARP_GATE), (normals, SIGN_GATE)):
@@ -512,7 +512,7 @@ def _sharp_normals(
     p: np.ndarray,
     pts: np.ndarray,
     c: np.ndarray,
-    c_tree: cKDTree,
+    candidates: cKDTree | np.ndarray,
     frames: np.ndarray,
     quadrics: np.ndarray,
     variance: np.ndarray,
@@ -534,7 +534,9 @@ def _sharp_normals(
     pts : (q, SHARP_LOCAL_K) int64
         Each point's nearest points of the cloud (itself included).
     c : (m, 3) float64
-        The centres (:func:`_noisy_normals`), ``c_tree`` their ``cKDTree``.
+        The centres (:func:`_noisy_normals`).
+    candidates : the centres' ``cKDTree``, or each point's :data:`SHARP_CANDIDATES` nearest
+        centres ``(q, min(SHARP_CANDIDATES, m))`` int64 from it, nearest first
     frames, quadrics, variance : (m, 3, 3), (m, 6), (m,) float64
         Each centre's frame (rows: normal, two tangents) and :func:`_quadric_fits`.
 
@@ -543,11 +545,48 @@ def _sharp_normals(
     (q, 3) float64
         Unit normals, signs arbitrary.
     """
-    q = len(x)
-    _, cand = c_tree.query(x, k=min(SHARP_CANDIDATES, len(c)), workers=-1)
+    if isinstance(candidates, cKDTree):
+        _, candidates = candidates.query(x, k=min(SHARP_CANDIDATES, len(c)), workers=-1)
+    cand = np.ascontiguousarray(candidates).reshape(len(x), -1)
     pts = np.ascontiguousarray(pts)
-    best = _best_quadric(p, pts, cand.reshape(q, -1), c, frames, quadrics, variance)
+    best = _best_quadric(p, pts, cand, c, frames, quadrics, variance)
     return _quadric_normals(x, best, c, frames, quadrics)
+
+
+def _nearest_centres(
+    c_tree: cKDTree, p: np.ndarray, k: int, order: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``k`` nearest centres of every point and its :data:`SHARP_CANDIDATES` nearest, from
+    one query (queries in ``order``, :func:`_tree_order`).
+
+    A row whose first ``k + 1`` distances strictly increase holds the ``k`` nearest in the
+    only order there is, so its first ``k`` columns are ``c_tree.query(p, k)``'s row; the other
+    rows (equal distances) are queried anew with ``k``, as :func:`_nearest` does.
+
+    Parameters
+    ----------
+    c_tree : ``cKDTree`` of the ``m`` centres
+    p : (n, 3) float64
+    k : int
+        At most ``m``.
+    order : (n,) int64
+        A permutation of ``range(n)``.
+
+    Returns
+    -------
+    near : (n, k) int64
+    cand : (n, min(SHARP_CANDIDATES, m)) int64, ``c_tree.query(p, that many)``'s indices
+    """
+    n, k_cand = len(p), max(k, min(SHARP_CANDIDATES, c_tree.n))
+    dist, cand = _query(c_tree, p, k_cand, order)
+    dist, cand = dist.reshape(n, k_cand), cand.reshape(n, k_cand)
+    near = np.ascontiguousarray(cand[:, :k])
+    if k_cand > k:
+        left = np.flatnonzero(~(np.diff(dist[:, : k + 1], axis=1) > 0).all(axis=1))
+        if len(left):
+            _, again = c_tree.query(p[left], k=k, workers=-1)
+            near[left] = np.asarray(again).reshape(len(left), k)
+    return near, cand
 
 
 @numba.njit(cache=True)

@@ -211,3 +211,20 @@ def test_the_fits_and_the_best_quadric_agree_with_plain_numpy():
     score = (h * h).mean(-1) + variance[cand]
     assert np.array_equal(best, cand[np.arange(len(cand)), np.argmin(score, axis=1)])
     assert (best != cand[:, 0]).mean() > 0.2  # the nearest centre is often not the best
+
+
+def test_one_query_gives_the_blend_centres_and_the_candidates():
+    # session 12: the 4 nearest centres come from the 16-nearest query where the distances
+    # leave no doubt, and from their own query where centres are equally far (duplicates)
+    rng = np.random.default_rng(8)
+    c = rng.uniform(-0.5, 0.5, (300, 3))
+    c[150:170] = c[130:150]  # duplicate centres: equal distances from every point
+    p = rng.uniform(-0.5, 0.5, (2_000, 3))
+    p[:50] = c[130:180:1][:50]  # some points on the centres themselves
+    tree = cKDTree(c)
+    order = np.argsort(p[:, 0])
+    near, cand = normals._nearest_centres(tree, p, 4, order)
+    assert np.array_equal(near, tree.query(p, k=4)[1])
+    assert np.array_equal(cand, tree.query(p, k=normals.SHARP_CANDIDATES)[1])
+    d = tree.query(p, k=5)[0]
+    assert (np.diff(d, axis=1) == 0).any(axis=1).sum() >= 20  # the re-query path is taken
