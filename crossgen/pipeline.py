@@ -45,8 +45,8 @@ INPUT_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".xyz", ".npy", ".npz"
 #: (``crossgen.field_transfer.transfer_crosses``; docs/MODEL.md, "The product path carries
 #: the cloud's field (session 11)"); from it on, on the cloud moved onto the output surface
 #: (:func:`onto_faces`), whose smooth surface gives the solve its curvature targets, with the
-#: faces' normals in place of estimated ones (docs/MODEL.md, "The noisy product path
-#: (session 12)")
+#: faces' normals in place of estimated ones; given normals keep a thin wall's far side off
+#: the near side's faces (docs/MODEL.md, "The noisy product path (session 12)")
 CLOUD_FIELD_NOISE = 0.006
 
 ProgressFn = Callable[[str, float], None]
@@ -310,7 +310,8 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
         n = mesh.face_normals(surf_v, surf_f)
         centroids = surf_v[surf_f].mean(axis=1)
         if not on_cloud:
-            pts, face = onto_faces(pts, centroids, n)
+            # given normals tell which side of a thin wall a point is on, estimated ones not
+            pts, face = onto_faces(pts, centroids, n, None if estimated else nrm)
             if estimated:  # the faces' normals are better than ones estimated from noise
                 nrm = _signed_like(n[face], nrm)
             u_pts = predictor.cross_field(state, pts, nrm)
@@ -319,25 +320,31 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
 
 
 def onto_faces(
-    points: np.ndarray, centroids: np.ndarray, face_normals: np.ndarray
+    points: np.ndarray,
+    centroids: np.ndarray,
+    face_normals: np.ndarray,
+    normals: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Points moved along their nearest face's normal onto that face's plane.
 
     The nearest face is the one with the nearest centroid. A noisy cloud's points land on the
     smooth surface extracted from it, so a solve there sees its curvature (the noise estimate
     of the moved points is that of the surface), while each point keeps its place along it.
+    With ``normals``, a point whose nearest face's normal points against its own (a noisy
+    thin wall's far side, nearer the near side's faces) stays where it is.
 
     Parameters
     ----------
     points : (n, 3) float, unit-cube frame
     centroids : (m, 3) float, m >= 1, the faces' centroids
-    face_normals : (m, 3) float, the faces' unit normals (a zero row, a degenerate face,
-        leaves its points where they are)
+    face_normals : (m, 3) float, the faces' unit normals, oriented alike (a zero row, a
+        degenerate face, leaves its points where they are)
+    normals : (n, 3) float or None, the points' normals, oriented as the faces'
 
     Returns
     -------
     moved : (n, 3) float64, clipped to the unit cube [-0.5, 0.5]^3
-    face : (n,) int64, each point's nearest face
+    face : (n,) int64, each moved point's nearest face; -1 where a point stays for its normal
     """
     from scipy.spatial import cKDTree
 
@@ -346,12 +353,18 @@ def onto_faces(
     fn = np.asarray(face_normals, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or c.ndim != 2 or c.shape[1] != 3 or fn.shape != c.shape:
         raise ValueError("points (n, 3), centroids and face normals (m, 3) of one length expected")
+    if normals is not None and np.shape(normals) != p.shape:
+        raise ValueError("normals must be (n, 3), one per point")
     if len(c) == 0:
         raise ValueError("no faces to move the points onto")
     _, face = cKDTree(c).query(p, workers=1)
     face = np.asarray(face, dtype=np.int64)
     nf = fn[face]
-    moved = p - np.einsum("ij,ij->i", p - c[face], nf)[:, None] * nf
+    if normals is not None:
+        stay = np.einsum("ij,ij->i", nf, np.asarray(normals, dtype=np.float64)) < 0.0
+        nf[stay] = 0.0
+        face[stay] = -1
+    moved = p - np.einsum("ij,ij->i", p - c[np.maximum(face, 0)], nf)[:, None] * nf
     return np.clip(moved, -0.5, 0.5), face
 
 

@@ -210,6 +210,16 @@ def test_onto_faces_moves_points_onto_their_nearest_faces_plane():
     np.testing.assert_array_equal(far, [[0.5, 0.0, 0.0]])  # clipped to the unit cube
     with pytest.raises(ValueError, match="no faces"):
         pipeline.onto_faces(p, np.zeros((0, 3)), np.zeros((0, 3)))
+    # with normals: a point facing away from its nearest face (a thin wall's far side) stays
+    nrm = np.tile([0.0, 0.0, 1.0], (50, 1))
+    nrm[::3] *= -1.0
+    kept, face = pipeline.onto_faces(p, centroids, normals, nrm)
+    stay = np.arange(50) % 3 == 0
+    assert (face[stay] == -1).all() and (face[~stay] == 0).all()
+    np.testing.assert_array_equal(kept[stay], p[stay])
+    np.testing.assert_array_equal(kept[~stay], moved[:50][~stay])
+    with pytest.raises(ValueError, match="normals"):
+        pipeline.onto_faces(p, centroids, normals, nrm[:10])
 
 
 def _cross_angle(u: np.ndarray, e1: np.ndarray, e2: np.ndarray) -> np.ndarray:
