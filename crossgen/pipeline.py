@@ -300,8 +300,8 @@ def _learned(shape, verts: np.ndarray, surface: str, options: RunOptions, clock:
         on_cloud = state.noise < CLOUD_FIELD_NOISE
         if state.normals is not None:
             nrm = state.normals
-        if on_cloud:
-            u_pts = predictor.cross_field(state, pts, nrm)
+        if on_cloud:  # the encoded cloud itself: its noise estimate is the state's
+            u_pts = predictor.cross_field(state, pts, nrm, noise=state.noise)
     with clock("surface", 0.5):
         if surface == "input":
             surf_v, surf_f = verts, shape.faces

@@ -604,6 +604,8 @@ class Predictor:
         points: np.ndarray,
         normals: np.ndarray,
         smoothing: float | None = None,
+        *,
+        noise: float | None = None,
     ) -> np.ndarray:
         """Cross-field direction at ``points``, tangent to ``normals``.
 
@@ -625,6 +627,9 @@ class Predictor:
             None (the default) a width from the encoded cloud's estimated noise,
             :func:`crossgen.field_smoothing.smoothing_length` of ``state.noise``
             (:data:`SMOOTHING_LENGTH` for a clean cloud, wider for a noisy one)
+        noise : :func:`crossgen.field_smoothing.noise_level` of ``points`` when the caller
+            has it (``state.noise`` where ``points`` are the encoded cloud itself); None (the
+            default) estimates it from ``points`` for the solve's noise fades
 
         Returns
         -------
@@ -648,7 +653,7 @@ class Predictor:
         if smoothing and len(pts) > 1:
             from crossgen.field_smoothing import smooth_learned_field
 
-            u = smooth_learned_field(pts, nrm, u, weight, smoothing)
+            u = smooth_learned_field(pts, nrm, u, weight, smoothing, noise=noise)
         return u
 
     def _cross_head(self, state: EncodedState, pts: np.ndarray, nrm: np.ndarray):

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crossgen import io, mesh, normalize, pipeline, runtime, sample
+from crossgen import io, mesh, metrics, normalize, pipeline, runtime, sample
 from export import onnx_export
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -112,3 +112,17 @@ def test_default_smoothing_width_follows_the_clouds_noise() -> None:
     assert np.abs(u - narrow).max() > 1e-3
     # decoded latent codes have no cloud to estimate noise from: the clean width
     assert pred.decode_latent(*pred.encode_latent(pts, nrm)[:2]).noise == 0.0
+
+
+def test_cross_field_takes_the_callers_noise_estimate() -> None:
+    shape = io.load(SPOT)
+    V = normalize.Normalization.fit(shape.vertices).apply(shape.vertices)
+    pts, nrm, _ = sample.sample_surface(V, shape.faces, 20_000, seed=0)
+    pred = runtime.load_predictor(MODEL)
+    state = pred.encode(pts, nrm)
+    u = pred.cross_field(state, pts, nrm)
+    # on the encoded cloud itself the state's estimate is the one the solve would make
+    np.testing.assert_array_equal(u, pred.cross_field(state, pts, nrm, noise=state.noise))
+    # a noisy cloud's estimate switches the solve's clean-cloud targets and weights off
+    other = pred.cross_field(state, pts, nrm, noise=0.01)
+    assert metrics.angular_error(other, u, np.cross(nrm, u)).mean() > 1e-3
