@@ -219,89 +219,106 @@ def train(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     with _run_lock(out):
-        torch.set_num_threads(tcfg.threads)
-        device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-        torch.manual_seed(tcfg.seed)
-        np.random.seed(tcfg.seed)
-        ckpt_path = out / "ckpt.pt"
-        step = 0
-        if resume and ckpt_path.is_file():
-            ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
-            cfg = ModelConfig.from_dict(ckpt["config"])
-            model = build_model(cfg).to(device)
-            model.load_state_dict(ckpt["model"])
-            opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-            opt.load_state_dict(ckpt["optimizer"])
-            torch.set_rng_state(ckpt["torch_rng"])
-            step = int(ckpt["step"])
-        else:
-            model = build_model(cfg).to(device)
-            if init is not None:
-                fresh = warm_start(model, init)
-                sys.stderr.write(f"warm start from {init}; not copied in full: {fresh}\n")
-            opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
-        if train_ids is None or val_ids is None:
-            split = json.loads(data.SPLIT_FILE.read_text())
-            train_ids, val_ids = split["train"], split["validation"]
-        aug = aug or data.Augment()
-        train_ds = data.CrossGenDataset(
-            data_dir, train_ids, cfg, aug, tcfg.seed, tcfg.n_cf, tcfg.n_sdf
+        return _train_into(
+            data_dir, out, cfg, tcfg, resume, workers, aug, train_ids, val_ids, device, init
         )
-        val_ds = None
-        if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
-            val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
-        (out / "config.json").write_text(
-            json.dumps(
-                {"model": cfg.to_dict(), "train": asdict(tcfg), "augment": asdict(aug)}, indent=1
-            )
-        )
-        dropped = _trim_log(out / "log.jsonl", step)
-        if dropped:
-            sys.stderr.write(f"log.jsonl: dropped {dropped} rows past step {step}\n")
-        stop = _Stop()
-        log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
-        last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
-        model.train()
-        try:
-            draws = data.StepDraws(train_ds, family_weights=tcfg.family_weights)
-            for item in _loader(draws, step, tcfg.steps, workers):
-                for group in opt.param_groups:
-                    group["lr"] = lr_at(step, tcfg)
-                batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
-                out_ = model(batch)
-                loss, terms = total_loss(out_, batch, tcfg, cfg.sdf_scale)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
-                opt.step()
-                step += 1
-                for k, v in {"loss": loss.item(), **terms, "n": 1}.items():
-                    sums[k] = sums.get(k, 0.0) + v
-                if step % tcfg.log_every == 0:
-                    dt, n = time.perf_counter() - t_log, sums.pop("n")
-                    record = {k: v / n for k, v in sums.items()}
-                    record.update(step=step, lr=lr_at(step, tcfg), steps_per_s=n / dt,
-                                  shapes=len(train_ds), time=time.time())  # fmt: skip
-                    log_file.write(json.dumps(record) + "\n")
-                    log_file.flush()
-                    sums, t_log = {}, time.perf_counter()
-                if val_ds is not None and step % tcfg.val_every == 0:
-                    from training.evaluate import evaluate
 
-                    val_ds.refresh()
-                    v = evaluate(model, val_ds, tcfg.val_shapes, seed=tcfg.seed)
-                    log_file.write(json.dumps({"step": step, "val": v, "time": time.time()}) + "\n")
-                    log_file.flush()
-                    t_log = time.perf_counter()
-                if stop.flag or time.time() - last_save > tcfg.save_every_s:
-                    save_checkpoint(ckpt_path, model, opt, step, tcfg)
-                    last_save = time.time()
-                if stop.flag:
-                    break
-            save_checkpoint(ckpt_path, model, opt, step, tcfg)
-        finally:
-            log_file.close()
-        return {**record, "step": step}
+
+def _train_into(
+    data_dir: str | Path,
+    out: Path,
+    cfg: ModelConfig,
+    tcfg: TrainConfig,
+    resume: bool,
+    workers: int,
+    aug: data.Augment | None,
+    train_ids: list[str] | None,
+    val_ids: list[str] | None,
+    device: str | None,
+    init: str | Path | None,
+) -> dict:
+    """:func:`train`'s run, with the folder ``out`` made and locked."""
+    torch.set_num_threads(tcfg.threads)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    torch.manual_seed(tcfg.seed)
+    np.random.seed(tcfg.seed)
+    ckpt_path = out / "ckpt.pt"
+    step = 0
+    if resume and ckpt_path.is_file():
+        ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+        cfg = ModelConfig.from_dict(ckpt["config"])
+        model = build_model(cfg).to(device)
+        model.load_state_dict(ckpt["model"])
+        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+        opt.load_state_dict(ckpt["optimizer"])
+        torch.set_rng_state(ckpt["torch_rng"])
+        step = int(ckpt["step"])
+    else:
+        model = build_model(cfg).to(device)
+        if init is not None:
+            fresh = warm_start(model, init)
+            sys.stderr.write(f"warm start from {init}; not copied in full: {fresh}\n")
+        opt = torch.optim.AdamW(model.parameters(), lr=tcfg.lr, weight_decay=tcfg.weight_decay)
+    if train_ids is None or val_ids is None:
+        split = json.loads(data.SPLIT_FILE.read_text())
+        train_ids, val_ids = split["train"], split["validation"]
+    aug = aug or data.Augment()
+    train_ds = data.CrossGenDataset(data_dir, train_ids, cfg, aug, tcfg.seed, tcfg.n_cf, tcfg.n_sdf)
+    val_ds = None
+    if tcfg.val_every > 0 and any(data.cache_path(data_dir, s).is_file() for s in val_ids):
+        val_ds = data.CrossGenDataset(data_dir, val_ids, cfg, None, tcfg.seed, 4096, 4096)
+    (out / "config.json").write_text(
+        json.dumps(
+            {"model": cfg.to_dict(), "train": asdict(tcfg), "augment": asdict(aug)}, indent=1
+        )
+    )
+    dropped = _trim_log(out / "log.jsonl", step)
+    if dropped:
+        sys.stderr.write(f"log.jsonl: dropped {dropped} rows past step {step}\n")
+    stop = _Stop()
+    log_file = open(out / "log.jsonl", "a")  # noqa: SIM115 - closed in finally
+    last_save, t_log, sums, record = time.time(), time.perf_counter(), {}, {}
+    model.train()
+    try:
+        draws = data.StepDraws(train_ds, family_weights=tcfg.family_weights)
+        for item in _loader(draws, step, tcfg.steps, workers):
+            for group in opt.param_groups:
+                group["lr"] = lr_at(step, tcfg)
+            batch = to_tensors({k: v for k, v in item.items() if k != "id"}, device)
+            out_ = model(batch)
+            loss, terms = total_loss(out_, batch, tcfg, cfg.sdf_scale)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), tcfg.grad_clip)
+            opt.step()
+            step += 1
+            for k, v in {"loss": loss.item(), **terms, "n": 1}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if step % tcfg.log_every == 0:
+                dt, n = time.perf_counter() - t_log, sums.pop("n")
+                record = {k: v / n for k, v in sums.items()}
+                record.update(step=step, lr=lr_at(step, tcfg), steps_per_s=n / dt,
+                              shapes=len(train_ds), time=time.time())  # fmt: skip
+                log_file.write(json.dumps(record) + "\n")
+                log_file.flush()
+                sums, t_log = {}, time.perf_counter()
+            if val_ds is not None and step % tcfg.val_every == 0:
+                from training.evaluate import evaluate
+
+                val_ds.refresh()
+                v = evaluate(model, val_ds, tcfg.val_shapes, seed=tcfg.seed)
+                log_file.write(json.dumps({"step": step, "val": v, "time": time.time()}) + "\n")
+                log_file.flush()
+                t_log = time.perf_counter()
+            if stop.flag or time.time() - last_save > tcfg.save_every_s:
+                save_checkpoint(ckpt_path, model, opt, step, tcfg)
+                last_save = time.time()
+            if stop.flag:
+                break
+        save_checkpoint(ckpt_path, model, opt, step, tcfg)
+    finally:
+        log_file.close()
+    return {**record, "step": step}
 
 
 def _family_weight(text: str) -> tuple[str, float]:
