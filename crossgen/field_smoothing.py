@@ -663,8 +663,7 @@ def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
         scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
-    ell = length
-    lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / ell**2
+    lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / length**2
     d = np.repeat(deg + lam * scale * m, 2)
     H = (sp.diags(d) - B - B.T).tocsr()
     b = np.zeros(2 * n)

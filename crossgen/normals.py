@@ -512,7 +512,7 @@ def _sharp_normals(
     p: np.ndarray,
     pts: np.ndarray,
     c: np.ndarray,
-    candidates: cKDTree | np.ndarray,
+    candidates: np.ndarray,
     frames: np.ndarray,
     quadrics: np.ndarray,
     variance: np.ndarray,
@@ -535,8 +535,9 @@ def _sharp_normals(
         Each point's nearest points of the cloud (itself included).
     c : (m, 3) float64
         The centres (:func:`_noisy_normals`).
-    candidates : the centres' ``cKDTree``, or each point's :data:`SHARP_CANDIDATES` nearest
-        centres ``(q, min(SHARP_CANDIDATES, m))`` int64 from it, nearest first
+    candidates : (q, min(SHARP_CANDIDATES, m)) int64
+        Each point's :data:`SHARP_CANDIDATES` nearest centres, nearest first
+        (:func:`_nearest_centres`).
     frames, quadrics, variance : (m, 3, 3), (m, 6), (m,) float64
         Each centre's frame (rows: normal, two tangents) and :func:`_quadric_fits`.
 
@@ -545,8 +546,6 @@ def _sharp_normals(
     (q, 3) float64
         Unit normals, signs arbitrary.
     """
-    if isinstance(candidates, cKDTree):
-        _, candidates = candidates.query(x, k=min(SHARP_CANDIDATES, len(c)), workers=-1)
     cand = np.ascontiguousarray(candidates).reshape(len(x), -1)
     pts = np.ascontiguousarray(pts)
     best = _best_quadric(p, pts, cand, c, frames, quadrics, variance)
