@@ -37,10 +37,14 @@ runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the
   points (exact anisotropy above :data:`EXACT_CURVED_ANISOTROPY` and ``|k1| + |k2| >``
   :data:`EXACT_CURVED_CURVATURE`); only ``valid`` points count (the exact directions are
   defined there and the exact normal is within 18 degrees of the cached one,
-  :data:`EXACT_NORMAL_AGREEMENT`). Pooled, ``by_family`` and ``by_shape``, each with the
-  counts (``points`` evaluated, ``valid``, ``aniso_points``, ``curved_points``, and
-  ``shapes``); ``not_available`` lists the shapes without an implicit function (the
-  shared meshes) or whose cache is not the rebuilt shape
+  :data:`EXACT_NORMAL_AGREEMENT`). Pooled over the procedural shapes, ``all`` (also the
+  shared meshes that have a reference: their directions estimated on the mesh by
+  :func:`training.exact_directions.mesh_principal`, valid where it is stable, for meshes
+  that pass :func:`~training.exact_directions.mesh_rule`), ``by_family`` and ``by_shape``
+  (a mesh reference's rows marked ``"reference"``), each with the counts (``points``
+  evaluated, ``valid``, ``aniso_points``, ``curved_points``, and ``shapes``);
+  ``not_available`` is ``{shape id: reason}`` for the shapes without a reference (coarse
+  meshes) or whose cache is not the rebuilt shape
 
 Figures are pooled over points (AE, SDF) and averaged over shapes (IoU).
 """
@@ -132,9 +136,10 @@ def draw_rows(dataset, i: int, rng: np.random.Generator, item: dict, noise: floa
 
 
 def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.ndarray,
-                 fields: dict[str, np.ndarray], noise: float = 0.0) -> dict | None:  # fmt: skip
-    """Per-point AE of ``fields`` against the exact principal directions at ``item``'s
-    evaluated points (:func:`training.exact_directions.exact_shape`).
+                 fields: dict[str, np.ndarray], noise: float = 0.0) -> dict | str:  # fmt: skip
+    """Per-point AE of ``fields`` against the principal directions at ``item``'s evaluated
+    points: the exact ones of a procedural shape's implicit function, or a shared mesh's
+    estimate where it has one (:func:`training.exact_directions.reference_shape`).
 
     Parameters
     ----------
@@ -145,20 +150,24 @@ def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.n
     Returns
     -------
     ``{name: (k,) AE}`` plus the masks ``"valid"``, ``"aniso"``, ``"curved"`` ``(k,) bool``
-    (both within ``valid``), computed at the clean cached positions; None where the shape
-    has no implicit function or its cache is not the rebuilt shape, and for an augmented
-    ``dataset`` (whose draws are not replayed).
+    (both within ``valid``), computed at the clean cached positions, and ``"reference"``
+    (``"implicit"`` or the mesh estimator); the reason (str) where the shape has no
+    reference (:class:`training.exact_directions.NoReference`) or its cache is not the
+    rebuilt shape, and for an augmented ``dataset`` (whose draws are not replayed).
     """
     from crossgen.curvature import anisotropy
-    from training.exact_directions import exact_shape, has_implicit
+    from training.exact_directions import NoReference, reference_shape
 
-    if dataset.aug is not None or not has_implicit(item["id"]):
-        return None
+    if dataset.aug is not None:
+        return "augmented draws are not replayed"
+    try:
+        shape = reference_shape(item["id"])
+    except NoReference as exc:
+        return str(exc)
     sample, R, keep = draw_rows(dataset, i, rng, item, noise)
     X = sample["points"][keep[at]].astype(np.float64)
-    shape = exact_shape(item["id"])
     if not len(X) or shape.mesh_distance(X).max() > ON_MESH:
-        return None
+        return "the cached points are not on the rebuilt shape"
     p = shape.principal(X)
     scale = data.fitting(sample["points"], R)[1]
     k1, k2 = p.k1 / scale, p.k2 / scale
@@ -170,7 +179,8 @@ def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.n
     )
     out = {name: metrics.angular_error(a, d1, d2) for name, a in fields.items()}
     aniso = valid & metrics.anisotropic_mask(k1, k2)
-    return {**out, "valid": valid, "aniso": aniso, "curved": valid & curved}
+    return {**out, "valid": valid, "aniso": aniso, "curved": valid & curved,
+            "reference": shape.reference}  # fmt: skip
 
 
 def exact_figures(rows: list[dict]) -> dict:
@@ -188,18 +198,30 @@ def exact_figures(rows: list[dict]) -> dict:
     return out
 
 
-def exact_breakdown(ids: list[str], rows: list[dict | None]) -> dict:
+def _marked_figures(rows: list[dict]) -> dict:
+    """:func:`exact_figures` of ``rows``, with ``"reference"`` naming the mesh estimator
+    where the rows' reference is not the implicit function."""
+    out = exact_figures(rows)
+    mesh = sorted({r["reference"] for r in rows} - {"implicit"})
+    return {**out, "reference": "; ".join(mesh)} if mesh else out
+
+
+def exact_breakdown(ids: list[str], rows: list[dict | str]) -> dict:
     """The ``exact`` entry of :func:`evaluate`'s dict: :func:`exact_figures` pooled over the
-    shapes with exact directions, per family and per shape, and ``not_available``.
-    ``ids (s,)`` and ``rows (s,)`` (None where not available) are per shape."""
-    have = [(s, r) for s, r in zip(ids, rows, strict=True) if r is not None]
-    out = exact_figures([r for _, r in have])
-    out["not_available"] = [s for s, r in zip(ids, rows, strict=True) if r is None]
+    procedural shapes (exact directions of their implicit functions), ``"all"`` over every
+    shape with a reference (the shared meshes' estimate too), per family and per shape
+    (rows of a mesh reference marked with ``"reference"``), and ``not_available``
+    (``{shape id: reason}``). ``ids (s,)`` and ``rows (s,)`` (:func:`exact_errors`' dict,
+    or the reason) are per shape."""
+    have = [(s, r) for s, r in zip(ids, rows, strict=True) if not isinstance(r, str)]
+    out = exact_figures([r for _, r in have if r["reference"] == "implicit"])
+    out["all"] = exact_figures([r for _, r in have])
+    out["not_available"] = {s: r for s, r in zip(ids, rows, strict=True) if isinstance(r, str)}
     families = dict.fromkeys(data.family(s) for s, _ in have)
     out["by_family"] = {
-        fam: exact_figures([r for s, r in have if data.family(s) == fam]) for fam in families
+        fam: _marked_figures([r for s, r in have if data.family(s) == fam]) for fam in families
     }
-    out["by_shape"] = {s: exact_figures([r]) for s, r in have}
+    out["by_shape"] = {s: _marked_figures([r]) for s, r in have}
     return out
 
 
@@ -433,7 +455,8 @@ def parser() -> argparse.ArgumentParser:
     help += " --estimate-normals, or --analytic with noise; else 0)"
     p.add_argument("--refine-normals", type=int, default=None, help=help)
     help = "validation: also the AE against the procedural shapes' exact principal directions"
-    help += ' (the "exact" entry; about 0.3 s more CPU a shape)'
+    help += ' and the fine shared meshes\' estimated ones (the "exact" entry; about 0.3 s'
+    help += " more CPU a procedural shape, up to 8 s a fine mesh)"
     p.add_argument("--exact", action="store_true", help=help)
     return p
 

@@ -125,16 +125,26 @@ def implicit_principal(f: Implicit, points: np.ndarray, step: float = FD_STEP) -
     size = np.maximum(np.linalg.norm(S, axis=(1, 2)), 1.0)
     smooth = np.linalg.norm(S - S_half, axis=(1, 2)) < SMOOTH_TOLERANCE * size
     valid = (np.abs(f(x)) < CONVERGED) & (np.linalg.norm(g, axis=1) > 1e-6) & smooth
+    k1, k2, d1 = _tangent_eigen(S, n, size)
+    return Principal(k1, k2, d1, np.cross(n, d1), n, x, valid)
+
+
+def _tangent_eigen(
+    S: np.ndarray, n: np.ndarray, size: np.ndarray, flat: float = FLAT_ROUNDOFF
+) -> tuple[np.ndarray, ...]:
+    """Principal curvatures ``k1 >= k2 (m,)`` and unit direction ``d1 (m, 3)`` of tangent
+    shape operators ``S (m, 3, 3)`` (``P S P = S`` for ``P = I - n n^T``, ``n (m, 3)`` unit),
+    ``size (m,)`` at least ``|S|``; both curvatures 0 where ``|k1| + |k2| < flat``."""
     # the normal is an eigenvector of S with eigenvalue 0; shift it below every tangent one
     # so that eigh's ascending order puts it first and the tangent pair (k2, k1) after it
     shift = 2.0 * size + 1.0
     w, vec = np.linalg.eigh(S - shift[:, None, None] * n[:, :, None] * n[:, None, :])
-    flat = np.abs(w[:, 1]) + np.abs(w[:, 2]) < FLAT_ROUNDOFF
-    k2, k1 = np.where(flat, 0.0, w[:, 1]), np.where(flat, 0.0, w[:, 2])
+    plane = np.abs(w[:, 1]) + np.abs(w[:, 2]) < flat
+    k2, k1 = np.where(plane, 0.0, w[:, 1]), np.where(plane, 0.0, w[:, 2])
     d1 = vec[:, :, 2]
     d1 = d1 - (d1 * n).sum(axis=1, keepdims=True) * n
     d1 /= np.maximum(np.linalg.norm(d1, axis=1, keepdims=True), 1e-300)
-    return Principal(k1, k2, d1, np.cross(n, d1), n, x, valid)
+    return k1, k2, d1
 
 
 def has_implicit(shape_id: str) -> bool:
@@ -173,13 +183,12 @@ class ExactShape:
         """The implicit's frame -> the cache's (inverse of :meth:`to_implicit`), ``(n, 3)``."""
         return (self.frame.to_mesh(X) - self.center) * self.scale
 
+    reference = "implicit"  # how the ``exact`` entry of training.evaluate marks its rows
+
     def mesh_distance(self, points: np.ndarray) -> np.ndarray:
         """Distance of ``points (n, 3)`` (cache frame) to the mesh ``V, F``: ``(n,) float64``;
         about 0 for the cache's own samples of this shape."""
-        import igl
-
-        d2, _, _ = igl.point_mesh_squared_distance(np.asarray(points, np.float64), self.V, self.F)
-        return np.sqrt(d2)
+        return _mesh_distance(self.V, self.F, points)
 
     def principal(self, points: np.ndarray, step: float = FD_STEP) -> Principal:
         """:func:`implicit_principal` at ``points (n, 3)`` of the cache's frame, returned in
@@ -191,16 +200,184 @@ class ExactShape:
                          p.valid)  # fmt: skip
 
 
-def exact_shape(shape_id: str) -> ExactShape:
+def exact_shape(shape_id: str, res: int = 72) -> ExactShape:
     """The procedural shape ``shape_id`` rebuilt with its implicit function and the affine
     chain to the cache's frame (``make_shape``, then the normalisation of
-    :func:`training.data.load_shape`). Raises ValueError for a shape without an implicit
-    function (:func:`has_implicit`)."""
+    :func:`training.data.load_shape`; ``res`` is the marching cubes', the cache's 72 by
+    default). Raises ValueError for a shape without an implicit function
+    (:func:`has_implicit`)."""
     from crossgen.normalize import Normalization
 
     if not has_implicit(shape_id):
         raise ValueError(f"{shape_id!r} has no implicit function (exact directions not available)")
     family, seed = shape_id.split("/")
-    V, F, frame = make_shape_frame(family, int(seed))
+    V, F, frame = make_shape_frame(family, int(seed), res)
     norm = Normalization.fit(V)
     return ExactShape(shape_id, norm.apply(V), F, frame, norm.center, float(norm.scale))
+
+
+# ---------------------------------------------------------------- the shared meshes' reference
+
+#: libigl ``principal_curvature``'s neighbourhood (rings) of the mesh reference, and a
+#: second, wider one that a counted point's directions must agree with
+MESH_RADIUS = 2
+MESH_CHECK_RADIUS = 5
+#: a point counts where the AE between the two radii's directions is below this
+MESH_AGREEMENT = 0.01
+#: ``|k1| + |k2|`` below this (the mesh's units, unit cube) is a plane: libigl's fit of a
+#: flat patch is round-off, whose ratio would pass the anisotropy test (as the exact
+#: directions' :data:`FLAT_ROUNDOFF`; the teacher's flat parts in training.evaluate are
+#: ``FLAT_CURVATURE``, the same 0.1)
+MESH_FLAT = 0.1
+#: a mesh has a reference from this many faces (coarser ones are polyhedra)
+MESH_MIN_FACES = 10_000
+#: an edge whose faces' normals differ by more than this (degrees) is a crease; points on
+#: faces within :data:`MESH_CHECK_RADIUS` rings of one do not count
+CREASE_ANGLE = 30.0
+
+
+class NoReference(ValueError):
+    """A shape without principal directions to score against; the message is the reason."""
+
+
+def _mesh_distance(V: np.ndarray, F: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance of ``points (n, 3)`` to the mesh ``V, F``: ``(n,) float64``."""
+    import igl
+
+    d2, _, _ = igl.point_mesh_squared_distance(np.asarray(points, np.float64), V, F)
+    return np.sqrt(d2)
+
+
+def vertex_tensors(V: np.ndarray, F: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
+    """libigl ``principal_curvature`` (quadric fit over ``radius`` rings) as per-vertex
+    curvature tensors ``k1 d1 d1^T + k2 d2 d2^T`` ``(v, 3, 3) float64`` and the vertices
+    libigl could not fit ``(v,) bool``."""
+    import igl
+
+    pd1, pd2, pv1, pv2, bad = igl.principal_curvature(V, F, radius)
+    outer = [k[:, None, None] * d[:, :, None] * d[:, None, :] for k, d in ((pv1, pd1), (pv2, pd2))]
+    failed = np.zeros(len(V), dtype=bool)
+    failed[np.asarray(bad, dtype=np.int64)] = True
+    return outer[0] + outer[1], failed | ~np.isfinite(pv1 + pv2)
+
+
+def _barycentric(V: np.ndarray, F: np.ndarray, faces: np.ndarray, points: np.ndarray):
+    """Barycentric coordinates ``(n, 3)`` of ``points (n, 3)`` in the triangles ``faces (n,)``."""
+    a = V[F[faces, 0]]
+    e1, e2, r = V[F[faces, 1]] - a, V[F[faces, 2]] - a, points - a
+    g = np.stack([(e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)], axis=1)
+    b = np.stack([(r * e1).sum(1), (r * e2).sum(1)], axis=1)
+    det = np.maximum(g[:, 0] * g[:, 2] - g[:, 1] ** 2, 1e-300)
+    v = (g[:, 2] * b[:, 0] - g[:, 1] * b[:, 1]) / det
+    w = (g[:, 0] * b[:, 1] - g[:, 1] * b[:, 0]) / det
+    return np.stack([1.0 - v - w, v, w], axis=1)
+
+
+def crease_vertices(V: np.ndarray, F: np.ndarray, rings: int) -> np.ndarray:
+    """Vertices within ``rings`` rings of a crease edge (dihedral angle above
+    :data:`CREASE_ANGLE`, :func:`crossgen.mesh.dihedral_angles`): ``(v,) bool``."""
+    import scipy.sparse as sp
+
+    from crossgen import mesh
+
+    edges, angle = mesh.dihedral_angles(V, F)
+    near = np.zeros(len(V), dtype=bool)
+    near[edges[np.nan_to_num(angle) > np.deg2rad(CREASE_ANGLE)].ravel()] = True
+    indptr, nbr = mesh.vertex_neighbors(F, len(V))
+    ring = sp.csr_matrix((np.ones(len(nbr)), nbr, indptr), shape=(len(V), len(V)))
+    for _ in range(rings):
+        near = near | (ring @ near.astype(np.float64) > 0)
+    return near
+
+
+def mesh_principal(
+    V: np.ndarray, F: np.ndarray, points: np.ndarray, radius: int = MESH_RADIUS,
+    check: int = MESH_CHECK_RADIUS,
+) -> Principal:  # fmt: skip
+    """Principal curvatures and directions of the mesh ``V (v, 3), F (f, 3)`` at ``points
+    (n, 3)`` on it: libigl's vertex tensors (:func:`vertex_tensors`, ``radius`` rings)
+    interpolated barycentrically in each point's nearest face and diagonalised in its plane.
+
+    A point is ``valid`` where the directions at ``radius`` and ``check`` rings agree (AE
+    below :data:`MESH_AGREEMENT`), libigl fitted its face's vertices, and no crease lies
+    within ``check`` rings (:func:`crease_vertices`).
+    ``points`` of the result are the nearest points on the mesh and ``normal`` the face
+    normals. Curvatures in the mesh's units (both 0 below :data:`MESH_FLAT`), positive for
+    convex on an outward-oriented mesh.
+    """
+    import igl
+
+    from crossgen import mesh, metrics
+
+    _, faces, on = igl.point_mesh_squared_distance(np.asarray(points, np.float64), V, F)
+    faces = np.asarray(faces, dtype=np.int64)
+    n = mesh.face_normals(V, F)[faces]
+    bary = _barycentric(V, F, faces, on)
+    P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
+    out, ok = [], ~crease_vertices(V, F, check)[F[faces]].any(axis=1)
+    for r in (radius, check):
+        T, bad = vertex_tensors(V, F, r)
+        S = P @ np.einsum("pk,pkij->pij", bary, T[F[faces]]) @ P
+        size = np.maximum(np.linalg.norm(S, axis=(1, 2)), 1.0)
+        out.append(_tangent_eigen(S, n, size, MESH_FLAT))
+        ok &= ~bad[F[faces]].any(axis=1)
+    (k1, k2, d1), (_, _, c1) = out
+    ok &= metrics.angular_error(d1, c1, np.cross(n, c1)) < MESH_AGREEMENT
+    return Principal(k1, k2, d1, np.cross(n, d1), n, on, ok)
+
+
+def mesh_rule(V: np.ndarray, F: np.ndarray) -> str | None:
+    """Why the mesh ``V, F`` has no principal-direction reference, None if it has one:
+    fewer than :data:`MESH_MIN_FACES` faces (a coarse polyhedron, whose vertex fits are
+    further from the surface it stands for than the AE being measured)."""
+    if len(F) < MESH_MIN_FACES:
+        return f"coarse polyhedron: {len(F)} faces"
+    return None
+
+
+@dataclass(frozen=True)
+class MeshShape:
+    """A shared mesh in the cache's frame with its estimated principal directions
+    (:func:`mesh_principal`), the reference where no implicit function exists.
+
+    Attributes
+    ----------
+    shape_id : ``"mesh/<rel path>"``
+    V : (v, 3) float64, F : (f, 3) int64, :func:`training.data.load_shape`'s mesh
+    """
+
+    shape_id: str
+    V: np.ndarray
+    F: np.ndarray
+
+    @property
+    def reference(self) -> str:
+        """The estimator, as the ``exact`` entry marks a mesh row."""
+        return (f"mesh: libigl principal_curvature radius {MESH_RADIUS}, barycentric, "
+                f"agreeing with radius {MESH_CHECK_RADIUS}")  # fmt: skip
+
+    def mesh_distance(self, points: np.ndarray) -> np.ndarray:
+        """Distance of ``points (n, 3)`` (cache frame) to the mesh: ``(n,) float64``."""
+        return _mesh_distance(self.V, self.F, points)
+
+    def principal(self, points: np.ndarray) -> Principal:
+        """:func:`mesh_principal` at ``points (n, 3)`` of the cache's frame."""
+        return mesh_principal(self.V, self.F, points)
+
+
+def reference_shape(shape_id: str) -> ExactShape | MeshShape:
+    """The principal-direction reference of a cached shape: its implicit function
+    (:func:`exact_shape`) for a procedural shape, else its mesh's estimate
+    (:class:`MeshShape`) where :func:`mesh_rule` allows. Raises :class:`NoReference`
+    with the reason otherwise."""
+    from training import data
+
+    if has_implicit(shape_id):
+        return exact_shape(shape_id)
+    if not shape_id.startswith("mesh/") or not (data.MESHES / shape_id[5:]).is_file():
+        raise NoReference(f"no implicit function and no mesh file: {shape_id}")
+    V, F = data.load_shape(shape_id, data.MESHES)
+    reason = mesh_rule(V, F)
+    if reason is not None:
+        raise NoReference(reason)
+    return MeshShape(shape_id, V, F)

@@ -213,26 +213,35 @@ def test_the_commands_default_to_the_documented_teachers_cache():
     assert data.parser().parse_args(["build"]).out == data.DEFAULT_CACHE
 
 
-def _exact_torus_cache(root, n: int = 6000) -> dict:
-    """A cached sample of the real shape ``torus/9`` whose teacher ``u`` and ``k`` are the
-    exact principal direction and curvatures (training.exact_directions), as float16."""
+def _cache_exact_teacher(root, sid: str, V, F, principal, n: int = 6000) -> dict:
+    """A cached sample of the mesh ``V, F`` as ``sid``, whose teacher ``u`` and ``k`` are
+    ``principal(points) -> (k1, k2, d1)``, the exact directions, as float16."""
     from crossgen import sample
-    from training.exact_directions import exact_shape
 
-    shape = exact_shape("torus/9")
-    V, F = data.load_shape("torus/9")
     pts, nrm, _ = sample.sample_surface(V, F, n, seed=0)
-    p = shape.principal(pts.astype(np.float32))
+    k1, k2, d1 = principal(pts.astype(np.float32))
     t = np.random.default_rng(1).uniform(-data.SHELL, data.SHELL, n)
     cached = {
         "points": pts.astype(np.float32), "normals": nrm.astype(np.float16),
-        "u": p.d1.astype(np.float16), "pd1": p.d1.astype(np.float16),
-        "k": np.stack([p.k1, p.k2], 1).astype(np.float16),
+        "u": d1.astype(np.float16), "pd1": d1.astype(np.float16),
+        "k": np.stack([k1, k2], 1).astype(np.float16),
         "query": (pts + t[:, None] * nrm).astype(np.float32), "sdf": t.astype(np.float32),
     }  # fmt: skip
     root.mkdir(parents=True, exist_ok=True)
-    np.savez(data.cache_path(root, "torus/9"), **cached)
+    np.savez(data.cache_path(root, sid), **cached)
     return cached
+
+
+def _exact_torus_cache(root, n: int = 6000) -> dict:
+    """A cached sample of the real shape ``torus/9`` whose teacher ``u`` and ``k`` are the
+    exact principal direction and curvatures (training.exact_directions), as float16."""
+    from training.exact_directions import exact_shape
+
+    def principal(x):
+        p = exact_shape("torus/9").principal(x)
+        return p.k1, p.k2, p.d1
+
+    return _cache_exact_teacher(root, "torus/9", *data.load_shape("torus/9"), principal, n)
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.01])
@@ -249,7 +258,11 @@ def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     model = build_model(cfg)
     v = evaluate(model, ds, n_shapes=3, noise=noise, exact=True)
     ex = v["exact"]
-    assert ex["not_available"] == ["organic/0", "mesh/a/b.obj"]
+    assert ex["not_available"] == {
+        "organic/0": "the cached points are not on the rebuilt shape",
+        "mesh/a/b.obj": "no implicit function and no mesh file: mesh/a/b.obj",
+    }
+    assert ex["all"] == {k: ex[k] for k in ex["all"]}  # no mesh with a reference
     assert ex["shapes"] == 1 and list(ex["by_family"]) == ["torus"]
     one = ex["by_shape"]["torus/9"]
     assert list(ex["by_shape"]) == ["torus/9"] and one == {k: ex[k] for k in one}
@@ -269,16 +282,57 @@ def test_exact_figures_pool_the_shapes_points():
     def row(ae, aniso, curved):
         ae, aniso, curved = np.array(ae), np.array(aniso), np.array(curved)
         return {"field": ae, "head": 2 * ae, "teacher": 3 * ae, "valid": aniso | curved,
-                "aniso": aniso, "curved": curved}  # fmt: skip
+                "aniso": aniso, "curved": curved, "reference": reference}  # fmt: skip
 
+    reference, coarse = "implicit", "coarse polyhedron: 250 faces"
     rows = [row([0.1, 0.3, 0.5], [True, True, False], [True, False, False]),
-            None, row([0.2, 0.4], [True, True], [False, True])]  # fmt: skip
+            coarse, row([0.2, 0.4], [True, True], [False, True])]  # fmt: skip
     ex = exact_breakdown(["torus/9", "mesh/x.obj", "cad/9"], rows)
-    assert ex["not_available"] == ["mesh/x.obj"] and ex["shapes"] == 2
+    assert ex["not_available"] == {"mesh/x.obj": coarse}
+    assert ex["shapes"] == 2 and ex["all"] == {k: ex[k] for k in ex["all"]}
     assert (ex["points"], ex["valid"], ex["aniso_points"], ex["curved_points"]) == (5, 4, 4, 2)
     assert ex["ae_aniso"] == pytest.approx(0.25) and ex["ae_aniso_head"] == pytest.approx(0.5)
     assert ex["ae_curved"] == pytest.approx(0.25)
     assert ex["ae_curved_teacher"] == pytest.approx(0.75)
     assert ex["by_family"]["cad"]["ae_aniso"] == pytest.approx(0.3)
     assert ex["by_shape"]["torus/9"]["ae_curved"] == pytest.approx(0.1)
-    assert np.isnan(exact_breakdown(["mesh/x.obj"], [None])["ae_aniso"])
+    assert np.isnan(exact_breakdown(["mesh/x.obj"], ["no mesh"])["ae_aniso"])
+    # a mesh reference's row: in "all", its family and its shape (marked), not in the
+    # procedural figures
+    reference = "mesh: libigl"
+    rows[1] = row([0.6], [True], [True])
+    ex2 = exact_breakdown(["torus/9", "mesh/x.obj", "cad/9"], rows)
+    assert {k: ex2[k] for k in ex["all"]} == {k: ex[k] for k in ex["all"]}
+    assert ex2["all"]["shapes"] == 3 and ex2["all"]["ae_aniso"] == pytest.approx(0.32)
+    assert ex2["by_shape"]["mesh/x.obj"]["reference"] == "mesh: libigl"
+    assert ex2["by_family"]["mesh"]["reference"] == "mesh: libigl"
+    assert "reference" not in ex2["by_shape"]["torus/9"] and ex2["not_available"] == {}
+
+
+def test_a_fine_shared_mesh_gets_an_exact_row_against_its_mesh_reference(tmp_path, monkeypatch):
+    # a fine analytic torus stands for a shared mesh: its teacher is the exact directions,
+    # so against the mesh reference it scores about the reference's own error
+    from crossgen import analytic, io, normalize
+
+    mesh = analytic.make_shape("torus", faces=12_000, seed=2)
+    (tmp_path / "meshes" / "t").mkdir(parents=True)
+    io.save_obj(tmp_path / "meshes" / "t" / "torus.obj", mesh.V, mesh.F)
+    monkeypatch.setattr(data, "MESHES", tmp_path / "meshes")
+    sid = "mesh/t/torus.obj"
+    norm = normalize.Normalization.fit(mesh.V)
+
+    def principal(x):
+        k1, k2, d1, _ = mesh.principal(x / norm.scale + norm.center)
+        return k1 / norm.scale, k2 / norm.scale, d1
+
+    _cache_exact_teacher(tmp_path / "cache", sid, *data.load_shape(sid, data.MESHES), principal)
+    cfg = preset("tiny")
+    ds = data.CrossGenDataset(tmp_path / "cache", [sid], cfg, aug=None, n_cf=300, n_sdf=100)
+    torch.manual_seed(0)
+    ex = evaluate(build_model(cfg), ds, n_shapes=1, exact=True)["exact"]
+    one = ex["by_shape"][sid]
+    assert one["reference"].startswith("mesh: libigl principal_curvature radius 2")
+    assert ex["by_family"]["mesh"]["reference"] == one["reference"]
+    assert ex["shapes"] == 0 and ex["all"]["shapes"] == 1 and ex["not_available"] == {}
+    assert 300 > one["valid"] >= one["aniso_points"] > 100
+    assert one["ae_aniso_teacher"] < 0.01 and one["ae_aniso_head"] > 0.05

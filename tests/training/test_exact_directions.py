@@ -10,9 +10,15 @@ from crossgen import analytic, metrics
 from training import data, shapes
 from training.exact_directions import (
     FLAT_ROUNDOFF,
+    NoReference,
+    crease_vertices,
     exact_shape,
     has_implicit,
     implicit_principal,
+    mesh_principal,
+    mesh_rule,
+    reference_shape,
+    vertex_tensors,
 )
 
 
@@ -105,3 +111,42 @@ def test_the_shared_meshes_have_no_implicit():
     assert not has_implicit("blob/3") and not has_implicit("torus/x")
     with pytest.raises(ValueError, match="no implicit function"):
         exact_shape("mesh/3dprint/MeshPrep__42293.stl")
+
+
+@pytest.mark.parametrize("name", ["ellipsoid", "torus"])
+def test_the_mesh_reference_is_near_the_exact_directions_on_a_fine_mesh(name):
+    from crossgen import sample
+
+    mesh = analytic.make_shape(name, faces=12_000, seed=1)
+    P, N, _ = sample.sample_surface(mesh.V, mesh.F, 3000, seed=0)
+    p = mesh_principal(mesh.V, mesh.F, P)
+    k1, k2, d1, d2 = mesh.principal(P)
+    aniso = metrics.anisotropic_mask(p.k1, p.k2) & p.valid
+    assert aniso.sum() > 0.4 * len(P)  # the umbilics' neighbourhoods drop out
+    ae = metrics.angular_error(p.d1, d1, d2)
+    assert ae[aniso].mean() < 0.008
+    np.testing.assert_allclose(p.normal, N, atol=1e-12)  # the points' own faces
+    np.testing.assert_allclose(p.points, P, atol=1e-9)
+    # the points whose two radii disagree are the worse ones (0.010-0.012 here)
+    loose = metrics.anisotropic_mask(p.k1, p.k2) & ~p.valid
+    assert ae[loose].mean() > 1.5 * ae[aniso].mean()
+
+
+def test_coarse_polyhedra_and_creases_have_no_mesh_reference():
+    box = analytic.make_shape("ellipsoid", faces=600, seed=0)
+    assert mesh_rule(box.V, box.F) == f"coarse polyhedron: {len(box.F)} faces"
+    fine = analytic.make_shape("ellipsoid", faces=12_000, seed=0)
+    assert mesh_rule(fine.V, fine.F) is None
+    # a cube: every vertex of a 2-per-square triangulation is on or near a crease
+    V = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=float)
+    F = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    assert crease_vertices(V, F, 0).all()
+    assert not crease_vertices(fine.V, fine.F, 5).any()
+    T, bad = vertex_tensors(fine.V, fine.F, 2)  # and libigl fits every vertex
+    assert not bad.any() and np.isfinite(T).all()
+    with pytest.raises(NoReference, match="coarse polyhedron: 250 faces"):
+        reference_shape("mesh/3dprint/MeshPrep__100173.stl")
+    with pytest.raises(NoReference, match="no mesh file"):
+        reference_shape("mesh/a/b.obj")
+    assert reference_shape("torus/9").reference == "implicit"
