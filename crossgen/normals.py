@@ -392,9 +392,12 @@ def _noisy_normals(
     k_near = min(k_near, n)
     edge = edge[_tree_order(tree, edge)]  # tree order: memory locality, same results
     k_edge = max(k_near, min(SHARP_LOCAL_K, n))
-    e_dist, e_near = tree.query(p[edge], k=k_edge, workers=-1)
-    e_dist, e_near = e_dist.reshape(len(edge), k_edge), e_near.reshape(len(edge), k_edge)
-    dist, near = _nearest(tree, k_near, edge, e_dist, e_near)
+    slot = np.zeros(m, dtype=np.int64)
+    slot[c_order] = np.arange(m)  # each centre's row of the centres' query
+    dist, near = _nearest_points(p, tree, k_edge, c[c_order], idx, dist, slot[first])
+    e_near = near[edge]
+    if k_near < k_edge:
+        dist, near = _nearest(tree, k_near, np.arange(n), dist, near)
     if len(edge):
         pts = e_near[:, : min(SHARP_LOCAL_K, n)]
         sharp = _sharp_normals(p[edge], p, pts, c, cand[edge], frames, quadrics, variance)
@@ -444,6 +447,110 @@ def _nearest(
     d, i = tree.query(tree.data[left], k=k, workers=-1)
     dist[left], near[left] = d.reshape(len(left), k), i.reshape(len(left), k)
     return dist, near
+
+
+def _nearest_points(
+    p: np.ndarray,
+    tree: cKDTree,
+    k: int,
+    centres: np.ndarray,
+    balls: np.ndarray,
+    ball_dist: np.ndarray,
+    slot: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``tree.query(p, k)`` of every point, most rows read off its nearest centre's neighbourhood.
+
+    Every point within ``r`` of a point ``x`` lies within ``|x - c| + r`` of a centre ``c``, so
+    where that is less than ``R``, the distance of ``c``'s farthest neighbour in ``balls``, the
+    ball holds every such point: where ``r`` is the ``(k + 1)``-th smallest distance from ``x``
+    to the ball's points, the ball holds ``x``'s ``k + 1`` nearest points, and where their
+    distances strictly increase, the ``k`` nearest in the only order there is (as in
+    :func:`_nearest`). The distances are the k-d tree's, bit for bit (the squared coordinate
+    differences summed in axis order, then the square root). The other points are queried:
+    about a quarter of a 150k-point cloud at 1 % noise (``K = 256``, ``k = 64``), where the
+    whole costs about 0.6 of the query of every point (docs/BENCHMARKS.md, "The product
+    path's CPU time (session 13)").
+
+    Parameters
+    ----------
+    p : (n, 3) float64, the points of ``tree``
+    k : int, at most ``n``
+    centres : (m, 3) float64
+    balls, ball_dist : (m, K) int64, float64
+        Each centre's ``K`` nearest points, nearest first, and their distances
+        (``tree.query(centres, K)``).
+    slot : (n,) int64
+        Each point's nearest centre (a row of ``centres``; another centre gives the same
+        result, only more points are queried).
+
+    Returns
+    -------
+    dist, near : (n, k) float64, int64, as ``tree.query(p, k)``
+    """
+    order = tree.indices  # the points along the tree's leaves: memory locality
+    dist, near, ok = _nearest_in_balls(p, order, centres, balls, ball_dist, slot, k)
+    left = order[~ok[order]]
+    if len(left):
+        d, i = tree.query(p[left], k=k, workers=-1)
+        dist[left], near[left] = d.reshape(len(left), k), i.reshape(len(left), k)
+    return dist, near
+
+
+@numba.njit(cache=True)
+def _nearest_in_balls(p, order, centres, balls, ball_dist, slot, k):
+    """The rows of :func:`_nearest_points` its balls answer: ``dist, near (n, k)``, ``ok (n,)``.
+
+    Per point (taken in ``order``) the ``k + 1`` smallest squared distances to its ball's
+    points, kept sorted by insertion; the ball's points come nearest its centre first, so the
+    scan stops at the first one farther from the centre than ``|x - c| + r`` (``r`` the
+    ``(k + 1)``-th distance so far): it and the points after it, and those outside the ball,
+    are farther than ``r`` from ``x``.
+    """
+    n, size = p.shape[0], balls.shape[1]
+    dist, near = np.zeros((n, k)), np.zeros((n, k), dtype=np.int64)
+    ok = np.zeros(n, dtype=np.bool_)
+    if size <= k:
+        return dist, near, ok
+    sq, at = np.zeros(k + 1), np.zeros(k + 1, dtype=np.int64)
+    slack = 1.0 + 1e-12  # rounding of the distances: the test must hold for the exact ones
+    for i in order:
+        b = slot[i]
+        d0, d1 = p[i, 0] - centres[b, 0], p[i, 1] - centres[b, 1]
+        d2 = p[i, 2] - centres[b, 2]
+        to_centre = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        filled, bound = 0, np.inf
+        for j in range(size):
+            if ball_dist[b, j] > bound:
+                ok[i] = True
+                break
+            y = balls[b, j]
+            d0, d1, d2 = p[i, 0] - p[y, 0], p[i, 1] - p[y, 1], p[i, 2] - p[y, 2]
+            s = d0 * d0
+            s += d1 * d1
+            s += d2 * d2
+            if filled <= k:
+                pos = filled
+                filled += 1
+            elif s < sq[k]:
+                pos = k
+            else:
+                continue
+            while pos > 0 and sq[pos - 1] > s:
+                sq[pos], at[pos] = sq[pos - 1], at[pos - 1]
+                pos -= 1
+            sq[pos], at[pos] = s, y
+            if filled > k:
+                bound = (to_centre + np.sqrt(sq[k])) * slack
+        if not ok[i]:  # the whole ball scanned: the points outside it are at ball_dist or more
+            ok[i] = filled > k and ball_dist[b, size - 1] > (to_centre + np.sqrt(sq[k])) * slack
+        last = np.sqrt(sq[k])
+        for j in range(k - 1, -1, -1):  # the k + 1 distances must strictly increase
+            if not ok[i]:
+                break
+            r = np.sqrt(sq[j])
+            ok[i] = r < last
+            dist[i, j], near[i, j], last = r, at[j], r
+    return dist, near, ok
 
 
 def bilateral_normals(

@@ -279,3 +279,31 @@ def test_a_noisy_open_shell_keeps_the_centres_signs_over_the_spanning_tree():
     points, ref = _open_shell(30_000, 0.025, seed=2)
     est = normals.estimate_normals(_noisy(points, seed=102))
     assert _sign_agreement(est, ref) >= 0.85
+
+
+def _centre_balls(p, tree, size, share=16):
+    """Random centres (one in ``share`` points), their ``size`` nearest and each point's nearest."""
+    rows = np.sort(np.random.default_rng(3).choice(len(p), len(p) // share, replace=False))
+    ball_dist, balls = tree.query(p[rows], k=size)
+    return p[rows], balls, ball_dist, cKDTree(p[rows]).query(p)[1]
+
+
+@pytest.mark.parametrize("size", [256, 32])
+def test_nearest_points_are_the_trees_query_bit_for_bit(size):
+    # a noisy sphere with duplicated points: equal distances go to the tree's query
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(6_000, 3))
+    p = 0.4 * d / np.linalg.norm(d, axis=1, keepdims=True) + rng.normal(scale=0.01, size=d.shape)
+    p = np.concatenate([p, p[:300]])
+    tree = cKDTree(p)
+    centres, balls, ball_dist, slot = _centre_balls(p, tree, size)
+    dist, near = normals._nearest_points(p, tree, 32, centres, balls, ball_dist, slot)
+    want_dist, want_near = tree.query(p, k=32)
+    np.testing.assert_array_equal(near, want_near)
+    np.testing.assert_array_equal(dist, want_dist)
+    ok = normals._nearest_in_balls(p, tree.indices, centres, balls, ball_dist, slot, 32)[2]
+    assert not ok[:300].any() and not ok[-300:].any()  # the duplicates' rows: ties
+    if size > 32:  # some rows come from the balls (else all from the tree's query)
+        assert ok.mean() > 0.1
+    else:
+        assert not ok.any()
