@@ -1077,7 +1077,7 @@ def _thin_sheet_normals(p: np.ndarray, tree: cKDTree) -> np.ndarray:
     normals = _reweighted_pca(p, pca_normals(p, idx), idx, dist[:, -1].copy(), THIN_WIDTH)
     for _ in range(THIN_PASSES - 1):
         normals = _reweighted_pca(p, normals, idx, dist[:, -1].copy(), THIN_WIDTH)
-    rows, cols = _edges(idx)
+    rows, cols = _tree_edges(idx)
     cost = 1.0 - np.abs(_reflection(p, normals, rows, cols)) + 1e-6
     signs, labels = _orient(p, normals, _csr(rows, cols, cost, len(p)), reflect=True)
     normals *= signs[:, None]
@@ -1118,8 +1118,44 @@ def _reweighted_pca(p, normals, idx, radius, width):
 
 def _graph(p: np.ndarray, normals: np.ndarray, idx: np.ndarray):
     """Symmetric-use kNN graph (CSR) with the orientation cost of the module docstring."""
-    rows, cols = _edges(idx)
+    rows, cols = _tree_edges(idx)
     return _csr(rows, cols, _edge_costs(p, normals, rows, cols), len(p))
+
+
+def _tree_edges(idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The edges of :func:`_edges` for a spanning tree: an edge both ends list once, in the
+    smaller row.
+
+    Both orientation costs are symmetric bit for bit, and ``minimum_spanning_tree`` (Kruskal,
+    a stable sort of the costs) meets the copy in the larger row after the other one and drops
+    it, so the tree is the same, its stored entries included, from fewer edges to sort
+    (docs/BENCHMARKS.md, "The product path's CPU time (session 13)").
+
+    Parameters
+    ----------
+    idx : (n, k) int64, each point's nearest points (itself first, as a rule)
+
+    Returns
+    -------
+    rows, cols : (e,) int64, rows sorted
+    """
+    rows, cols = _edges(idx)
+    keep = _first_copies(idx, rows, cols)
+    return rows[keep], cols[keep]
+
+
+@numba.njit(cache=True)
+def _first_copies(idx, rows, cols):
+    """``(e,)`` bool: the edge ``(i, j)`` is not the copy of an edge ``(j, i)`` with ``j < i``."""
+    keep = np.ones(rows.shape[0], dtype=np.bool_)
+    for t in range(rows.shape[0]):
+        i, j = rows[t], cols[t]
+        if j < i:
+            for s in range(1, idx.shape[1]):
+                if idx[j, s] == i:
+                    keep[t] = False
+                    break
+    return keep
 
 
 def _csr(rows: np.ndarray, cols: np.ndarray, cost: np.ndarray, n: int) -> csr_matrix:

@@ -307,3 +307,24 @@ def test_nearest_points_are_the_trees_query_bit_for_bit(size):
         assert ok.mean() > 0.1
     else:
         assert not ok.any()
+
+
+def test_the_spanning_tree_of_the_deduplicated_edges_is_the_full_graphs():
+    from scipy.sparse.csgraph import minimum_spanning_tree
+
+    rng = np.random.default_rng(1)
+    p = rng.normal(size=(3_000, 3))
+    p = np.concatenate([p, p[:50]])  # duplicates: rows that do not start with the point itself
+    tree = cKDTree(p)
+    _, idx = tree.query(p, k=12)
+    nrm = normals.pca_normals(p, idx)
+    rows, cols = normals._edges(idx)
+    t_rows, t_cols = normals._tree_edges(idx)
+    assert len(t_rows) < 0.8 * len(rows)  # reciprocal kNN edges are listed once
+    for cost in (normals._edge_costs, lambda *a: 1.0 - np.abs(normals._reflection(*a)) + 1e-6):
+        full = minimum_spanning_tree(normals._csr(rows, cols, cost(p, nrm, rows, cols), len(p)))
+        half = minimum_spanning_tree(
+            normals._csr(t_rows, t_cols, cost(p, nrm, t_rows, t_cols), len(p))
+        )
+        for a in ("indptr", "indices", "data"):
+            np.testing.assert_array_equal(getattr(full, a), getattr(half, a))
