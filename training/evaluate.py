@@ -291,8 +291,10 @@ def evaluate(
     refine_normals : rounds of SDF-guided sign correction of the input normals
         (:func:`training.model.refine_normals_torch`); None: as the runtime's pipeline,
         :data:`crossgen.runtime.REFINE_ROUNDS` with ``estimate_normals``, else 0
-    exact : also the AE against the procedural shapes' exact principal directions
-        (``"exact"``, :func:`exact_breakdown`; about 0.3 s CPU a shape, 11-17 % of the rest)
+    exact : also the AE against the procedural shapes' exact principal directions and the
+        fine shared meshes' estimated ones (``"exact"``, :func:`exact_breakdown`; about 0.3 s
+        CPU a procedural shape, 11-17 % of the rest, and 3-7 s wall a shared mesh of
+        12k-50k faces, 30 s the 100k-face scorpion, at load 7)
 
     Returns
     -------
@@ -456,7 +458,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--refine-normals", type=int, default=None, help=help)
     help = "validation: also the AE against the procedural shapes' exact principal directions"
     help += ' and the fine shared meshes\' estimated ones (the "exact" entry; about 0.3 s'
-    help += " more CPU a procedural shape, up to 8 s a fine mesh)"
+    help += " more CPU a procedural shape, 3-30 s a mesh of 12k-100k faces)"
     p.add_argument("--exact", action="store_true", help=help)
     return p
 
