@@ -244,6 +244,18 @@ def _exact_torus_cache(root, n: int = 6000) -> dict:
     return _cache_exact_teacher(root, "torus/9", *data.load_shape("torus/9"), principal, n)
 
 
+def _nearly(d: dict) -> dict:
+    """``d`` with each float (also in nested dicts) as ``pytest.approx(rel=1e-9)``."""
+    return {
+        k: _nearly(x)
+        if isinstance(x, dict)
+        else pytest.approx(x, rel=1e-9)
+        if isinstance(x, float)
+        else x
+        for k, x in d.items()
+    }
+
+
 @pytest.mark.parametrize("noise", [0.0, 0.01])
 def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     # a teacher that is the exact directions scores ~0 (float16), also at 1 % noise, where
@@ -270,9 +282,10 @@ def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     assert ex["valid"] >= ex["aniso_points"] >= ex["curved_points"] > 150
     assert ex["ae_aniso_teacher"] < 2e-3 and ex["ae_curved_teacher"] < 2e-3
     assert 0 <= ex["ae_aniso"] <= np.sqrt(2) - 1 and ex["ae_aniso_head"] > 10 * 2e-3
-    # the headline figures are untouched by the exact ones
+    # the headline figures are untouched by the exact ones (up to the BLAS's summation
+    # order, which can change between two forward passes on a loaded machine: about 1e-11)
     plain = evaluate(model, ds, n_shapes=3, noise=noise)  # off by default
-    assert "exact" not in plain and plain == {k: v[k] for k in plain}
+    assert "exact" not in plain and plain == _nearly({k: v[k] for k in plain})
     assert parser().parse_args(["c.pt", "--exact"]).exact and not parser().parse_args(["c"]).exact
 
 
