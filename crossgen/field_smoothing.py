@@ -116,15 +116,18 @@ FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: :func:`smooth_learned_field` weights it ``CURVATURE_WEIGHT``. Chosen on training shapes
 #: 0-15 with model 0.6 (docs/MODEL.md, "Curvature targets in the solve (session 10)"); the
 #: 96 nearest of a half at weight 4 replaced the 64 nearest of a quarter at weight 2
-#: (docs/MODEL.md, "Multi-scale curvature targets (session 10)").
+#: (docs/MODEL.md, "Multi-scale curvature targets (session 10)"). ``CURVATURE_GAP`` went
+#: 1 -> 0.5 with ``CURVATURE_RESIDUAL`` 0.2 -> 0.15 (session 13): a weakly anisotropic part
+#: (``g`` 0.25-1, superquadrics, thin shells) is still fitted well there and the head is not
+#: (docs/MODEL.md, "The clean field against exact directions (session 13)").
 CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 96, 2, 0.7
-CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 1.0, 0.002, 4.0
+CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 0.5, 0.002, 4.0
 #: the noise estimate from which the curvature targets are off (:func:`_noise_fade` is 0)
 CURVATURE_NOISE_OFF = 3.0 * CURVATURE_NOISE
 #: ... and times ``1 / (1 + (sigma / (CURVATURE_RESIDUAL g r^2))^2)``, ``sigma`` the fit's RMS
 #: height residual and ``r`` its RMS radius: a quadric that does not fit (a fillet narrower than
 #: the neighbourhood, an edge, facets) counts less.
-CURVATURE_RESIDUAL = 0.2
+CURVATURE_RESIDUAL = 0.15
 #: A fit with fewer usable neighbours than this gives no target.
 CURVATURE_MIN_USED = 12
 #: Where the fit finds a plane (a flat part, a coarse mesh's facet) and so no target, the

@@ -457,6 +457,44 @@ def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() 
     assert 0.8 * c_clean.mean() < c_half.mean() < 0.97 * c_clean.mean()
 
 
+def test_weakly_anisotropic_parts_follow_their_curvature_targets(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """On a clean superquadric whose head is unsure and partly random, the shipped gap
+    (``CURVATURE_GAP`` 0.5, ``CURVATURE_RESIDUAL`` 0.15) holds the weakly anisotropic points
+    (exact ``|k1 - k2|`` below 1, unit cube) nearer the exact directions than session 10's (1,
+    0.2): the fit is good there (docs/MODEL.md, "The clean field against exact directions
+    (session 13)"), and a plane still gets no target."""
+    import crossgen.field_smoothing as fs
+    from crossgen import analytic, normalize, sample
+    from crossgen.quad.prepare import tangent_frames
+
+    shape = analytic.make_shape("superquadric", faces=30_000, seed=4)
+    norm = normalize.Normalization.fit(shape.V)
+    pts, nrm, _ = sample.sample_surface(shape.V, shape.F, 30_000, seed=4)
+    k1, k2, d1, d2 = shape.principal(pts)
+    p, k1, k2 = norm.apply(pts), k1 / norm.scale, k2 / norm.scale
+    rng = np.random.default_rng(5)
+    u = tangent_unit(_turned(rng, nrm, d1, d2, 0.6), nrm)
+    s = np.full(len(p), 0.5)
+    weak = metrics.anisotropic_mask(k1, k2) & (np.abs(k1 - k2) < 1.0)
+    assert weak.mean() > 0.1
+
+    def error() -> float:
+        got = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
+        return float(metrics.angular_error(got, d1, d2)[weak].mean())
+
+    shipped = error()
+    monkeypatch.setattr(fs, "CURVATURE_GAP", 1.0)
+    monkeypatch.setattr(fs, "CURVATURE_RESIDUAL", 0.2)
+    before = error()
+    assert shipped < 0.85 * before and shipped < 0.022  # 0.0189 against 0.0238; head 0.26
+    monkeypatch.undo()
+    q = np.c_[rng.uniform(0, 1, (4000, 2)), np.zeros(4000)]
+    up = np.tile([0.0, 0.0, 1.0], (4000, 1))
+    assert not fs._curvatures(q, up, *tangent_frames(up), 1.0)[1].any()
+
+
 def test_flat_parts_average_longer_where_the_curvature_fit_finds_no_target() -> None:
     from crossgen.field_smoothing import (
         CURVATURE_NOISE,
