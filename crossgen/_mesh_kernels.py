@@ -25,8 +25,10 @@ def propagate_flips(order, pred, indptr, indices, same, flip):
 def angle_vertex_normals(V, F, fn):
     """Unit vertex normals ``(n, 3)``: the face normals ``fn (f, 3)`` summed with corner-angle
     weights and normalised (zero where the sum is zero), in one pass over the faces."""
-    # numpy's orders on this build: np.linalg.norm over a row sums (x0 + x1) + x2, einsum's
-    # row dot (p0 + p2) + p1; np.bincount adds in input order (face by face, corner by corner)
+    # numpy's orders on the build it was written on: np.linalg.norm over a row sums
+    # (x0 + x1) + x2, einsum's row dot (p0 + p2) + p1; np.bincount adds in input order (face
+    # by face, corner by corner). numpy's SIMD dispatch depends on the CPU, so on another
+    # machine the numpy expression can differ from this kernel in the last bit
     out = np.zeros((len(V), 3))
     for f in range(len(F)):
         for k in range(3):

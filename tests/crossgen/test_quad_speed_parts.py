@@ -594,8 +594,12 @@ def test_face_geometry_and_angle_vertex_normals_equal_their_numpy_expressions():
     total = np.stack([np.bincount(idx, (w * fn[:, [c]]).ravel(), len(V)) for c in range(3)], 1)
     length = np.linalg.norm(total, axis=1, keepdims=True)
     ref = np.divide(total, length, out=np.zeros_like(total), where=length > 0)
-    assert np.array_equal(mesh.vertex_normals(V, F), ref) and not ref[-1].any()
-    assert np.array_equal(mesh.vertex_normals(V, F, normals=fn), ref)
+    # equal to rounding: numpy's summation order inside corner_angles' norms and dots follows
+    # the CPU's SIMD dispatch, so the last bit can differ by machine (1 ulp on some CPUs)
+    ulps = dict(rtol=0, atol=4 * np.finfo(float).eps)
+    np.testing.assert_allclose(mesh.vertex_normals(V, F), ref, **ulps)
+    np.testing.assert_allclose(mesh.vertex_normals(V, F, normals=fn), ref, **ulps)
+    assert not ref[-1].any() and not mesh.vertex_normals(V, F)[-1].any()
 
 
 def _offset_arcs_numpy(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
