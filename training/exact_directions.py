@@ -261,18 +261,6 @@ def vertex_tensors(V: np.ndarray, F: np.ndarray, radius: int) -> tuple[np.ndarra
     return outer[0] + outer[1], failed | ~np.isfinite(pv1 + pv2)
 
 
-def _barycentric(V: np.ndarray, F: np.ndarray, faces: np.ndarray, points: np.ndarray):
-    """Barycentric coordinates ``(n, 3)`` of ``points (n, 3)`` in the triangles ``faces (n,)``."""
-    a = V[F[faces, 0]]
-    e1, e2, r = V[F[faces, 1]] - a, V[F[faces, 2]] - a, points - a
-    g = np.stack([(e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)], axis=1)
-    b = np.stack([(r * e1).sum(1), (r * e2).sum(1)], axis=1)
-    det = np.maximum(g[:, 0] * g[:, 2] - g[:, 1] ** 2, 1e-300)
-    v = (g[:, 2] * b[:, 0] - g[:, 1] * b[:, 1]) / det
-    w = (g[:, 0] * b[:, 1] - g[:, 1] * b[:, 0]) / det
-    return np.stack([1.0 - v - w, v, w], axis=1)
-
-
 def crease_vertices(V: np.ndarray, F: np.ndarray, rings: int) -> np.ndarray:
     """Vertices within ``rings`` rings of a crease edge (dihedral angle above
     :data:`CREASE_ANGLE`, :func:`crossgen.mesh.dihedral_angles`): ``(v,) bool``."""
@@ -312,7 +300,7 @@ def mesh_principal(
     _, faces, on = igl.point_mesh_squared_distance(np.asarray(points, np.float64), V, F)
     faces = np.asarray(faces, dtype=np.int64)
     n = mesh.face_normals(V, F)[faces]
-    bary = _barycentric(V, F, faces, on)
+    bary = igl.barycentric_coordinates(on, *(V[F[faces, c]] for c in range(3)))
     P = np.eye(3)[None] - n[:, :, None] * n[:, None, :]
     out, ok = [], ~crease_vertices(V, F, check)[F[faces]].any(axis=1)
     for r in (radius, check):
