@@ -21,7 +21,7 @@ SUITES = {
     "runtime": "Learned runtime",
     "quad": "Quad extraction",
     "service": "Service",
-    "product": "The product path at 150k points (session 12)",
+    "product": "The product path at 150k points",
 }
 
 
