@@ -166,9 +166,11 @@ def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.n
         return str(exc)
     sample, R, keep = draw_rows(dataset, i, rng, item, noise)
     X = sample["points"][keep[at]].astype(np.float64)
-    if not len(X) or shape.mesh_distance(X).max() > ON_MESH:
+    if not len(X):
         return "the cached points are not on the rebuilt shape"
-    p = shape.principal(X)
+    distance, p = shape.distance_and_principal(X)
+    if distance.max() > ON_MESH:
+        return "the cached points are not on the rebuilt shape"
     scale = data.fitting(sample["points"], R)[1]
     k1, k2 = p.k1 / scale, p.k2 / scale
     d1, d2 = p.d1 @ R.T, p.d2 @ R.T

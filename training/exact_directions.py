@@ -190,6 +190,10 @@ class ExactShape:
         about 0 for the cache's own samples of this shape."""
         return _mesh_distance(self.V, self.F, points)
 
+    def distance_and_principal(self, points: np.ndarray) -> tuple[np.ndarray, Principal]:
+        """:meth:`mesh_distance` ``(n,)`` and :meth:`principal` of ``points (n, 3)``."""
+        return self.mesh_distance(points), self.principal(points)
+
     def principal(self, points: np.ndarray, step: float = FD_STEP) -> Principal:
         """:func:`implicit_principal` at ``points (n, 3)`` of the cache's frame, returned in
         the cache's frame (curvatures in its units; the frames differ by a similarity
@@ -344,9 +348,12 @@ class MeshShape:
         return (f"mesh: libigl principal_curvature radius {MESH_RADIUS}, barycentric, "
                 f"agreeing with radius {MESH_CHECK_RADIUS}")  # fmt: skip
 
-    def mesh_distance(self, points: np.ndarray) -> np.ndarray:
-        """Distance of ``points (n, 3)`` (cache frame) to the mesh: ``(n,) float64``."""
-        return _mesh_distance(self.V, self.F, points)
+    def distance_and_principal(self, points: np.ndarray) -> tuple[np.ndarray, Principal]:
+        """Distance of ``points (n, 3)`` (cache frame) to the mesh ``(n,) float64`` and
+        :meth:`principal` there, from one nearest-point query (the principal's ``points``
+        are the nearest points on the mesh)."""
+        p = self.principal(points)
+        return np.linalg.norm(np.asarray(points, np.float64) - p.points, axis=1), p
 
     def principal(self, points: np.ndarray) -> Principal:
         """:func:`mesh_principal` at ``points (n, 3)`` of the cache's frame."""

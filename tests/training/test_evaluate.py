@@ -342,7 +342,16 @@ def test_a_fine_shared_mesh_gets_an_exact_row_against_its_mesh_reference(tmp_pat
     cfg = preset("tiny")
     ds = data.CrossGenDataset(tmp_path / "cache", [sid], cfg, aug=None, n_cf=300, n_sdf=100)
     torch.manual_seed(0)
-    ex = evaluate(build_model(cfg), ds, n_shapes=1, exact=True)["exact"]
+    import igl
+
+    calls = []  # the mesh's nearest-point queries: one for its distances and its reference
+    query = igl.point_mesh_squared_distance
+    monkeypatch.setattr(igl, "point_mesh_squared_distance", lambda *a: calls.append(1) or query(*a))
+    model = build_model(cfg)
+    ex = evaluate(model, ds, n_shapes=1, exact=True)["exact"]
+    with_exact, calls[:] = len(calls), []
+    evaluate(model, ds, n_shapes=1)
+    assert with_exact - len(calls) == 1
     one = ex["by_shape"][sid]
     assert one["reference"].startswith("mesh: libigl principal_curvature radius 2")
     assert ex["by_family"]["mesh"]["reference"] == one["reference"]

@@ -150,3 +150,22 @@ def test_coarse_polyhedra_and_creases_have_no_mesh_reference():
     with pytest.raises(NoReference, match="no mesh file"):
         reference_shape("mesh/a/b.obj")
     assert reference_shape("torus/9").reference == "implicit"
+
+
+def test_a_reference_gives_the_points_distances_to_its_mesh():
+    from crossgen import sample
+    from training.exact_directions import MeshShape, _mesh_distance
+
+    mesh = analytic.make_shape("torus", faces=12_000, seed=2)
+    P, N, _ = sample.sample_surface(mesh.V, mesh.F, 500, seed=0)
+    off = P + np.linspace(0.0, 0.002, len(P))[:, None] * N
+    dist, p = MeshShape("mesh/t.obj", mesh.V, mesh.F).distance_and_principal(off)
+    # libigl's own distances, and the offsets where the nearest face is the sample's
+    np.testing.assert_allclose(dist, _mesh_distance(mesh.V, mesh.F, off), atol=1e-15)
+    own = np.linalg.norm(p.points - P, axis=1) < 1e-9
+    assert own.mean() > 0.98
+    np.testing.assert_allclose(dist[own], np.linspace(0.0, 0.002, len(P))[own], atol=1e-9)
+    exact = exact_shape("torus/9")
+    dist, e = exact.distance_and_principal(exact.V[::40])
+    np.testing.assert_allclose(dist, 0.0, atol=1e-12)
+    assert e.valid.mean() > 0.99
