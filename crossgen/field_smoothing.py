@@ -58,7 +58,9 @@ directions, which a clean cloud determines by itself. Each node fits a height qu
 ``h = a x^2 + b x y + c y^2 + d x + e y + f`` in its tangent frame to its nearest points among
 a fixed random subsample of the nodes (a wide neighbourhood at half the cost; the
 clouds' normals are the faces' of a tessellated mesh, so a narrow fit follows the facets), the
-neighbours whose normals point within about 45 degrees of its own only. The Hessian
+neighbours whose normals point within about 45 degrees of its own only, and again to its
+nearest points among all the nodes (a narrower neighbourhood, for a fine mesh's detail); the
+two fits' targets count half each. The Hessian
 ``[[2a, b], [b, 2c]]`` gives the principal direction and ``g = |k1 - k2|``; the target's
 confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, a factor
 ``1 / (1 + (sigma / (beta g r^2))^2)`` (``sigma`` the fit's RMS height residual, ``r`` its
@@ -107,7 +109,8 @@ SOLVE_LENGTH, SOLVE_POWER = 0.7, 2.0
 #: the solve (session 9)").
 FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: :func:`curvature_targets`: each node fits a height quadric to its ``CURVATURE_NEIGHBOURS``
-#: nearest points among a fixed random ``1 / CURVATURE_THIN`` of the nodes, those whose normal
+#: nearest points among a fixed random ``1 / t`` of the nodes for each ``t`` in
+#: ``CURVATURE_THIN`` (the fits' targets averaged, :func:`_curvatures`), those whose normal
 #: is within ``arccos(CURVATURE_COS)`` of its own (signed: not the far side of a thin wall nor
 #: the other face of a sharp edge); the target's confidence is
 #: ``g^2 / (g^2 + CURVATURE_GAP^2)`` with ``g = |k1 - k2|`` (unit-cube curvature) times a fade
@@ -120,7 +123,12 @@ FEATURE_SPREAD, FEATURE_PLANAR, FEATURE_WEIGHT = 0.05, 0.3, 2.0
 #: 1 -> 0.5 with ``CURVATURE_RESIDUAL`` 0.2 -> 0.15 (session 13): a weakly anisotropic part
 #: (``g`` 0.25-1, superquadrics, thin shells) is still fitted well there and the head is not
 #: (docs/MODEL.md, "The clean field against exact directions (session 13)").
-CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 96, 2, 0.7
+#: ``CURVATURE_THIN`` went 2 -> (2, 1) (session 14): a second fit over all the nodes (a radius
+#: about 0.71x) follows a fine mesh's detail (bunnies, skulls, a terrain) and a blend's narrow
+#: parts, and together with the wider one loses nothing on the procedural shapes (the narrow
+#: one alone loses organic shapes against the teacher; docs/MODEL.md, "The field on the
+#: shared meshes (session 14)").
+CURVATURE_NEIGHBOURS, CURVATURE_THIN, CURVATURE_COS = 96, (2, 1), 0.7
 CURVATURE_GAP, CURVATURE_NOISE, CURVATURE_WEIGHT = 0.5, 0.002, 4.0
 #: the noise estimate from which the curvature targets are off (:func:`_noise_fade` is 0)
 CURVATURE_NOISE_OFF = 3.0 * CURVATURE_NOISE
@@ -300,21 +308,39 @@ def curvature_targets(
     from crossgen.quad.prepare import tangent_frames
 
     e1, e2 = tangent_frames(nrm)
-    theta, conf, _ = _curvatures(p, nrm, e1, e2, _noise_fade(float(noise)))
+    target, conf, _ = _curvatures(p, nrm, e1, e2, _noise_fade(float(noise)))
+    theta = np.angle(target) / 4.0
     return np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2, conf
 
 
 def _curvatures(p, nrm, e1, e2, fade) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`curvature_targets` in given unit normals and frames ``(e1, e2)`` at the noise
-    fade ``fade`` (:func:`_noise_fade` of the cloud's noise; 0 skips the fit): the angle of
-    the principal direction in each frame, the confidence and how flat the fit is
-    (``1 / (1 + (k1^2 + k2^2) / FLAT_CURVATURE^2)``, 0 where not determined), ``(n,)`` each."""
+    fade ``fade`` (:func:`_noise_fade` of the cloud's noise; 0 skips the fits): the fits of
+    ``CURVATURE_THIN`` (:func:`_quadric_targets`) as the mean of their weighted crosses
+    ``conf exp(4 i theta)`` (complex, in each frame), the mean confidence, and how flat the
+    first (widest) fit is, ``(n,)`` each. Summed into the solve, the mean is the fits' targets
+    at ``1 / len(CURVATURE_THIN)`` of the weight each."""
+    n = len(p)
+    target, conf, flat = np.zeros(n, dtype=np.complex128), np.zeros(n), np.zeros(n)
+    if n < CURVATURE_MIN_USED or fade == 0:
+        return target, conf, flat
+    for j, thin in enumerate(CURVATURE_THIN):
+        theta, c, f = _quadric_targets(p, nrm, e1, e2, fade, thin)
+        target += c * np.exp(4j * theta) / len(CURVATURE_THIN)
+        conf += c / len(CURVATURE_THIN)
+        flat = f if j == 0 else flat
+    return target, conf, flat
+
+
+def _quadric_targets(p, nrm, e1, e2, fade, thin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One fit of :func:`_curvatures` over the nearest points among a fixed random ``1 / thin``
+    of the nodes: the angle of the principal direction in each frame, the confidence and how
+    flat the fit is (``1 / (1 + (k1^2 + k2^2) / FLAT_CURVATURE^2)``, 0 where not determined),
+    ``(n,)`` each."""
     n = len(p)
     conf, flat = np.zeros(n), np.zeros(n)
-    if n < CURVATURE_MIN_USED or fade == 0:
-        return np.zeros(n), conf, flat
     rng = np.random.default_rng(0)
-    m = max(n // CURVATURE_THIN, min(n, CURVATURE_NEIGHBOURS))
+    m = max(n // thin, min(n, CURVATURE_NEIGHBOURS))
     sub = np.sort(rng.choice(n, m, replace=False))
     k = min(CURVATURE_NEIGHBOURS, m)
     _, nb = cKDTree(p[sub]).query(p, k, workers=-1)
@@ -659,10 +685,9 @@ def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
     scale = 1.0  # the data weight's factor per node (FLAT_WEIGHT)
     if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
         fade = _noise_fade(noise)
-        theta, conf, flat = _curvatures(p, nrm, e1, e2, fade)
-        wc = curvature_weight * conf
-        w = w + wc * np.exp(4j * theta)
-        m = m + wc
+        target, conf, flat = _curvatures(p, nrm, e1, e2, fade)
+        w = w + curvature_weight * target
+        m = m + curvature_weight * conf
         scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out

@@ -391,24 +391,52 @@ def test_curvature_targets_recover_an_ellipsoid_s_principal_directions() -> None
 def test_curvature_fit_over_more_points_finds_the_directions_better(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    """The shipped fit (96 nearest of a half of the nodes) against session 10's first one (64
+    """Session 10's second fit (96 nearest of a half of the nodes) against its first one (64
     nearest of a quarter, about the same radius over half the points): on a clean ellipsoid its
-    confidence-weighted error at anisotropic points is clearly lower."""
+    confidence-weighted error at anisotropic points is clearly lower; the shipped fit (96 of
+    a half and of all the nodes, averaged) stays below 0.006 there."""
     import crossgen.field_smoothing as fs
 
     p, nrm, k1, k2, d1, d2 = _ellipsoid_cloud(30_000, 0.0, 3)
-    aniso = metrics.anisotropic_mask(k1, k2)
-
-    def weighted_error() -> float:
-        dirs, conf = fs.curvature_targets(p, nrm, 0.0)
-        err = metrics.angular_error(dirs, d1, d2)
-        return float((err * conf)[aniso].sum() / conf[aniso].sum())
-
-    shipped = weighted_error()
+    assert _weighted_fit_error(p, nrm, k1, k2, d1, d2) < 0.006
+    monkeypatch.setattr(fs, "CURVATURE_THIN", (2,))
+    half = _weighted_fit_error(p, nrm, k1, k2, d1, d2)
     monkeypatch.setattr(fs, "CURVATURE_NEIGHBOURS", 64)
-    monkeypatch.setattr(fs, "CURVATURE_THIN", 4)
-    quarter = weighted_error()
-    assert shipped < 0.85 * quarter and shipped < 0.006
+    monkeypatch.setattr(fs, "CURVATURE_THIN", (4,))
+    quarter = _weighted_fit_error(p, nrm, k1, k2, d1, d2)
+    assert half < 0.85 * quarter
+
+
+def _weighted_fit_error(p, nrm, k1, k2, d1, d2) -> float:
+    """Confidence-weighted AE of :func:`curvature_targets` (clean) at the anisotropic points."""
+    from crossgen.field_smoothing import curvature_targets
+
+    aniso = metrics.anisotropic_mask(k1, k2)
+    dirs, conf = curvature_targets(p, nrm, 0.0)
+    err = metrics.angular_error(dirs, d1, d2)
+    return float((err * conf)[aniso].sum() / conf[aniso].sum())
+
+
+def test_a_second_fit_over_all_the_nodes_follows_narrow_parts(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The shipped targets (the fits of the 96 nearest of a random half of the nodes and of all
+    of them, ``CURVATURE_THIN = (2, 1)``, averaged) against the wider fit alone (session 10's):
+    on a clean blobs cloud, whose blends are narrower than the wider fit, the
+    confidence-weighted error at anisotropic points is clearly lower (0.0103 against 0.0132
+    when written)."""
+    import crossgen.field_smoothing as fs
+    from crossgen import analytic, normalize, sample
+
+    shape = analytic.make_shape("blobs", faces=30_000, seed=3)
+    pts, nrm, _ = sample.sample_surface(shape.V, shape.F, 30_000, seed=3)
+    p = normalize.Normalization.fit(shape.V).apply(pts)
+    k1, k2, d1, d2 = shape.principal(pts)
+    assert fs.CURVATURE_THIN == (2, 1)
+    shipped = _weighted_fit_error(p, nrm, k1, k2, d1, d2)
+    monkeypatch.setattr(fs, "CURVATURE_THIN", (2,))
+    half = _weighted_fit_error(p, nrm, k1, k2, d1, d2)
+    assert shipped < 0.85 * half and shipped < 0.012
 
 
 def test_curvature_targets_fade_with_noise_and_help_the_solve_only_where_sure() -> None:
