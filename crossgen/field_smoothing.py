@@ -321,15 +321,11 @@ def _curvatures(p, nrm, e1, e2, fade) -> tuple[np.ndarray, np.ndarray, np.ndarra
     first (widest) fit is, ``(n,)`` each. Summed into the solve, the mean is the fits' targets
     at ``1 / len(CURVATURE_THIN)`` of the weight each."""
     n = len(p)
-    target, conf, flat = np.zeros(n, dtype=np.complex128), np.zeros(n), np.zeros(n)
     if n < CURVATURE_MIN_USED or fade == 0:
-        return target, conf, flat
-    for j, thin in enumerate(CURVATURE_THIN):
-        theta, c, f = _quadric_targets(p, nrm, e1, e2, fade, thin)
-        target += c * np.exp(4j * theta) / len(CURVATURE_THIN)
-        conf += c / len(CURVATURE_THIN)
-        flat = f if j == 0 else flat
-    return target, conf, flat
+        return np.zeros(n, dtype=np.complex128), np.zeros(n), np.zeros(n)
+    fits = [_quadric_targets(p, nrm, e1, e2, fade, thin) for thin in CURVATURE_THIN]
+    target = sum(c * np.exp(4j * theta) / len(fits) for theta, c, _ in fits)
+    return target, sum(c / len(fits) for _, c, _ in fits), fits[0][2]
 
 
 def _quadric_targets(p, nrm, e1, e2, fade, thin) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -341,7 +337,7 @@ def _quadric_targets(p, nrm, e1, e2, fade, thin) -> tuple[np.ndarray, np.ndarray
     conf, flat = np.zeros(n), np.zeros(n)
     rng = np.random.default_rng(0)
     m = max(n // thin, min(n, CURVATURE_NEIGHBOURS))
-    sub = np.sort(rng.choice(n, m, replace=False))
+    sub = np.arange(n) if m == n else np.sort(rng.choice(n, m, replace=False))
     k = min(CURVATURE_NEIGHBOURS, m)
     _, nb = cKDTree(p[sub]).query(p, k, workers=-1)
     nbr = sub[nb.reshape(n, k)].astype(np.int64)
