@@ -169,3 +169,55 @@ def test_a_reference_gives_the_points_distances_to_its_mesh():
     dist, e = exact.distance_and_principal(exact.V[::40])
     np.testing.assert_allclose(dist, 0.0, atol=1e-12)
     assert e.valid.mean() > 0.99
+
+
+# 20 vertices and 29 faces of the shared mesh ForgeScan abc1 (``load_shape``'s frame, exact
+# float64) around faces that are the same triangle twice with opposite orientations (104
+# such pairs on the whole mesh, where libigl's radius-2 fit gives 30 vertices NaN
+# curvatures), cut down by deleting faces while the fit still gives one NaN vertex. Round-off
+# decides it: shifted or scaled, the piece fits.
+ABC1_SHEET_V = np.array([
+    [-0.06268688892231496, -0.06130617474915102, 0.2065632904874539],
+    [-0.062256757298404984, 0.06130617474915102, 0.19584287045080145],
+    [-0.0431680224535751, -0.06130617474915102, 0.19631580371280513],
+    [-0.04316802245357515, -0.06130617474915102, 0.20704438800288735],
+    [-0.04316802245357515, 0.06130617474915102, 0.19631580371280513],
+    [-0.0431680224535751, 0.06130617474915102, 0.20704438800288735],
+    [-0.02407928760874532, -0.06130617474915102, 0.19584287045080145],
+    [-0.02407928760874532, 0.06130617474915102, 0.19584287045080145],
+    [-0.02364915598483535, -0.06130617474915102, 0.2065632904874539],
+    [-0.02364915598483535, 0.06130617474915102, 0.2065632904874539],
+    [-0.005037393819248544, -0.06130617474915102, 0.19442520358982585],
+    [-0.005037393819248544, 0.06130617474915102, 0.19442520358982585],
+    [-0.004177692538212043, -0.06130617474915102, 0.205121148849126],
+    [-0.004177692538212043, 0.06130617474915102, 0.205121148849126],
+    [0.013910925757204535, -0.06130617474915102, 0.19206627383673275],
+    [0.013910925757204535, 0.06130617474915102, 0.19206627383673275],
+    [0.015199075009667827, -0.06130617474915102, 0.20272146976063232],
+    [0.015199075009667827, 0.06130617474915102, 0.20272146976063232],
+    [0.03271918972402226, -0.06130617474915102, 0.18877190766313293],
+    [0.03443409655182776, -0.06130617474915102, 0.19937007969358356],
+])  # fmt: skip
+ABC1_SHEET_F = np.array([
+    [15, 17, 11], [17, 13, 11], [13, 9, 7], [7, 9, 4], [9, 5, 4], [4, 5, 1], [13, 12, 9],
+    [12, 8, 9], [9, 8, 5], [0, 3, 2], [3, 8, 6], [8, 12, 10], [10, 12, 14], [12, 16, 14],
+    [14, 16, 18], [16, 19, 18], [1, 2, 4], [18, 19, 14], [19, 16, 14], [14, 16, 10], [16, 12, 10],
+    [10, 12, 6], [12, 8, 6], [5, 8, 9], [8, 12, 9], [9, 12, 13], [5, 9, 7], [7, 9, 11],
+    [9, 13, 11],
+])  # fmt: skip
+
+
+def test_vertices_libigl_cannot_fit_make_their_points_invalid_instead_of_raising():
+    import igl
+
+    V, F = ABC1_SHEET_V, ABC1_SHEET_F
+    pv1, pv2 = igl.principal_curvature(V, F, 2)[2:4]
+    nan = ~np.isfinite(pv1 + pv2)
+    assert nan.any()  # the defect: before, these tensors were NaN and eigh raised
+    T, bad = vertex_tensors(V, F, 2)
+    assert np.isfinite(T).all() and (T[nan] == 0).all() and bad[nan].all()
+    P = V[F].mean(axis=1)  # one point per face
+    p = mesh_principal(V, F, P)
+    for a in (p.k1, p.k2, p.d1, p.d2, p.normal, p.points):
+        assert np.isfinite(a).all()
+    assert not p.valid[nan[F].any(axis=1)].any()
