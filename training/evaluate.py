@@ -44,7 +44,11 @@ runtime's pipeline does for a cloud without normals; ``refine_normals`` sets the
   (a mesh reference's rows marked ``"reference"``), each with the counts (``points``
   evaluated, ``valid``, ``aniso_points``, ``curved_points``, and ``shapes``);
   ``not_available`` is ``{shape id: reason}`` for the shapes without a reference (coarse
-  meshes) or whose cache is not the rebuilt shape
+  meshes) or whose cache is not the rebuilt shape; ``headline_points``, ``ae_headline`` and
+  ``ae_headline_reference``: the headline's own reading (against the teacher, over the
+  teacher-anisotropic points) where the reference is valid, of the field and of the
+  reference's directions (:func:`headline_rows`): with exact directions, the lowest figure
+  the teacher reading can give a field that is right
 
 Figures are pooled over points (AE, SDF) and averaged over shapes (IoU).
 """
@@ -150,8 +154,9 @@ def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.n
     Returns
     -------
     ``{name: (k,) AE}`` plus the masks ``"valid"``, ``"aniso"``, ``"curved"`` ``(k,) bool``
-    (both within ``valid``), computed at the clean cached positions, and ``"reference"``
-    (``"implicit"`` or the mesh estimator); the reason (str) where the shape has no
+    (both within ``valid``), computed at the clean cached positions, ``"reference"``
+    (``"implicit"`` or the mesh estimator) and ``"direction"`` ``(k, 3)``, the reference's
+    first principal direction (draw frame); the reason (str) where the shape has no
     reference (:class:`training.exact_directions.NoReference`) or its cache is not the
     rebuilt shape, and for an augmented ``dataset`` (whose draws are not replayed).
     """
@@ -182,21 +187,43 @@ def exact_errors(dataset, i: int, rng: np.random.Generator, item: dict, at: np.n
     out = {name: metrics.angular_error(a, d1, d2) for name, a in fields.items()}
     aniso = valid & metrics.anisotropic_mask(k1, k2)
     return {**out, "valid": valid, "aniso": aniso, "curved": valid & curved,
-            "reference": shape.reference}  # fmt: skip
+            "reference": shape.reference, "direction": d1}  # fmt: skip
+
+
+def headline_rows(row: dict, u: np.ndarray, n: np.ndarray, aniso: np.ndarray,
+                  ae_field: np.ndarray) -> dict:  # fmt: skip
+    """The headline's reading at the points of an :func:`exact_errors` dict ``row``: the
+    mask ``"headline"`` (the teacher-anisotropic points ``aniso (k,)`` where the reference
+    is valid), ``"field_vs_teacher"`` (``ae_field (k,)``, the field's AE against the
+    teacher) and ``"reference_vs_teacher"``, the reference's own direction scored as the
+    headline scores the field, against the teacher cross ``(u, n x u)`` (``u, n (k, 3)``).
+    Where the reference is exact, that is the teacher reading's floor: a field equal to the
+    principal directions scores it."""
+    d = tangent_unit(row["direction"], n)
+    return {"headline": row["valid"] & aniso, "field_vs_teacher": ae_field,
+            "reference_vs_teacher": metrics.angular_error(d, u, np.cross(n, u))}  # fmt: skip
 
 
 def exact_figures(rows: list[dict]) -> dict:
     """Pooled figures of :func:`exact_errors`' dicts (fields ``"field"``, ``"head"`` and
-    ``"teacher"``): ``{"shapes", "points", "valid", "aniso_points", "ae_aniso",
-    "ae_aniso_head", "ae_aniso_teacher", "curved_points", "ae_curved", ...}``."""
+    ``"teacher"``) with :func:`headline_rows`' entries: ``{"shapes", "points", "valid",
+    "aniso_points", "ae_aniso", "ae_aniso_head", "ae_aniso_teacher", "curved_points",
+    "ae_curved", ..., "headline_points", "ae_headline", "ae_headline_reference"}``, the last
+    two over the ``headline`` points: the field and the reference against the teacher."""
+    keys = ("field", "head", "teacher", "valid", "aniso", "curved", "headline",
+            "field_vs_teacher", "reference_vs_teacher")  # fmt: skip
     pool = {k: np.concatenate([r[k] for r in rows]) if rows else np.zeros(0, dtype=bool)
-            for k in ("field", "head", "teacher", "valid", "aniso", "curved")}  # fmt: skip
+            for k in keys}  # fmt: skip
     out = {"shapes": len(rows), "points": len(pool["valid"]), "valid": int(pool["valid"].sum())}
     for part in ("aniso", "curved"):
         m = pool[part]
         out[f"{part}_points"] = int(m.sum())
         for name, suffix in (("field", ""), ("head", "_head"), ("teacher", "_teacher")):
             out[f"ae_{part}{suffix}"] = _mean(pool[name][m])
+    m = pool["headline"]
+    out["headline_points"] = int(m.sum())
+    out["ae_headline"] = _mean(pool["field_vs_teacher"][m])
+    out["ae_headline_reference"] = _mean(pool["reference_vs_teacher"][m])
     return out
 
 
@@ -332,12 +359,15 @@ def evaluate(
         ae_t.append(metrics.angular_error(a, u, np.cross(n, u)))
         ae_h.append(metrics.angular_error(head, u, np.cross(n, u)))
         ae_pd.append(metrics.angular_error(a, d1, np.cross(n, d1)))
+        k = item["cf_k"].astype(np.float64)
+        aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
         if exact:
             rng = np.random.default_rng([seed, 7, i])
             fields = {"field": a, "head": head, "teacher": u}
-            exact_rows.append(exact_errors(dataset, i, rng, item, at, fields, noise))
-        k = item["cf_k"].astype(np.float64)
-        aniso.append(metrics.anisotropic_mask(k[:, 0], k[:, 1]))
+            row = exact_errors(dataset, i, rng, item, at, fields, noise)
+            if not isinstance(row, str):
+                row |= headline_rows(row, u, n, aniso[-1], ae_t[-1])
+            exact_rows.append(row)
         flat.append(np.abs(k).sum(axis=1) < FLAT_CURVATURE)
         ok = ~out["sdf_missing"]
         sdf_err.append(np.abs(out["sdf"][ok] - item["sdf"][ok]))

@@ -281,6 +281,10 @@ def test_exact_figures_are_read_at_the_clean_cached_points(tmp_path, noise):
     assert ex["points"] == 300 and ex["valid"] > 290  # a smooth torus: all but a few
     assert ex["valid"] >= ex["aniso_points"] >= ex["curved_points"] > 150
     assert ex["ae_aniso_teacher"] < 2e-3 and ex["ae_curved_teacher"] < 2e-3
+    # the headline's reading where the reference is valid: the exact directions score ~0
+    # against a teacher that is them, the untrained field does not
+    assert ex["valid"] >= ex["headline_points"] > 150
+    assert ex["ae_headline_reference"] < 2e-3 and ex["ae_headline"] > 10 * 2e-3
     assert 0 <= ex["ae_aniso"] <= np.sqrt(2) - 1 and ex["ae_aniso_head"] > 10 * 2e-3
     # the headline figures are untouched by the exact ones (up to the BLAS's summation
     # order, which can change between two forward passes on a loaded machine: about 1e-11)
@@ -295,7 +299,9 @@ def test_exact_figures_pool_the_shapes_points():
     def row(ae, aniso, curved):
         ae, aniso, curved = np.array(ae), np.array(aniso), np.array(curved)
         return {"field": ae, "head": 2 * ae, "teacher": 3 * ae, "valid": aniso | curved,
-                "aniso": aniso, "curved": curved, "reference": reference}  # fmt: skip
+                "aniso": aniso, "curved": curved, "reference": reference,
+                "headline": curved, "field_vs_teacher": 4 * ae,
+                "reference_vs_teacher": 5 * ae}  # fmt: skip
 
     reference, coarse = "implicit", "coarse polyhedron: 250 faces"
     rows = [row([0.1, 0.3, 0.5], [True, True, False], [True, False, False]),
@@ -307,6 +313,8 @@ def test_exact_figures_pool_the_shapes_points():
     assert ex["ae_aniso"] == pytest.approx(0.25) and ex["ae_aniso_head"] == pytest.approx(0.5)
     assert ex["ae_curved"] == pytest.approx(0.25)
     assert ex["ae_curved_teacher"] == pytest.approx(0.75)
+    assert ex["headline_points"] == 2 and ex["ae_headline"] == pytest.approx(1.0)
+    assert ex["ae_headline_reference"] == pytest.approx(1.25)
     assert ex["by_family"]["cad"]["ae_aniso"] == pytest.approx(0.3)
     assert ex["by_shape"]["torus/9"]["ae_curved"] == pytest.approx(0.1)
     assert np.isnan(exact_breakdown(["mesh/x.obj"], ["no mesh"])["ae_aniso"])
@@ -320,6 +328,22 @@ def test_exact_figures_pool_the_shapes_points():
     assert ex2["by_shape"]["mesh/x.obj"]["reference"] == "mesh: libigl"
     assert ex2["by_family"]["mesh"]["reference"] == "mesh: libigl"
     assert "reference" not in ex2["by_shape"]["torus/9"] and ex2["not_available"] == {}
+
+
+def test_headline_rows_score_the_reference_as_the_headline_scores_the_field():
+    from training.evaluate import headline_rows
+
+    n = np.tile([0.0, 0.0, 1.0], (3, 1))
+    u = np.tile([1.0, 0.0, 0.0], (3, 1))
+    # the reference along the teacher's second axis, at 45 degrees to it, and tilted out of
+    # the tangent plane (projected first)
+    direction = np.array([[0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, 0.0, 0.5]])
+    row = {"direction": direction, "valid": np.array([True, True, False])}
+    aniso, ae = np.array([True, False, True]), np.array([0.1, 0.2, 0.3])
+    out = headline_rows(row, u, n, aniso, ae)
+    assert out["headline"].tolist() == [True, False, False]
+    assert out["field_vs_teacher"] is ae
+    assert out["reference_vs_teacher"] == pytest.approx([0.0, np.sqrt(2) - 1, 0.0], abs=1e-12)
 
 
 def test_a_fine_shared_mesh_gets_an_exact_row_against_its_mesh_reference(tmp_path, monkeypatch):
