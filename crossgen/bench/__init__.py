@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import importlib
 import platform
+import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 SUITES = {
@@ -37,6 +39,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )  # fmt: skip
     p.add_argument("--write", action="store_true", help="append the rows to docs/BENCHMARKS.md")
     p.add_argument("--docs", default="docs/BENCHMARKS.md", help="file --write appends to")
+
+
+def median_times(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall-clock and median process CPU seconds of ``repeats`` calls of ``fn()``."""
+    wall, cpu = [], []
+    for _ in range(repeats):
+        w, c = time.perf_counter(), time.process_time()
+        fn()
+        wall.append(time.perf_counter() - w)
+        cpu.append(time.process_time() - c)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def format_table(rows: list[dict]) -> str:

@@ -16,11 +16,12 @@ Feature rows: mean and 95th percentile ``|sin|`` between field and sharp edge
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 from pathlib import Path
 
 import numpy as np
+
+from crossgen.bench import median_times
 
 MESHES = Path(__file__).resolve().parents[3] / "shared" / "meshes"
 TIMING_MESH = "organic/meshes__skull.obj"
@@ -41,16 +42,6 @@ def _load(rel: str) -> tuple[np.ndarray, np.ndarray]:
     return normalize.Normalization.fit(shape.vertices).apply(shape.vertices), shape.faces
 
 
-def _median_times(fn, repeats: int) -> tuple[float, float]:
-    wall, cpu = [], []
-    for _ in range(repeats):
-        w, c = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - w)
-        cpu.append(time.process_time() - c)
-    return statistics.median(wall), statistics.median(cpu)
-
-
 def timing_rows(name: str, V: np.ndarray, F: np.ndarray, repeats: int) -> list[dict]:
     """One row per stage for the mesh ``V, F``."""
     from crossgen import curvature, field, mesh
@@ -64,7 +55,7 @@ def timing_rows(name: str, V: np.ndarray, F: np.ndarray, repeats: int) -> list[d
     }
     rows = []
     for stage, fn in stages.items():
-        wall, cpu = _median_times(fn, repeats)
+        wall, cpu = median_times(fn, repeats)
         row = {
             "input": name,
             "faces": int(len(F)),

@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from crossgen import io, normals, sample
+from crossgen.bench import median_times
 from crossgen.formats.glb import write_glb
 from crossgen.formats.stl import merge_corners
 
@@ -80,17 +81,6 @@ def stl_binary(V: np.ndarray, F: np.ndarray) -> bytes:
     return b"\0" * 80 + np.uint32(len(F)).tobytes() + tri.tobytes()
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
-    """Median wall-clock and median process CPU seconds of ``repeats`` calls."""
-    wall, cpu = [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        fn()
-        wall.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    return statistics.median(wall), statistics.median(cpu)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--grid", type=int, default=1000, help="torus grid side (n^2 vertices)")
@@ -131,7 +121,7 @@ def main() -> None:
             ("t.npz", "NPZ"),
         ]:
             size = (d / name).stat().st_size
-            s = timed(lambda n=name: io.load(d / n), args.repeats)
+            s = median_times(lambda n=name: io.load(d / n), args.repeats)
             rows.append(
                 (f"load {label}, synthetic torus {len(V)} v / {len(F)} f, {size / 1e6:.0f} MB", s)
             )
@@ -143,7 +133,7 @@ def main() -> None:
     ]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            s = timed(lambda n=name: io.load(SHARED / n), args.repeats)
+            s = median_times(lambda n=name: io.load(SHARED / n), args.repeats)
             shape = io.load(SHARED / name)
         size = (SHARED / name).stat().st_size / 1e6
         rows.append(
@@ -154,7 +144,10 @@ def main() -> None:
         )
     corners = np.random.default_rng(0).random((300_000, 3))
     rows.append(
-        ("STL vertex merge, 300k corners", timed(lambda: merge_corners(corners), args.repeats))
+        (
+            "STL vertex merge, 300k corners",
+            median_times(lambda: merge_corners(corners), args.repeats),
+        )
     )
     bunny = io.load(SHARED / "organic/pmp-data__bunny.off")
     pts, _, _ = sample.sample_surface(bunny.vertices, bunny.faces, 150_000, seed=0)
@@ -162,7 +155,7 @@ def main() -> None:
     rows.append(
         (
             "estimate_normals, 150k points (pmp bunny), k=16",
-            timed(lambda: normals.estimate_normals(pts), args.repeats),
+            median_times(lambda: normals.estimate_normals(pts), args.repeats),
         )
     )
     print("| measurement | median wall s | median CPU s |\n|---|---|---|")

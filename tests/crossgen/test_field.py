@@ -178,6 +178,16 @@ def test_bench_timing_rows():
     assert rows[2]["target_s"] == pytest.approx(2.0 * len(s.F) / 100_000, abs=0.01)
 
 
+def test_bench_median_times_are_the_medians_of_the_calls():
+    import time
+
+    from crossgen.bench import median_times
+
+    naps = iter([0.0, 0.05, 0.01])  # a sleep costs wall time, almost no CPU
+    wall, cpu = median_times(lambda: time.sleep(next(naps)), 3)
+    assert 0.01 <= wall < 0.05 and cpu < 0.01
+
+
 def test_inconsistent_orientation_gives_the_same_field(solved):
     s, u = solved["torus"]
     rng = np.random.default_rng(3)
