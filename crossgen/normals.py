@@ -695,7 +695,7 @@ def _nearest_centres(
     return near, cand
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _height_residual(q, c, frame, coef):
     """Height of point ``q`` above the quadric ``coef`` in ``frame`` at ``c``."""
     d0, d1, d2 = q[0] - c[0], q[1] - c[1], q[2] - c[2]
@@ -710,13 +710,13 @@ def _height_residual(q, c, frame, coef):
 def _best_quadric(p, pts, cand, c, frames, coef, variance):
     """Per row: the candidate centre whose quadric best fits the points ``p[pts[row]]``.
 
-    The row's points are copied once into a buffer and each candidate's heights (the
-    expressions of :func:`_height_residual`, in its order) are taken over them in one loop,
-    which the compiler vectorises; the sum of squares is then added up in point order. It only
-    grows (rounding is monotone), so a candidate is abandoned as soon as its partial score is
-    no better than the best so far. The same choice as the full sums one point at a time,
-    about 2x faster on noisy 150k-point clouds (docs/BENCHMARKS.md, "The product path at 150k
-    points (session 12)").
+    The row's points are copied once into a buffer and each candidate's heights
+    (:func:`_height_residual`, inlined by numba: as a call the loop is 2x slower) are taken
+    over them in one loop, which the compiler vectorises; the sum of squares is then added up
+    in point order. It only grows (rounding is monotone), so a candidate is abandoned as soon
+    as its partial score is no better than the best so far. The same choice as the full sums
+    one point at a time, about 2x faster on noisy 150k-point clouds (docs/BENCHMARKS.md, "The
+    product path at 150k points (session 12)").
     """
     rows, kl = pts.shape
     best = np.zeros(rows, dtype=np.int64)
@@ -729,20 +729,9 @@ def _best_quadric(p, pts, cand, c, frames, coef, variance):
         score = np.inf
         for t in range(cand.shape[1]):
             q = cand[r, t]
-            c0, c1, c2 = c[q, 0], c[q, 1], c[q, 2]
-            f = frames[q]
-            f00, f01, f02 = f[0, 0], f[0, 1], f[0, 2]
-            f10, f11, f12 = f[1, 0], f[1, 1], f[1, 2]
-            f20, f21, f22 = f[2, 0], f[2, 1], f[2, 2]
-            k0, k1, k2 = coef[q, 0], coef[q, 1], coef[q, 2]
-            k3, k4, k5 = coef[q, 3], coef[q, 4], coef[q, 5]
+            cq, fq, kq = c[q], frames[q], coef[q]
             for j in range(kl):
-                d0, d1, d2 = X[j, 0] - c0, X[j, 1] - c1, X[j, 2] - c2
-                h = d0 * f00 + d1 * f01 + d2 * f02
-                x = d0 * f10 + d1 * f11 + d2 * f12
-                y = d0 * f20 + d1 * f21 + d2 * f22
-                h -= k0 * x * x + k1 * x * y + k2 * y * y
-                H[j] = h - (k3 * x + k4 * y + k5)
+                H[j] = _height_residual(X[j], cq, fq, kq)
             s = 0.0
             lost = False
             for j in range(kl):
