@@ -49,6 +49,9 @@ class _Mesh:
         self.he: dict[tuple[int, int], int] = {}
         self.next_id = 0
         self.free: set[int] = set()
+        self.centroids: dict[int, np.ndarray] = {}  # face id -> centroid (see centroid)
+        self.guarded: dict[int, bool] = {}  # face id -> a protected vertex among its corners
+        self.rings: dict[int, list[tuple[int, ...]] | None] = {}  # vertex -> _ring, as built
         for f in faces:
             self.add(tuple(int(x) for x in f))
         # indices without faces (unused lattice points, collapsed vertices): a vertex split
@@ -59,7 +62,10 @@ class _Mesh:
         fid = self.next_id
         self.next_id += 1
         self.faces[fid] = f
+        protected, rings = self.protected, self.rings
+        self.guarded[fid] = any([protected[a] for a in f])
         for k, a in enumerate(f):
+            rings.pop(a, None)
             self.vf.setdefault(a, set()).add(fid)
             self.he[(a, f[(k + 1) % len(f)])] = fid
         self.free.difference_update(f)
@@ -67,11 +73,29 @@ class _Mesh:
 
     def remove(self, fid: int) -> None:
         f = self.faces.pop(fid)
+        self.centroids.pop(fid, None)
+        del self.guarded[fid]
+        rings = self.rings
         for k, a in enumerate(f):
+            rings.pop(a, None)
             self.vf[a].discard(fid)
             self.he.pop((a, f[(k + 1) % len(f)]), None)
             if not self.vf[a]:
                 self.free.add(a)
+
+    def move(self, v: int, p) -> None:
+        """Set ``P[v]``; the centroids of the faces at ``v`` are forgotten."""
+        self.P[v] = p
+        for fid in self.vf.get(v, ()):
+            self.centroids.pop(fid, None)
+
+    def centroid(self, fid: int) -> np.ndarray:
+        """``(3,)`` mean of the corners of face ``fid`` (:func:`_mean`), computed once per face
+        and position of its corners."""
+        c = self.centroids.get(fid)
+        if c is None:
+            c = self.centroids[fid] = _mean(self.P, list(self.faces[fid]))
+        return c
 
     def neighbours(self, v: int, faces: list[tuple[int, ...]]) -> set[int]:
         out = set()
@@ -116,13 +140,13 @@ def _corner_ok(pts: np.ndarray, reflex: bool = False) -> bool:
 _LARGE_POLYGON = 6
 
 
-def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gone: set[int],
-              pos: dict[int, np.ndarray], limit: float = np.inf) -> float | None:  # fmt: skip
+def _defect_change(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]],
+                   gone: set[int]) -> int | None:  # fmt: skip
     """Change of the defect when faces ``removed`` are replaced by ``added`` (vertices ``gone``
-    disappear, ``pos`` moves vertices); ``None`` when the result is not a valid closed manifold
-    or the change exceeds ``limit`` (checked first, as it is the cheap part)."""
-    faces, vf, he = mesh.faces, mesh.vf, mesh.he
-    delta = 0  # an integer sum, returned as float (exact, so the order of terms is free)
+    disappear); ``None`` when a new face is degenerate or a vertex is left with under three
+    faces (the cheap part of the test of an operation)."""
+    faces, vf = mesh.faces, mesh.vf
+    delta = 0  # an integer sum (exact, so the order of terms is free)
     count: dict[int, int] = {}
     get = count.get
     for fid in removed:
@@ -152,8 +176,14 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
             return None
         if c:
             delta += abs(after - 4) - abs(before - 4)
-    if delta > limit:
-        return None
+    return delta
+
+
+def _is_valid(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]],
+              pos: dict[int, np.ndarray]) -> bool:  # fmt: skip
+    """Whether replacing faces ``removed`` by ``added`` (``pos`` moves vertices) leaves a closed,
+    edge-manifold, consistently oriented mesh without folded or degenerate corners."""
+    faces, he = mesh.faces, mesh.he
     removed_set = set(removed)
     # directed edges: new ones must not exist elsewhere, and every edge must keep its reverse
     new_he: set[tuple[int, int]] = set()
@@ -162,16 +192,16 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
         for k in range(n):
             e = (f[k], f[(k + 1) % n])
             if e in new_he:
-                return None
+                return False
             owner = he.get(e)
             if owner is not None and owner not in removed_set:
-                return None
+                return False
             new_he.add(e)
     for a, b in new_he:
         if (b, a) not in new_he:
             owner = he.get((b, a))
             if owner is None or owner in removed_set:
-                return None
+                return False
     # an old edge whose partner face is replaced must come back in the new faces
     for fid in removed:
         f = faces[fid]
@@ -180,7 +210,7 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
             a, b = f[k], f[(k + 1) % n]
             owner = he.get((b, a))
             if owner is not None and owner not in removed_set and (a, b) not in new_he:
-                return None
+                return False
     P = mesh.P
     for f in added:
         if pos and not pos.keys().isdisjoint(f):
@@ -188,8 +218,8 @@ def _evaluate(mesh: _Mesh, removed: list[int], added: list[tuple[int, ...]], gon
         else:
             pts = P[list(f)]
         if not _corner_ok(pts, len(f) >= _LARGE_POLYGON):
-            return None
-    return float(delta)
+            return False
+    return True
 
 
 def _collapse(mesh: _Mesh, a: int, b: int, diagonal_of: int = -1):
@@ -251,7 +281,17 @@ def _rotate_edge(mesh: _Mesh, a: int, b: int, step: int):
 
 def _ring(mesh: _Mesh, v: int) -> list[tuple[int, ...]] | None:
     """Faces around ``v`` in order, each rotated to start at ``v``: ``(v, n_{i+1}, .., n_i)``,
-    so that face ``i + 1`` starts with the edge ``v n_{i+1}`` (``None`` if not a closed fan)."""
+    so that face ``i + 1`` starts with the edge ``v n_{i+1}`` (``None`` if not a closed fan).
+    Kept until a face at ``v`` changes (``_Mesh.rings``); not to be modified."""
+    rings = mesh.rings
+    if v in rings:
+        return rings[v]
+    ring = rings[v] = _fan(mesh, v)
+    return ring
+
+
+def _fan(mesh: _Mesh, v: int) -> list[tuple[int, ...]] | None:
+    """:func:`_ring`, built from the faces at ``v``."""
     fids = mesh.vf.get(v)
     if not fids:
         return None
@@ -376,19 +416,152 @@ def _candidates(mesh: _Mesh, protected: list[bool], verts: set[int] | None = Non
     return out
 
 
+def _quick_delta(mesh: _Mesh, op) -> int | float | None:
+    """The defect change of ``op`` from valences and face sizes alone, without building it:
+    ``None`` when it cannot be built or replaces a face with a protected corner, else the
+    change :func:`_defect_change` gives whenever it gives one (``-inf``: not worked out here).
+    An operation whose quick change exceeds a limit is turned down as it would be built."""
+    kind = op[0]
+    if kind == "collapse":
+        return _collapse_delta(mesh, op[1], op[2], -1)
+    if kind == "remove" or kind == "rotate":
+        return _edge_delta(mesh, op[1], op[2], op[3] if kind == "rotate" else 0)
+    if kind == "diagonal":
+        f = mesh.faces.get(op[1])
+        if f is None or len(f) != 4:
+            return None
+        return _collapse_delta(mesh, f[op[2]], f[op[2] + 2], op[1])
+    if kind == "vsplit":
+        return _split_vertex_delta(mesh, op[1], op[2], op[3])
+    return _split_face_delta(mesh, op[1], op[2])
+
+
+def _change(valence: int, by: int) -> int:
+    """Change of ``|valence - 4|`` when the valence changes by ``by``."""
+    return abs(valence + by - 4) - abs(valence - 4)
+
+
+def _collapse_delta(mesh: _Mesh, a: int, b: int, diagonal_of: int) -> int | None:
+    """:func:`_quick_delta` of :func:`_collapse`: ``b`` goes, ``a`` takes its faces, the faces
+    on both lose ``b`` (triangles vanish, and so does quad ``diagonal_of``)."""
+    vf, faces, guarded = mesh.vf, mesh.faces, mesh.guarded
+    A, B = vf.get(a), vf.get(b)
+    if not A or not B:
+        return None
+    for g in A:
+        if guarded[g]:
+            return None
+    for g in B:
+        if guarded[g]:
+            return None
+    both = A & B
+    delta = -abs(len(B) - 4)  # b disappears
+    lost: dict[int, int] = {}  # other vertices that lose a face: the third corners of triangles
+    kept = 0  # faces on both that stay (with one side fewer)
+    for g in both:
+        f = faces[g]
+        n = len(f)
+        if g == diagonal_of:  # the quad vanishes, its two other corners lose it
+            for x in f:
+                if x != a and x != b:
+                    lost[x] = lost.get(x, 0) + 1
+            continue
+        if n > 3:
+            kept += 1
+            delta += abs(n - 5) - abs(n - 4)
+        else:
+            delta -= 1
+            for x in f:
+                if x != a and x != b:
+                    lost[x] = lost.get(x, 0) + 1
+    by = len(B) - 2 * len(both) + kept
+    if by:
+        delta += _change(len(A), by)
+    for x, k in lost.items():
+        delta += _change(len(vf[x]), -k)
+    return delta
+
+
+def _edge_delta(mesh: _Mesh, a: int, b: int, step: int) -> int | None:
+    """:func:`_quick_delta` of :func:`_remove_edge` (``step`` 0) and :func:`_rotate_edge`."""
+    he = mesh.he
+    f0, f1 = he.get((a, b)), he.get((b, a))
+    if f0 is None or f1 is None or f0 == f1:
+        return None
+    guarded = mesh.guarded
+    if guarded[f0] or guarded[f1]:
+        return None
+    vf, faces = mesh.vf, mesh.faces
+    p, q = faces[f0], faces[f1]
+    delta = _change(len(vf[a]), -1) + _change(len(vf[b]), -1)  # both end inside one face
+    if step == 0:  # one face of len(p) + len(q) - 2 sides
+        return delta + abs(len(p) + len(q) - 6) - abs(len(p) - 4) - abs(len(q) - 4)
+    # the sizes stay; the new edge joins the corners after b in p and after a in q (step 1) or
+    # those before a in p and before b in q (step -1)
+    if step == 1:
+        c, d = p[(p.index(b) + 1) % len(p)], q[(q.index(a) + 1) % len(q)]
+    else:
+        c, d = p[p.index(a) - 1], q[q.index(b) - 1]
+    return delta + _change(len(vf[c]), 1) + _change(len(vf[d]), 1)
+
+
+def _split_vertex_delta(mesh: _Mesh, v: int, i: int, j: int) -> int | None:
+    """:func:`_quick_delta` of :func:`_split_vertex`: ``v`` keeps the faces outside ``i+1 ..
+    j-1`` of its ring, the new vertex gets faces ``i .. j``, which two gain a side."""
+    fids = mesh.vf.get(v)
+    if not fids:
+        return None
+    guarded = mesh.guarded
+    for g in fids:
+        if guarded[g]:
+            return None
+    ring = _ring(mesh, v)
+    if ring is None or not 2 <= j - i <= len(ring) - 2:
+        return None
+    k = len(ring)
+    if j >= k:  # a stale candidate (the ring lost faces): built as it comes
+        return -np.inf
+    si, sj = len(ring[i]), len(ring[j])
+    return (_change(k, i + 1 - j) + abs(j - i - 3) + abs(si - 3) - abs(si - 4)
+            + abs(sj - 3) - abs(sj - 4))  # fmt: skip
+
+
+def _split_face_delta(mesh: _Mesh, fid: int, k: int) -> int | float | None:
+    """:func:`_quick_delta` of :func:`_split_face`: a quad and a polygon of two sides fewer,
+    corners ``k`` and ``k + 3`` gain a face."""
+    f = mesh.faces.get(fid)
+    if f is None or k >= len(f) or mesh.guarded[fid]:
+        return None
+    n = len(f)
+    if n < 6:
+        return -np.inf
+    vf = mesh.vf
+    return (abs(n - 6) - abs(n - 4) + _change(len(vf[f[k]]), 1)
+            + _change(len(vf[f[(k + 3) % n]]), 1))  # fmt: skip
+
+
 def _try(mesh: _Mesh, op, protected: list[bool], limit: float = np.inf):
     """``(defect change, built operation)`` of a valid operation changing the defect by at most
-    ``limit``, else ``None``."""
+    ``limit``, else ``None``. With the mesh's own flags, :func:`_quick_delta` first turns down
+    the operations that touch a protected vertex or change the defect by more than ``limit``
+    without building them."""
+    if protected is mesh.protected:
+        quick = _quick_delta(mesh, op)
+        if quick is None or quick > limit:
+            return None
     built = _build(mesh, op)
     if built is None:
         return None
+    removed, added, gone, pos = built
     faces = mesh.faces
-    for fid in built[0]:
+    for fid in removed:
         for v in faces[fid]:
             if protected[v]:
                 return None
-    delta = _evaluate(mesh, *built, limit=limit)
-    return None if delta is None else (delta, built)
+    delta = _defect_change(mesh, removed, added, gone)
+    if delta is None or delta > limit or not _is_valid(mesh, removed, added, pos):
+        return None
+    return float(delta), built
 
 
 def _apply(mesh: _Mesh, built):
@@ -400,7 +573,7 @@ def _apply(mesh: _Mesh, built):
         mesh.remove(fid)
     new_ids = [mesh.add(f) for f in added]
     for v, p in pos.items():
-        mesh.P[v] = p
+        mesh.move(v, p)
     return new_ids, old_faces, old_pos
 
 
@@ -411,7 +584,7 @@ def _undo(mesh: _Mesh, record) -> None:
     for f in old_faces:
         mesh.add(f)
     for v, p in old_pos.items():
-        mesh.P[v] = p
+        mesh.move(v, p)
 
 
 def _irregular_count(mesh: _Mesh, verts: set[int]) -> int:
@@ -488,22 +661,37 @@ def _grow(mesh: _Mesh, verts: set[int] | None) -> set[int] | None:
 def _defect_points(mesh: _Mesh, verts: set[int]) -> np.ndarray:
     """Positions of the irregular vertices in ``verts`` and the centroids of the non-quad
     faces among their faces, ``(k, 3)``."""
-    vf, faces, P = mesh.vf, mesh.faces, mesh.P
+    vf, faces = mesh.vf, mesh.faces
     rows = [v for v in verts if len(vf.get(v, ())) not in (0, 4)]
-    pts = [P[v] for v in rows]
-    for g in {g for v in verts for g in vf.get(v, ())}:
-        f = faces[g]
-        if len(f) != 4:
-            pts.append(_mean(P, list(f)))
-    return np.array(pts).reshape(-1, 3)
+    around = {g for v in verts for g in vf.get(v, ())}  # the order of the old loop over it
+    centres = [mesh.centroid(g) for g in around if len(faces[g]) != 4]
+    if not centres:
+        return mesh.P[rows]
+    return np.concatenate((mesh.P[rows], np.array(centres)))
 
 
 def _attraction(pts: np.ndarray, cap: float) -> float:
     """Sum over pairs of defects of their distance, capped: lower when defects gather."""
     if len(pts) < 2:
         return 0.0
-    d = np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2))
-    return float(np.minimum(d, cap).sum()) * 0.5
+    return float(_capped_distances(pts, cap).sum()) * 0.5
+
+
+@numba.njit(cache=True)
+def _capped_distances(pts: np.ndarray, cap: float) -> np.ndarray:
+    """``(k, k)`` distances between the rows of ``pts (k, 3)``, at most ``cap``: numpy's
+    ``np.minimum(np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2)), cap)`` bit for bit
+    for finite points (squares summed in axis order; a negated difference has the same square,
+    so each pair is worked out once; no temporaries of ``(k, k, 3)``)."""
+    k = len(pts)
+    out = np.zeros((k, k))
+    for i in range(k):
+        x, y, z = pts[i, 0], pts[i, 1], pts[i, 2]
+        for j in range(i + 1, k):
+            dx, dy, dz = x - pts[j, 0], y - pts[j, 1], z - pts[j, 2]
+            d = np.sqrt(dx * dx + dy * dy + dz * dz)
+            out[i, j] = out[j, i] = d if d < cap else cap
+    return out
 
 
 def _glide(mesh: _Mesh, protected: list[bool], h: float, rounds: int) -> None:

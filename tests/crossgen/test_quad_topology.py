@@ -266,3 +266,76 @@ def test_spare_index_is_least_unprotected_free_one():
         mesh = _Mesh(faces, P, protected)
         spare = [x for x in mesh.free if not protected[x]]
         assert _spare(mesh) == (min(spare) if spare else None)
+
+
+def _same_try(t1, t2) -> bool:
+    """Two results of ``_try`` (``None`` or ``(delta, (removed, added, gone, pos))``) agree."""
+    if t1 is None or t2 is None:
+        return t1 is t2
+    (d1, (r1, a1, g1, p1)), (d2, (r2, a2, g2, p2)) = t1, t2
+    return (d1, r1, a1, g1, sorted(p1)) == (d2, r2, a2, g2, sorted(p2)) and all(
+        np.array_equal(p1[v], p2[v]) for v in p1
+    )
+
+
+def _reference_defect_points(mesh, verts):
+    """``_defect_points`` as it was before session 15 (no cached centroids)."""
+    from crossgen.quad.topology import _mean
+
+    vf, faces, P = mesh.vf, mesh.faces, mesh.P
+    pts = [P[v] for v in verts if len(vf.get(v, ())) not in (0, 4)]
+    for g in {g for v in verts for g in vf.get(v, ())}:
+        if len(faces[g]) != 4:
+            pts.append(_mean(P, list(faces[g])))
+    return np.array(pts).reshape(-1, 3)
+
+
+def test_shortcuts_match_the_full_tests(monkeypatch):
+    """Along a whole cleanup of the ellipsoid's extracted polygons (with and without protected
+    vertices), at every try: the quick defect change equals the built operation's and turns an
+    operation down only where building and scoring it would; ``_try`` with the mesh's own flags
+    (the shortcuts) returns what it returns with a copy of them (the full tests); the defect
+    points with cached centroids and the attraction kernel are the uncached numpy values bit
+    for bit."""
+    from crossgen.quad import topology as T
+
+    captured = []
+    real = T.reduce_irregular
+    monkeypatch.setattr(T, "reduce_irregular", lambda *a, **k: captured.append(a) or real(*a, **k))
+    V, F, u = analytic_field("ellipsoid")
+    quad_mesh(V, F, u, target_faces=1500, seed=0)
+    faces, P, protected = captured[0]
+
+    tried, rejected, points = {}, [0], [0]
+    try_, defect_points, capped = T._try, T._defect_points, T._capped_distances
+
+    def checked_try(mesh, op, prot, limit=np.inf):
+        quick = T._quick_delta(mesh, op)
+        built = T._build(mesh, op)
+        full = None
+        if built is not None and not any(prot[v] for g in built[0] for v in mesh.faces[g]):
+            full = T._defect_change(mesh, *built[:3])
+        assert full is None if quick is None else quick == -np.inf or full in (None, quick)
+        t = try_(mesh, op, prot, limit)
+        assert _same_try(t, try_(mesh, op, list(prot), limit))
+        tried[op[0]] = tried.get(op[0], 0) + 1
+        rejected[0] += quick is None or quick > limit
+        return t
+
+    def checked_points(mesh, verts):
+        pts = defect_points(mesh, verts)
+        assert np.array_equal(pts, _reference_defect_points(mesh, verts))
+        ref = np.minimum(np.sqrt(((pts[:, None] - pts[None]) ** 2).sum(axis=2)), 0.05)
+        assert np.array_equal(capped(pts, 0.05), ref)
+        points[0] += len(pts) > 1
+        return pts
+
+    monkeypatch.setattr(T, "_try", checked_try)
+    monkeypatch.setattr(T, "_defect_points", checked_points)
+    guard = np.asarray(protected).copy()
+    guard[::23] = True
+    for prot in (protected, guard):
+        out, P2 = real([f.copy() for f in faces], P.copy(), prot)
+        assert defects(out)[2] == 0
+    assert set(tried) == {"collapse", "remove", "rotate", "diagonal", "split", "vsplit"}
+    assert rejected[0] > 0.5 * sum(tried.values()) and points[0] > 0
