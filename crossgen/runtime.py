@@ -411,9 +411,9 @@ class Predictor:
         mu : (m, d) float32, the encoder's latent mean there (no sampling)
         counts, seconds : cells and wall time per stage, as in :class:`EncodedState`
         """
-        return self._encode_latent(points, normals, None)
+        return self._encode_latent(points, normals, _Tables())
 
-    def _encode_latent(self, points, normals, tables: _Tables | None):
+    def _encode_latent(self, points, normals, tables: _Tables):
         """:meth:`encode_latent`, with the encoder pyramid of ``tables`` where it is the same
         grid (the pyramid depends on the occupied voxels only, not on the normals)."""
         pts = _check_points(points)
@@ -427,12 +427,9 @@ class Predictor:
         counts: dict[str, int] = {}
         t = time.perf_counter()
         coords, feats, _ = sparse.voxelize(pts, nrm, self.input_res, self.voxel_moments)
-        pyramid = None if tables is None else tables.get("encoder", coords)
-        if pyramid is None:
-            pyramid = sparse.encoder_pyramid(coords, self.input_res, self.encoder_levels)
-            if tables is not None:
-                tables.put("encoder", coords, pyramid)
-        levels, nbr, down = pyramid
+        levels, nbr, down = tables.get(
+            "encoder", coords, sparse.encoder_pyramid, coords, self.input_res, self.encoder_levels
+        )
         seconds["tables_encoder"] = time.perf_counter() - t
         counts["input_voxels"] = len(coords)
 
@@ -460,9 +457,9 @@ class Predictor:
         -------
         state : :class:`EncodedState` for :meth:`sdf`, :meth:`cross_field`, :meth:`extract_surface`
         """
-        return self._decode_latent(coords, mu, None)
+        return self._decode_latent(coords, mu, _Tables())
 
-    def _decode_latent(self, coords, mu, tables: _Tables | None) -> EncodedState:
+    def _decode_latent(self, coords, mu, tables: _Tables) -> EncodedState:
         """:meth:`decode_latent`, with the neighbour tables of ``tables`` for the levels whose
         spawned cells are the same as there."""
         coords = np.asarray(coords)
@@ -488,11 +485,7 @@ class Predictor:
             t = time.perf_counter()
             child = sparse.upsample_coords(coords)
             res *= 2
-            table = None if tables is None else tables.get(f"decoder_{i}", child)
-            if table is None:
-                table = sparse.neighbor_table(child, res)
-                if tables is not None:
-                    tables.put(f"decoder_{i}", child, table)
+            table = tables.get(f"decoder_{i}", child, sparse.neighbor_table, child, res)
             seconds[f"tables_decoder_{i}"] = time.perf_counter() - t
             t = time.perf_counter()
             child_feats, logit = self._run(sess, g, {"parent_feats": feats_l, "child_nbr": table})
@@ -728,20 +721,19 @@ class Predictor:
 class _Tables:
     """Sparse tables kept between encodes of one cloud (SDF-guided normals encode it
     ``rounds + 1`` times with other normals): per stage, the cells ``(m, 3)`` they were built
-    for and the tables. :meth:`get` gives them only for exactly the same cells, so a reused
+    for and the tables. :meth:`get` reuses them only for exactly the same cells, so a reused
     table is the one :mod:`crossgen.sparse` would build again (measured: session 12)."""
 
     def __init__(self) -> None:
         self._kept: dict[str, tuple[np.ndarray, object]] = {}
 
-    def get(self, stage: str, cells: np.ndarray):
+    def get(self, stage: str, cells: np.ndarray, build, *args):
+        """The tables of ``stage`` for ``cells (m, 3)``: the kept ones where they were built
+        for the same cells, else ``build(*args)`` (kept for the next call)."""
         kept = self._kept.get(stage)
         if kept is None or not np.array_equal(kept[0], cells):
-            return None
+            kept = self._kept[stage] = (cells.copy(), build(*args))
         return kept[1]
-
-    def put(self, stage: str, cells: np.ndarray, tables) -> None:
-        self._kept[stage] = (cells.copy(), tables)
 
 
 def _nearest_cell(points: np.ndarray, state: EncodedState) -> tuple[np.ndarray, np.ndarray]:

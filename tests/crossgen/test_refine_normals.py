@@ -106,8 +106,8 @@ def test_the_refined_encode_reuses_the_tables_and_gives_the_state_built_afresh(
     assert len(built) == 1  # three encodes of one cloud, one pyramid
 
     class Fresh(runtime._Tables):
-        def get(self, stage, cells):
-            return None
+        def get(self, stage, cells, build, *args):
+            return build(*args)
 
     monkeypatch.setattr(runtime, "_Tables", Fresh)
     fresh = pred.encode(pts, given, refine_normals=2)
