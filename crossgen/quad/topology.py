@@ -37,6 +37,22 @@ _GLIDE_RINGS = 6  # rings of faces around a move within which defects count
 _GLIDE_GAIN = 0.25  # least fall of the attraction (in edges) for a defect-neutral move
 
 
+class _Stars(dict):
+    """Vertex -> the corners of its faces, each once, in the order ``for g in vf[v] for x in
+    faces[g]`` first meets them (built when asked; the mesh drops a vertex's entry when a face
+    at it changes). A set filled from these tuples equals, in iteration order too, one filled
+    from the faces: the corners left out are repeats, and adding a member changes no set."""
+
+    def __init__(self, vf: dict[int, set[int]], faces: dict[int, tuple[int, ...]]):
+        super().__init__()
+        self.vf, self.faces = vf, faces
+
+    def __missing__(self, v: int) -> tuple[int, ...]:
+        faces = self.faces
+        star = self[v] = tuple(dict.fromkeys([x for g in self.vf.get(v, ()) for x in faces[g]]))
+        return star
+
+
 class _Mesh:
     """Polygon mesh with face and directed-edge tables (closed, manifold around free vertices)."""
 
@@ -52,6 +68,7 @@ class _Mesh:
         self.centroids: dict[int, np.ndarray] = {}  # face id -> centroid (see centroid)
         self.guarded: dict[int, bool] = {}  # face id -> a protected vertex among its corners
         self.rings: dict[int, list[tuple[int, ...]] | None] = {}  # vertex -> _ring, as built
+        self.stars = _Stars(self.vf, self.faces)
         for f in faces:
             self.add(tuple(int(x) for x in f))
         # indices without faces (unused lattice points, collapsed vertices): a vertex split
@@ -62,10 +79,11 @@ class _Mesh:
         fid = self.next_id
         self.next_id += 1
         self.faces[fid] = f
-        protected, rings = self.protected, self.rings
+        protected, rings, stars = self.protected, self.rings, self.stars
         self.guarded[fid] = any([protected[a] for a in f])
         for k, a in enumerate(f):
             rings.pop(a, None)
+            stars.pop(a, None)
             self.vf.setdefault(a, set()).add(fid)
             self.he[(a, f[(k + 1) % len(f)])] = fid
         self.free.difference_update(f)
@@ -75,9 +93,10 @@ class _Mesh:
         f = self.faces.pop(fid)
         self.centroids.pop(fid, None)
         del self.guarded[fid]
-        rings = self.rings
+        rings, stars = self.rings, self.stars
         for k, a in enumerate(f):
             rings.pop(a, None)
+            stars.pop(a, None)
             self.vf[a].discard(fid)
             self.he.pop((a, f[(k + 1) % len(f)]), None)
             if not self.vf[a]:
@@ -655,7 +674,8 @@ def _grow(mesh: _Mesh, verts: set[int] | None) -> set[int] | None:
     """``verts`` and the vertices of their faces (``None`` stays everything)."""
     if verts is None:
         return None
-    return {x for v in verts for g in mesh.vf.get(v, ()) for x in mesh.faces[g]}
+    stars = mesh.stars
+    return {x for v in verts for x in stars[v]}
 
 
 def _defect_points(mesh: _Mesh, verts: set[int]) -> np.ndarray:

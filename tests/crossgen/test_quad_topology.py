@@ -296,7 +296,8 @@ def test_shortcuts_match_the_full_tests(monkeypatch):
     operation down only where building and scoring it would; ``_try`` with the mesh's own flags
     (the shortcuts) returns what it returns with a copy of them (the full tests); the defect
     points with cached centroids and the attraction kernel are the uncached numpy values bit
-    for bit."""
+    for bit, and the rings grown from the cached stars are the sets grown from the faces, in
+    the same iteration order (which orders those points)."""
     from crossgen.quad import topology as T
 
     captured = []
@@ -307,7 +308,7 @@ def test_shortcuts_match_the_full_tests(monkeypatch):
     faces, P, protected = captured[0]
 
     tried, rejected, points = {}, [0], [0]
-    try_, defect_points, capped = T._try, T._defect_points, T._capped_distances
+    try_, defect_points, capped, grow = T._try, T._defect_points, T._capped_distances, T._grow
 
     def checked_try(mesh, op, prot, limit=np.inf):
         quick = T._quick_delta(mesh, op)
@@ -330,7 +331,15 @@ def test_shortcuts_match_the_full_tests(monkeypatch):
         points[0] += len(pts) > 1
         return pts
 
+    def checked_grow(mesh, verts):
+        out = grow(mesh, verts)
+        if verts is not None:
+            vf, faces = mesh.vf, mesh.faces
+            assert list(out) == list({x for v in verts for g in vf.get(v, ()) for x in faces[g]})
+        return out
+
     monkeypatch.setattr(T, "_try", checked_try)
+    monkeypatch.setattr(T, "_grow", checked_grow)
     monkeypatch.setattr(T, "_defect_points", checked_points)
     guard = np.asarray(protected).copy()
     guard[::23] = True
