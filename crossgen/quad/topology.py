@@ -79,24 +79,29 @@ class _Mesh:
         fid = self.next_id
         self.next_id += 1
         self.faces[fid] = f
-        protected, rings, stars = self.protected, self.rings, self.stars
-        self.guarded[fid] = any([protected[a] for a in f])
+        self.guarded[fid] = True in map(self.protected.__getitem__, f)
+        self._forget(f)
+        vf, he, n = self.vf, self.he, len(f)
         for k, a in enumerate(f):
-            rings.pop(a, None)
-            stars.pop(a, None)
-            self.vf.setdefault(a, set()).add(fid)
-            self.he[(a, f[(k + 1) % len(f)])] = fid
+            vf.setdefault(a, set()).add(fid)
+            he[(a, f[(k + 1) % n])] = fid
         self.free.difference_update(f)
         return fid
+
+    def _forget(self, f: tuple[int, ...]) -> None:
+        """Drop the cached rings and stars of the corners of a face that comes or goes."""
+        rings, stars = self.rings, self.stars
+        if rings or stars:
+            for a in f:
+                rings.pop(a, None)
+                stars.pop(a, None)
 
     def remove(self, fid: int) -> None:
         f = self.faces.pop(fid)
         self.centroids.pop(fid, None)
         del self.guarded[fid]
-        rings, stars = self.rings, self.stars
+        self._forget(f)
         for k, a in enumerate(f):
-            rings.pop(a, None)
-            stars.pop(a, None)
             self.vf[a].discard(fid)
             self.he.pop((a, f[(k + 1) % len(f)]), None)
             if not self.vf[a]:
