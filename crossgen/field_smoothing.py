@@ -67,7 +67,10 @@ confidence ``g^2 / (g^2 + g_0^2)`` vanishes near umbilics and on flat parts, a f
 radius) lowers it where a quadric does not fit, and a factor
 ``1 / (1 + (noise / noise_0)^4)`` of the cloud's :func:`noise_level` (reaching 0 at
 ``3 noise_0``) turns the targets off on noisy clouds, where a fit over this neighbourhood is
-worse than the head. They are added as the feature targets are. Where the fit finds a plane
+worse than the head. On a coarse mesh's cloud, whose points share their facet's normal with
+most of their neighbours (:func:`facet_share`), a fit across facets follows the tessellation,
+and the targets fade out there (``FACET_SHARE``). They are added as the feature targets are.
+Where the fit finds a plane
 (no target: a flat face, a coarse mesh's facet) the head's ``lambda c`` is scaled down to
 ``FLAT_WEIGHT``, so the field there follows the edges around over a longer length.
 On a clean cloud, where these targets hold, :func:`smooth_learned_field` also halves the
@@ -146,6 +149,17 @@ CURVATURE_MIN_USED = 12
 #: and not on curved parts nor on noisy clouds. Chosen on training shapes 0-15 with model 0.6
 #: (docs/MODEL.md, "3D-print meshes in the solve (session 10)").
 FLAT_WEIGHT, FLAT_CURVATURE = 0.5, 2.0**0.5
+#: A coarse mesh's cloud (a 3D print of a few hundred faces) holds many points of each flat
+#: facet, whose normals are the facet's to the bit; a quadric fitted across facets follows the
+#: tessellation, not the surface it stands for, so the curvature targets fade out where a
+#: node's facet is large: with ``s`` the share of the node's ``k - 1`` graph neighbours whose
+#: unit normal equals its own to ``FACET_TOLERANCE`` (largest coordinate difference), the
+#: targets are scaled by ``1 - clip((s - lo) / (hi - lo), 0, 1)``, ``(lo, hi) = FACET_SHARE``
+#: (:func:`facet_share`, :func:`_facet_fade`). A fine mesh's nodes share a face with 0-3 of their
+#: 15 neighbours; a coarse one's 8-15. Chosen on the 37 coarse 3D-print training meshes with
+#: the 39 fine ones and 44 procedural training shapes as guards (docs/MODEL.md, "The field on
+#: the shared meshes, continued (session 15)").
+FACET_TOLERANCE, FACET_SHARE = 1e-4, (0.5, 0.7)
 #: On a clean cloud, where the curvature targets hold, :func:`smooth_learned_field` trusts the
 #: head less and the sharp edges more, as the teacher, which has no head, holds its field to
 #: its targets: with ``w`` = :func:`_clean_share` (1 on a clean cloud, 0 from a noise of
@@ -353,6 +367,31 @@ def _quadric_targets(p, nrm, e1, e2, fade, thin) -> tuple[np.ndarray, np.ndarray
     size2 = gap2[det] + (s11[det] + s22[det]) ** 2  # 2 (k1^2 + k2^2)
     flat[det] = 1.0 / (1.0 + 0.5 * size2 / FLAT_CURVATURE**2)
     return 0.5 * np.arctan2(2.0 * s12, s11 - s22), conf, flat
+
+
+def facet_share(nbr: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Share of each point's neighbours whose normal is its own to ``FACET_TOLERANCE``.
+
+    Parameters
+    ----------
+    nbr : (n, k) int, each point's neighbours (not the point itself)
+    normals : (n, 3) float, unit
+
+    Returns
+    -------
+    (n,) float64 in [0, 1]: about 1 inside a flat facet of a coarse mesh (and on any plane),
+    0-0.2 on a fine mesh or a smooth surface
+    """
+    nrm = np.asarray(normals, dtype=np.float64)
+    diff = np.abs(nrm[nbr] - nrm[:, None, :]).max(axis=2)
+    return (diff < FACET_TOLERANCE).mean(axis=1)
+
+
+def _facet_fade(share: np.ndarray) -> np.ndarray:
+    """Factor ``(n,)`` of the curvature targets at a node's :func:`facet_share`: 1 up to
+    ``FACET_SHARE[0]``, 0 from ``FACET_SHARE[1]``, linear between."""
+    lo, hi = FACET_SHARE
+    return 1.0 - np.clip((share - lo) / (hi - lo), 0.0, 1.0)
 
 
 def _clean_share(noise: float) -> float:
@@ -682,6 +721,9 @@ def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
     if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
         fade = _noise_fade(noise)
         target, conf, flat = _curvatures(p, nrm, e1, e2, fade)
+        if fade > 0:  # off on a coarse mesh's large facets (FACET_SHARE)
+            keep = _facet_fade(facet_share(nb, nrm))
+            target, conf = target * keep, conf * keep
         w = w + curvature_weight * target
         m = m + curvature_weight * conf
         scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat

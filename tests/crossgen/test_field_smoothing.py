@@ -613,3 +613,38 @@ def test_solve_keeps_the_sides_of_a_plate_apart_unless_closer_than_the_neighbour
         got = solve_cross_field(q, nrm, want, np.ones(len(p)), 0.05, tolerance=(1e-9, 5000))
         worst = max(err(got, bottom).mean(), err(got, ~bottom).mean())
         assert (worst < 1e-3) if apart else (worst > 0.1)
+
+
+def _faceted_cloud(faces: int, n: int):
+    """The analytic ellipsoid meshed at about ``faces`` triangles, ``n`` points sampled on it
+    with the faces' normals (as the training draws of a mesh have), unit-cube frame."""
+    from crossgen import analytic, normalize, sample
+
+    shape = analytic.make_shape("ellipsoid", faces=faces, seed=0)
+    pts, nrm, _ = sample.sample_surface(shape.V, shape.F, n, seed=0)
+    return normalize.Normalization.fit(shape.V).apply(pts), nrm
+
+
+def test_curvature_targets_fade_on_a_coarse_mesh_s_large_facets(monkeypatch) -> None:
+    from scipy.spatial import cKDTree
+
+    from crossgen import field_smoothing as fs
+
+    coarse, fine = _faceted_cloud(500, 12_000), _faceted_cloud(30_000, 8000)
+    fades = []
+    for p, nrm in (coarse, fine):
+        _, nbr = cKDTree(p).query(p, 16)
+        unit = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+        fades.append(fs._facet_fade(fs.facet_share(nbr[:, 1:], unit)))
+    # about 24 points a facet: a third of the nodes share their normal with 11 or more of their
+    # 15 neighbours (no target), a fine mesh's nodes with few (the targets kept in full)
+    assert fades[0].mean() < 0.6 and (fades[0] == 0).mean() > 0.25
+    assert (fades[1] == 1).all()
+    assert np.allclose(fs._facet_fade(np.array([0.0, 0.5, 0.6, 0.7, 1.0])), [1, 1, 0.5, 0, 0])
+    p, nrm = coarse
+    u = tangent_unit(np.random.default_rng(3).normal(size=p.shape), nrm)
+    s = np.full(len(p), 0.5)
+    faded = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
+    monkeypatch.setattr(fs, "FACET_SHARE", (2.0, 3.0))  # no fade
+    full = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
+    assert metrics.angular_error(faded, full, np.cross(nrm, full)).mean() > 0.01
