@@ -255,18 +255,19 @@ def _mesh_distance(V: np.ndarray, F: np.ndarray, points: np.ndarray) -> np.ndarr
 def vertex_tensors(V: np.ndarray, F: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
     """libigl ``principal_curvature`` (quadric fit over ``radius`` rings) as per-vertex
     curvature tensors ``k1 d1 d1^T + k2 d2 d2^T`` ``(v, 3, 3) float64`` and the vertices
-    libigl could not fit ``(v,) bool``; a tensor is 0 where libigl's curvatures are not
-    finite (on ForgeScan abc1, NaN at 30 vertices next to faces that are the same triangle
-    twice with opposite orientations)."""
+    libigl could not fit ``(v,) bool``; a tensor is 0 (and its vertex failed) where it is not
+    finite (on ForgeScan abc1, NaN curvatures at 30 vertices next to faces that are the same
+    triangle twice with opposite orientations)."""
     import igl
 
     pd1, pd2, pv1, pv2, bad = igl.principal_curvature(V, F, radius)
-    finite = np.isfinite(pv1 + pv2)
-    outer = [np.where(finite, k, 0.0)[:, None, None] * d[:, :, None] * d[:, None, :]
-             for k, d in ((pv1, pd1), (pv2, pd2))]  # fmt: skip
+    tensors = sum(
+        k[:, None, None] * d[:, :, None] * d[:, None, :] for k, d in ((pv1, pd1), (pv2, pd2))
+    )
+    finite = np.isfinite(tensors).all(axis=(1, 2))
     failed = np.zeros(len(V), dtype=bool)
     failed[np.asarray(bad, dtype=np.int64)] = True
-    return outer[0] + outer[1], failed | ~finite
+    return np.where(finite[:, None, None], tensors, 0.0), failed | ~finite
 
 
 def crease_vertices(V: np.ndarray, F: np.ndarray, rings: int) -> np.ndarray:
