@@ -69,7 +69,9 @@ radius) lowers it where a quadric does not fit, and a factor
 ``3 noise_0``) turns the targets off on noisy clouds, where a fit over this neighbourhood is
 worse than the head. On a coarse mesh's cloud, whose points share their facet's normal with
 most of their neighbours (:func:`facet_share`), a fit across facets follows the tessellation,
-and the targets fade out there (``FACET_SHARE``). They are added as the feature targets are.
+and the targets fade out there (``FACET_SHARE``). Where a target is sure, the head gives way to
+it: its confidence is scaled by ``1 - CURVATURE_HEAD_YIELD conf``. The targets are added as the
+feature targets are.
 Where the fit finds a plane
 (no target: a flat face, a coarse mesh's facet) the head's ``lambda c`` is scaled down to
 ``FLAT_WEIGHT``, so the field there follows the edges around over a longer length.
@@ -160,6 +162,11 @@ FLAT_WEIGHT, FLAT_CURVATURE = 0.5, 2.0**0.5
 #: the 39 fine ones and 44 procedural training shapes as guards (docs/MODEL.md, "The field on
 #: the shared meshes, continued (session 15)").
 FACET_TOLERANCE, FACET_SHARE = 1e-4, (0.5, 0.7)
+#: Where a curvature target is sure, the head's confidence is scaled by ``1 - CURVATURE_HEAD_YIELD
+#: conf`` (``conf`` the target's, after the fades), so a rough fine mesh's field (a terrain) follows
+#: the cloud's own fit more than a head that is wrong there (docs/MODEL.md, "The field on the
+#: shared meshes, continued (session 15)").
+CURVATURE_HEAD_YIELD = 0.5
 #: On a clean cloud, where the curvature targets hold, :func:`smooth_learned_field` trusts the
 #: head less and the sharp edges more, as the teacher, which has no head, holds its field to
 #: its targets: with ``w`` = :func:`_clean_share` (1 on a clean cloud, 0 from a noise of
@@ -711,12 +718,6 @@ def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
     rtol, maxiter, feature_weight, curvature_weight, noise = extra
     dist, nbr = cKDTree(p).query(p, k, workers=-1)
     n, nb = len(p), nbr[:, 1:].astype(np.int64)  # the point itself adds nothing to E
-    if feature_weight > 0:  # the sharp-edge targets, added as the teacher adds its targets
-        t, found = _features(nbr, nrm)
-        wf = feature_weight * found
-        angle = np.arctan2(np.einsum("ij,ij->i", t, e2), np.einsum("ij,ij->i", t, e1))
-        w = w + wf * np.exp(4j * angle)
-        m = m + wf
     scale = 1.0  # the data weight's factor per node (FLAT_WEIGHT)
     if curvature_weight > 0:  # the principal directions, as far as the cloud determines them
         fade = _noise_fade(noise)
@@ -724,9 +725,18 @@ def _solve(p, nrm, e1, e2, w, m, k, length, extra, at) -> np.ndarray:
         if fade > 0:  # off on a coarse mesh's large facets (FACET_SHARE)
             keep = _facet_fade(facet_share(nb, nrm))
             target, conf = target * keep, conf * keep
+            give = 1.0 - CURVATURE_HEAD_YIELD * conf  # the head yields to a sure target
+            w, m = w * give, m * give
+        scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
+    if feature_weight > 0:  # the sharp-edge targets, added as the teacher adds its targets
+        t, found = _features(nbr, nrm)
+        wf = feature_weight * found
+        angle = np.arctan2(np.einsum("ij,ij->i", t, e2), np.einsum("ij,ij->i", t, e1))
+        w = w + wf * np.exp(4j * angle)
+        m = m + wf
+    if curvature_weight > 0:
         w = w + curvature_weight * target
         m = m + curvature_weight * conf
-        scale = 1.0 - (1.0 - FLAT_WEIGHT) * np.maximum(fade - conf, 0.0) * flat
     B = _operator(nb, nrm, e1, nrm, e1, e2) * (k - 1)  # blocks T_ij of the edges
     deg = np.bincount(nb.ravel(), minlength=n) + float(k - 1)  # in + out
     lam = (k - 1) * max(float(np.mean(dist[:, 1:] ** 2)), 1e-30) / length**2

@@ -648,3 +648,24 @@ def test_curvature_targets_fade_on_a_coarse_mesh_s_large_facets(monkeypatch) -> 
     monkeypatch.setattr(fs, "FACET_SHARE", (2.0, 3.0))  # no fade
     full = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
     assert metrics.angular_error(faded, full, np.cross(nrm, full)).mean() > 0.01
+
+
+def test_a_confident_wrong_head_yields_to_sure_curvature_targets(monkeypatch) -> None:
+    from crossgen import field_smoothing as fs
+
+    # a clean cylinder (sure targets along its axis and around) whose head is sure of a cross
+    # turned 0.3 rad off them everywhere
+    rng, p, nrm, d1, d2 = _cylinder(8000, 5)
+    p = 0.45 * p  # unit-cube frame: radius 0.135, curvature 7.4
+    u = np.cos(0.3) * d1 + np.sin(0.3) * d2
+    s = np.full(len(p), 1.2)
+    err = lambda a: metrics.angular_error(a, d1, d2).mean()  # noqa: E731
+    got = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
+    noisy = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=3 * fs.CURVATURE_NOISE)
+    monkeypatch.setattr(fs, "CURVATURE_HEAD_YIELD", 0.0)
+    firm = fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=0.0)
+    assert err(got) < 0.8 * err(firm) and err(firm) < err(u)
+    # a noisy cloud has no curvature targets, so its head does not yield
+    np.testing.assert_array_equal(
+        noisy, fs.smooth_learned_field(p, nrm, u, s, 0.05, noise=3 * fs.CURVATURE_NOISE)
+    )
