@@ -34,8 +34,6 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
 
 from crossgen.quad.edges import bucket_order
 from crossgen.quad.flow import min_cost_flow
@@ -120,6 +118,13 @@ def comb(ptr, idx, N, Q):
     return Qc
 
 
+@numba.njit(cache=True, inline="always")
+def _gap(oi, qi, ti, si, a0, b0, oj, qj, tj, sj, a1, b1, c):
+    """Component ``c`` of lattice point ``(a0, b0)`` of ``i`` minus lattice point ``(a1, b1)`` of
+    ``j`` (``oj`` is the origin of ``j``'s component ``c`` alone)."""
+    return (oi[c] + si * (a0 * qi[c] + b0 * ti[c])) - (oj + sj * (a1 * qj[c] + b1 * tj[c]))
+
+
 @numba.njit(cache=True)
 def edge_offsets(E, V, N, Q, O, S):
     """Rotation, integer offset and residual of every edge ``(i, j)``, in the frame of ``i``.
@@ -157,14 +162,13 @@ def edge_offsets(E, V, N, Q, O, S):
         t[e, 1] = b0 - b1
         ti = _rot(qi, ni, 1)
         tj = _rot(qj, nj, 1)
-        dv = np.zeros(3)
-        for c in range(3):
-            p0 = oi[c] + S[i] * (a0 * qi[c] + b0 * ti[c])
-            p1 = O[j, c] + S[j] * (a1 * qj[c] + b1 * tj[c])
-            dv[c] = p0 - p1
+        # the gap of the two lattice points, one scalar per axis (no array per edge)
+        dv0 = _gap(oi, qi, ti, S[i], a0, b0, O[j, 0], qj, tj, S[j], a1, b1, 0)
+        dv1 = _gap(oi, qi, ti, S[i], a0, b0, O[j, 1], qj, tj, S[j], a1, b1, 1)
+        dv2 = _gap(oi, qi, ti, S[i], a0, b0, O[j, 2], qj, tj, S[j], a1, b1, 2)
         s = 0.5 * (S[i] + S[j])
-        d[e, 0] = (dv[0] * qi[0] + dv[1] * qi[1] + dv[2] * qi[2]) / s
-        d[e, 1] = (dv[0] * ti[0] + dv[1] * ti[1] + dv[2] * ti[2]) / s
+        d[e, 0] = (dv0 * qi[0] + dv1 * qi[1] + dv2 * qi[2]) / s
+        d[e, 1] = (dv0 * ti[0] + dv1 * ti[1] + dv2 * ti[2]) / s
     return r, t, d
 
 
@@ -285,6 +289,20 @@ def corner_rotations(F: np.ndarray, FE: np.ndarray, E: np.ndarray, r: np.ndarray
     return np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
 
 
+@numba.njit(cache=True)
+def _turned_corners(F, FE, E, r):
+    """``(f,)`` bool: every corner rotation of the face (:func:`corner_rotations`) is non-zero,
+    one pass over the faces instead of the ``(f, 3)`` table."""
+    out = np.ones(len(F), dtype=np.bool_)
+    for f in range(len(F)):
+        for k in range(3):
+            e = FE[f, k]
+            if (r[e] if F[f, k] == E[e, 0] else (4 - r[e]) % 4) == 0:
+                out[f] = False
+                break
+    return out
+
+
 def _dual_graph(FE, n_edges):
     """Slots (face, corner) of each edge, sorted by edge: ``(first (e+1,), face, corner)``."""
     # the stable order of np.argsort(FE.ravel(), kind="stable"), by one counting pass
@@ -294,15 +312,73 @@ def _dual_graph(FE, n_edges):
 
 def _near_faces(first, face, sources, hops):
     """Faces within ``hops`` steps of the ``sources`` (bool ``(f,)``) over the dual graph
-    ``first, face`` (:func:`_dual_graph`)."""
-    two = first[:-1][np.diff(first) == 2]
+    ``first, face`` (:func:`_dual_graph`): two faces sharing ``k`` edges are ``k`` steps apart
+    (as scipy's Dijkstra counts them on the dual adjacency matrix, duplicates summed), one face
+    pair per shared edge of two slots (:func:`_hop_search`)."""
     nf = len(sources)
-    A = coo_matrix((np.ones(len(two)), (face[two], face[two + 1])), shape=(nf, nf))
     if not sources.any():
         return np.zeros(nf, dtype=bool)
-    dist = dijkstra(A, directed=False, indices=np.flatnonzero(sources), min_only=True,
-                    limit=hops + 0.5)  # fmt: skip
-    return np.isfinite(dist)
+    return _hop_search(first, face, np.flatnonzero(sources), nf, hops)
+
+
+@numba.njit(cache=True)
+def _hop_search(first, face, sources, nf, hops):
+    """Dijkstra with integer steps (a bucket per distance) from ``sources (s,)`` over the faces
+    ``nf`` joined by the edges of two slots; returns ``(nf,)`` bool, distance ``<= hops``."""
+    ptr = np.zeros(nf + 1, dtype=np.int64)  # CSR of the face pairs, both directions
+    ne = len(first) - 1
+    for e in range(ne):
+        if first[e + 1] - first[e] == 2:
+            ptr[face[first[e]] + 1] += 1
+            ptr[face[first[e] + 1] + 1] += 1
+    for f in range(nf):
+        ptr[f + 1] += ptr[f]
+    fill = ptr[:-1].copy()
+    nbr = np.zeros(ptr[nf], dtype=np.int64)
+    for e in range(ne):
+        if first[e + 1] - first[e] == 2:
+            a = face[first[e]]
+            b = face[first[e] + 1]
+            nbr[fill[a]] = b
+            fill[a] += 1
+            nbr[fill[b]] = a
+            fill[b] += 1
+    dist = np.full(nf, hops + 1, dtype=np.int64)
+    # the buckets as linked lists: entry k holds face item[k], the next entry of its bucket nxt[k]
+    top = np.full(hops + 1, -1, dtype=np.int64)
+    item = np.zeros(len(nbr) + len(sources), dtype=np.int64)
+    nxt = np.zeros(len(item), dtype=np.int64)
+    used = 0
+    for s in sources:
+        if dist[s] > 0:
+            dist[s] = 0
+            item[used] = s
+            nxt[used] = top[0]
+            top[0] = used
+            used += 1
+    for level in range(hops + 1):
+        k = top[level]
+        while k >= 0:
+            a = item[k]
+            k = nxt[k]
+            if dist[a] != level:
+                continue  # reached more cheaply after it was queued here
+            for q in range(ptr[a], ptr[a + 1]):
+                b = nbr[q]
+                if b == a or dist[b] <= level + 1:
+                    continue
+                step = 0  # a pair of faces sharing several edges: that many steps apart
+                for w in range(ptr[a], ptr[a + 1]):
+                    if nbr[w] == b:
+                        step += 1
+                nd = level + step
+                if nd < dist[b]:
+                    dist[b] = nd
+                    item[used] = b
+                    nxt[used] = top[nd]
+                    top[nd] = used
+                    used += 1
+    return dist <= hops
 
 
 @numba.njit(cache=True, inline="always")
@@ -321,7 +397,9 @@ def _slot_node(face, sign, turn, comp, free):
 
 
 def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node, threads=1):
-    """The flow's arcs of the offset changes: ``(tail, head, cost, var, delta)``.
+    """The flow's arcs of the offset changes: ``(tail, head, cost, var, delta)``, each a list of
+    two arrays, component 0's and component 1's (concatenated once, with the other arcs, by
+    :func:`consistent_offsets`).
 
     Components 0 and 1 in turn (:func:`_offset_arcs_of`), each with the changes +1 then -1,
     each over the interior edges then the boundary edges (the slot and the free node) in edge
@@ -336,62 +414,83 @@ def _offset_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node,
     other = submit(_offset_arcs_of, 1, *args, threads=threads)
     a = _offset_arcs_of(0, *args)
     b = other.result()
-    return tuple(np.concatenate(pair) for pair in zip(a, b, strict=True))
+    return tuple(list(pair) for pair in zip(a, b, strict=True))
+
+
+@numba.njit(cache=True, nogil=True)
+def _arc_ends(comp, first, slot_face, slot_col, sign, turn, free, super_node):
+    """The edges that get arcs of offset component ``comp`` and their two nodes.
+
+    Returns ``edges (k,)``: the interior edges in edge order, then the boundary edges in edge
+    order (:func:`_offset_arcs`' rules; the offset bounds are left to the caller), and ``plus,
+    minus (k,)``: the nodes that a change +1 of the offset adds +1 and -1 to. One gather pass
+    over the faces' signs and turns."""
+    ne = len(first) - 1
+    edges = np.zeros(ne, dtype=np.int64)
+    plus = np.zeros(ne, dtype=np.int64)
+    minus = np.zeros(ne, dtype=np.int64)
+    m = 0
+    for boundary in range(2):
+        want = 1 if boundary else 2
+        for e in range(ne):
+            if first[e + 1] - first[e] != want:
+                continue
+            sa = first[e]
+            fa = slot_face[sa]
+            node_a, ga = _slot_node(fa, sign[fa, slot_col[sa]], turn[fa, slot_col[sa]],
+                                    comp, free)  # fmt: skip
+            if boundary:
+                if free[fa]:
+                    continue
+                node_b = super_node
+                sign_a = ga
+            else:
+                fb = slot_face[sa + 1]
+                node_b, gb = _slot_node(fb, sign[fb, slot_col[sa + 1]],
+                                        turn[fb, slot_col[sa + 1]], comp, free)  # fmt: skip
+                sign_b = -ga if free[fb] else gb
+                sign_a = -sign_b if free[fa] else ga
+                if sign_a != -sign_b or (free[fa] and free[fb]):
+                    continue
+            edges[m] = e
+            plus[m] = node_a if sign_a > 0 else node_b
+            minus[m] = node_b if sign_a > 0 else node_a
+            m += 1
+    return edges[:m], plus[:m], minus[:m]
 
 
 @numba.njit(cache=True, nogil=True)
 def _offset_arcs_of(comp, first, slot_face, slot_col, sign, turn, free, d, t, super_node):
     """The arcs of :func:`_offset_arcs` of offset component ``comp`` alone (independent of the
-    other component's: the two can be built on two threads and concatenated)."""
-    ne = len(first) - 1
-    size = 0
-    for e in range(ne):
-        if first[e + 1] - first[e] in (1, 2):
-            size += 1
-    tail = np.zeros(2 * size, dtype=np.int64)
-    head = np.zeros(2 * size, dtype=np.int64)
-    cost = np.zeros(2 * size, dtype=np.int64)
-    var = np.zeros(2 * size, dtype=np.int64)
-    delta = np.zeros(2 * size, dtype=np.int64)
+    other component's: the two can be built on two threads and concatenated).
+
+    The edges' nodes are gathered once (:func:`_arc_ends`), then each direction's arcs are
+    written in one sequential pass over them: the order of the two-pass loop over all edges per
+    direction and kind (interior, boundary) that :func:`_offset_arcs` describes."""
+    edges, plus, minus = _arc_ends(comp, first, slot_face, slot_col, sign, turn, free,
+                                      super_node)  # fmt: skip
+    k = len(edges)
+    tail = np.zeros(2 * k, dtype=np.int64)
+    head = np.zeros(2 * k, dtype=np.int64)
+    cost = np.zeros(2 * k, dtype=np.int64)
+    var = np.zeros(2 * k, dtype=np.int64)
+    delta = np.zeros(2 * k, dtype=np.int64)
     m = 0
     for di in range(2):
         direction = 1 - 2 * di
-        for boundary in range(2):
-            want = 1 if boundary else 2
-            for e in range(ne):
-                if first[e + 1] - first[e] != want:
-                    continue
-                cur = t[e, comp]
-                if abs(cur + direction) > 1:
-                    continue
-                sa = first[e]
-                fa = slot_face[sa]
-                node_a, ga = _slot_node(fa, sign[fa, slot_col[sa]], turn[fa, slot_col[sa]],
-                                        comp, free)  # fmt: skip
-                if boundary:
-                    if free[fa]:
-                        continue
-                    node_b = super_node
-                    sign_a = ga
-                else:
-                    fb = slot_face[sa + 1]
-                    node_b, gb = _slot_node(fb, sign[fb, slot_col[sa + 1]],
-                                            turn[fb, slot_col[sa + 1]], comp, free)  # fmt: skip
-                    sign_b = -ga if free[fb] else gb
-                    sign_a = -sign_b if free[fa] else ga
-                    if sign_a != -sign_b or (free[fa] and free[fb]):
-                        continue
-                plus = node_a if sign_a > 0 else node_b
-                minus = node_b if sign_a > 0 else node_a
-                res = d[e, comp]
-                grow = (res * direction + 1.0) ** 2 - res**2
-                c = np.rint(grow * _SCALE)
-                tail[m] = minus if direction == 1 else plus
-                head[m] = plus if direction == 1 else minus
-                cost[m] = np.int64(c) if c > 1.0 else 1
-                var[m] = e * 2 + comp
-                delta[m] = direction
-                m += 1
+        for q in range(k):
+            e = edges[q]
+            if abs(t[e, comp] + direction) > 1:
+                continue
+            res = d[e, comp]
+            grow = (res * direction + 1.0) ** 2 - res**2
+            c = np.rint(grow * _SCALE)
+            tail[m] = minus[q] if direction == 1 else plus[q]
+            head[m] = plus[q] if direction == 1 else minus[q]
+            cost[m] = np.int64(c) if c > 1.0 else 1
+            var[m] = e * 2 + comp
+            delta[m] = direction
+            m += 1
     return tail[:m], head[:m], cost[:m], var[:m], delta[:m]
 
 
@@ -449,7 +548,7 @@ def consistent_offsets(
     charge[singular] = 0  # the holonomy the position field gave a tracked face is its target
     first, slot_face, slot_col = _dual_graph(FE, len(E))
     if constrain_junctions:
-        junction = ~free & (corner_rotations(F, FE, E, r) != 0).all(axis=1)
+        junction = ~free & _turned_corners(F, FE, E, r)
         keep_free = junction & _near_faces(first, slot_face, free, _JUNCTION_FREE_HOPS)
         free = free | keep_free
         charge[keep_free] = 0
@@ -459,7 +558,8 @@ def consistent_offsets(
             turned = shift > 0
             charge[turned] = np.stack([-charge[turned, 1], charge[turned, 0]], axis=1)
             shift = np.maximum(shift - 1, 0)
-    charged = int((charge[~free] != 0).any(axis=1).sum())
+    charged_faces = ~free & (charge != 0).any(axis=1)  # a turn keeps a charge non-zero
+    charged = int(charged_faces.sum())
     if charged == 0:
         return t.copy(), 0, 0
     nf = len(F)
@@ -469,9 +569,8 @@ def consistent_offsets(
         free & ~singular, np.ascontiguousarray(d, dtype=np.float64),
         np.ascontiguousarray(t, dtype=np.int64), super_node,
     )  # fmt: skip
-    tail, head, cost, var, delta = _offset_arcs(*args, threads=threads)
-    tails, heads, costs = [tail], [head], [cost]
-    caps, var, delta = [np.ones(len(tail), dtype=np.int64)], [var], [delta]
+    tails, heads, costs, var, delta = _offset_arcs(*args, threads=threads)
+    caps = [np.ones(len(tail), dtype=np.int64) for tail in tails]
     supply = np.zeros(2 * nf + 1, dtype=np.int64)
     supply[: 2 * nf] = np.where(np.repeat(free, 2), 0, charge.ravel())
     supply[super_node] = -supply.sum()
@@ -517,6 +616,15 @@ def consistent_offsets(
     change = np.zeros(2 * len(E), dtype=np.int64)
     np.add.at(change, var[used], f[used] * delta[used])
     t += change.reshape(-1, 2)
-    after, _, _, _ = face_charges(F, FE, E, r, t, not constrain_junctions)
-    remaining = int((after[~free] != 0).any(axis=1).sum())
+    remaining = _still_charged(F, FE, E, r, t, change, charged_faces, free, not constrain_junctions)
     return t, charged, remaining
+
+
+def _still_charged(F, FE, E, r, t, change, charged, free, junction_free):
+    """Constrained faces charged under the corrected offsets ``t``: those :func:`face_charges`
+    charges among the faces with a changed edge (``change (2 e,)``), and the others as they were
+    (``charged (f,)`` bool; a face's charge depends on its own three edges alone)."""
+    moved = change.reshape(-1, 2).any(axis=1)[FE].any(axis=1)
+    again = np.flatnonzero(moved & ~free)
+    after, _, _, _ = face_charges(F[again], FE[again], E, r, t, junction_free)
+    return int(charged[~moved].sum()) + int((after != 0).any(axis=1).sum())

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.optimize import linprog
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from crossgen import field, metrics, quad
 from crossgen.mesh import unique_edges, vertex_normals
@@ -304,3 +306,99 @@ def test_singular_pins_put_the_singular_faces_on_lattice_points(monkeypatch):
     assert np.abs(d - np.round(a)[:, None] * q - np.round(b)[:, None] * t).max() < 1e-9
     with pytest.raises(ValueError, match="singular_pins"):
         quad_mesh(V, F, u, target_faces=1000, singular_pins="some")
+
+
+def _reference_node(face, sign, turn, comp, free):
+    """Node and sign of a slot's offset component, from ``R^turn e_comp`` as the complex number
+    ``i^turn`` (``e_x = 1``, ``e_y = i``) instead of :func:`consistency._slot_node`'s table."""
+    z = 1j**turn * (1 if comp == 0 else 1j)
+    axis, unit = (0, z.real) if abs(z.real) > 0.5 else (1, z.imag)
+    return (2 * face if free[face] else 2 * face + axis), int(round(unit)) * sign
+
+
+def _reference_arcs(first, slot_face, slot_col, sign, turn, free, d, t, super_node):
+    """The offset arcs as the rules of :func:`consistency._offset_arcs` read, edge by edge."""
+    arcs = []
+    for comp in (0, 1):
+        for direction in (1, -1):
+            for want in (2, 1):
+                for e in range(len(first) - 1):
+                    if first[e + 1] - first[e] != want or abs(t[e, comp] + direction) > 1:
+                        continue
+                    sa = first[e]
+                    fa, ca = slot_face[sa], slot_col[sa]
+                    node_a, ga = _reference_node(fa, sign[fa, ca], turn[fa, ca], comp, free)
+                    if want == 1:
+                        if free[fa]:
+                            continue
+                        node_b, sign_a = super_node, ga
+                    else:
+                        fb, cb = slot_face[sa + 1], slot_col[sa + 1]
+                        node_b, gb = _reference_node(fb, sign[fb, cb], turn[fb, cb], comp, free)
+                        sign_b = -ga if free[fb] else gb
+                        sign_a = -sign_b if free[fa] else ga
+                        if sign_a != -sign_b or (free[fa] and free[fb]):
+                            continue
+                    plus, minus = (node_a, node_b) if sign_a > 0 else (node_b, node_a)
+                    res = d[e, comp]
+                    cost = max(int(np.rint(((res * direction + 1) ** 2 - res**2) * 1000)), 1)
+                    ends = (minus, plus) if direction == 1 else (plus, minus)
+                    arcs.append((*ends, cost, 2 * e + comp, direction))
+    return tuple(np.array(column, dtype=np.int64) for column in zip(*arcs, strict=True))
+
+
+def test_fast_paths_match_straightforward_references():
+    """The flow's arcs, the faces near the singular ones, the junction mask and the count of
+    faces left charged agree with plain formulas on an uncombed plane (random quarter turns:
+    junctions, free faces, both signs, boundary edges) with two wrong offsets."""
+    rng = np.random.default_rng(1)
+    V, F, N, Q, O, S = _plane_lattice(rng)
+    n = len(V)  # and a pillow: two faces sharing all three edges, 3 steps apart for scipy
+    F = np.concatenate([F, [[n, n + 1, n + 2], [n, n + 2, n + 1]]])
+    V = np.concatenate([V, [[2.0, 0.0, 0.0], [2.1, 0.0, 0.0], [2.0, 0.1, 0.0]]])
+    N, Q = np.concatenate([N, N[:3]]), np.concatenate([Q, Q[:3]])
+    O, S = np.concatenate([O, V[-3:]]), np.concatenate([S, S[:3]])
+    E, FE = unique_edges(F)
+    r, t, d = consistency.edge_offsets(E, V, N, Q, O, S)
+    inner = np.flatnonzero(np.bincount(FE.ravel(), minlength=len(E)) == 2)
+    t[inner[[len(inner) // 3, len(inner) // 2]], [0, 1]] += 1
+    _, free, sign, turn = consistency.face_charges(F, FE, E, r, t)
+    assert 0 < free.sum() < len(F) and len(np.unique(turn)) == 4
+    first, face, col = consistency._dual_graph(FE, len(E))
+    args = (first, face, col, sign, turn, free, d, t, 2 * len(F))
+    fast = tuple(np.concatenate(parts) for parts in consistency._offset_arcs(*args))
+    reference = _reference_arcs(*args)
+    assert len(reference[0]) > 1000
+    for a, b in zip(fast, reference, strict=True):
+        assert a.dtype == np.int64 and np.array_equal(a, b)
+
+    two = first[:-1][np.diff(first) == 2]
+    A = coo_matrix((np.ones(len(two)), (face[two], face[two + 1])), shape=(len(F), len(F)))
+    sources = free.copy()
+    sources[-2:] = True, False  # the pillow's first face, not its second
+    for hops in (0, 1, 2, 3, 10):
+        dist = dijkstra(A, directed=False, indices=np.flatnonzero(sources), min_only=True,
+                        limit=hops + 0.5)  # fmt: skip
+        near = consistency._near_faces(first, face, sources, hops)
+        assert np.array_equal(near, np.isfinite(dist))
+        assert near[-1] == (hops >= 3)
+    assert not consistency._near_faces(first, face, np.zeros(len(F), dtype=bool), 10).any()
+
+    for rr in (r, rng.integers(0, 4, len(r))):
+        corners = consistency.corner_rotations(F, FE, E, rr)
+        assert np.array_equal(consistency._turned_corners(F, FE, E, rr), (corners != 0).all(1))
+
+    charge, _, _, _ = consistency.face_charges(F, FE, E, r, t)
+    charged = ~free & (charge != 0).any(axis=1)
+    assert charged.any()
+    counts = set()
+    for k in range(20):  # offset changes on a few edges, some of them cancelling charges
+        change = np.zeros(2 * len(E), dtype=np.int64)
+        change[rng.integers(0, len(change), k)] = rng.choice([-1, 1], k)
+        moved = t + change.reshape(-1, 2)
+        after, _, _, _ = consistency.face_charges(F, FE, E, r, moved)
+        expected = int((after[~free] != 0).any(axis=1).sum())
+        left = consistency._still_charged(F, FE, E, r, moved, change, charged, free, True)
+        assert left == expected
+        counts.add(left)
+    assert len(counts) > 3
