@@ -71,10 +71,9 @@ worse than the head. On a coarse mesh's cloud, whose points share their facet's 
 most of their neighbours (:func:`facet_share`), a fit across facets follows the tessellation,
 and the targets fade out there (``FACET_SHARE``). Where a target is sure, the head gives way to
 it: its confidence is scaled by ``1 - CURVATURE_HEAD_YIELD conf``. The targets are added as the
-feature targets are.
-Where the fit finds a plane
-(no target: a flat face, a coarse mesh's facet) the head's ``lambda c`` is scaled down to
-``FLAT_WEIGHT``, so the field there follows the edges around over a longer length.
+feature targets are. Where the fit finds a plane (no target: a flat face, a coarse mesh's
+facet) the head's ``lambda c`` is scaled down to ``FLAT_WEIGHT``, so the field there follows
+the edges around over a longer length.
 On a clean cloud, where these targets hold, :func:`smooth_learned_field` also halves the
 head's confidence and doubles the feature weight (``CLEAN_HEAD_WEIGHT``,
 ``CLEAN_FEATURE_WEIGHT``), nearer the teacher, whose field follows its targets alone.
