@@ -660,6 +660,7 @@ def test_offset_arcs_equal_the_numpy_expressions():
     assert np.array_equal(slot_col, np.tile(np.arange(3), len(F))[order])
     assert free.any() and (~free).any()
     args = (first, slot_face, slot_col, sign, turn, free, d, t, 2 * len(F))
-    got = consistency._offset_arcs(*args)
-    for a, b in zip(got, _offset_arcs_numpy(*args), strict=True):
-        assert np.array_equal(a, b)
+    got = consistency._offset_arcs(*args)  # each a list: component 0's arcs, component 1's
+    assert all(len(parts) == 2 for parts in got)
+    for parts, b in zip(got, _offset_arcs_numpy(*args), strict=True):
+        assert np.array_equal(np.concatenate(parts), b)
