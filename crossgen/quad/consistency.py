@@ -289,20 +289,6 @@ def corner_rotations(F: np.ndarray, FE: np.ndarray, E: np.ndarray, r: np.ndarray
     return np.where(F == E[FE, 0], r[FE], (4 - r[FE]) % 4)
 
 
-@numba.njit(cache=True)
-def _turned_corners(F, FE, E, r):
-    """``(f,)`` bool: every corner rotation of the face (:func:`corner_rotations`) is non-zero,
-    one pass over the faces instead of the ``(f, 3)`` table."""
-    out = np.ones(len(F), dtype=np.bool_)
-    for f in range(len(F)):
-        for k in range(3):
-            e = FE[f, k]
-            if (r[e] if F[f, k] == E[e, 0] else (4 - r[e]) % 4) == 0:
-                out[f] = False
-                break
-    return out
-
-
 def _dual_graph(FE, n_edges):
     """Slots (face, corner) of each edge, sorted by edge: ``(first (e+1,), face, corner)``."""
     # the stable order of np.argsort(FE.ravel(), kind="stable"), by one counting pass
@@ -548,7 +534,7 @@ def consistent_offsets(
     charge[singular] = 0  # the holonomy the position field gave a tracked face is its target
     first, slot_face, slot_col = _dual_graph(FE, len(E))
     if constrain_junctions:
-        junction = ~free & _turned_corners(F, FE, E, r)
+        junction = ~free & (corner_rotations(F, FE, E, r) != 0).all(axis=1)
         keep_free = junction & _near_faces(first, slot_face, free, _JUNCTION_FREE_HOPS)
         free = free | keep_free
         charge[keep_free] = 0

@@ -384,10 +384,6 @@ def test_fast_paths_match_straightforward_references():
         assert near[-1] == (hops >= 3)
     assert not consistency._near_faces(first, face, np.zeros(len(F), dtype=bool), 10).any()
 
-    for rr in (r, rng.integers(0, 4, len(r))):
-        corners = consistency.corner_rotations(F, FE, E, rr)
-        assert np.array_equal(consistency._turned_corners(F, FE, E, rr), (corners != 0).all(1))
-
     charge, _, _, _ = consistency.face_charges(F, FE, E, r, t)
     charged = ~free & (charge != 0).any(axis=1)
     assert charged.any()
